@@ -1,0 +1,305 @@
+"""One episode of the experiment: env + explorer + one tracking agent per robot + the network.
+
+Each control period, for frame ``k`` at simulated time ``t = k * control_period``:
+
+1. every agent observes its robot's observation (lidar scan, believed pose and covariance);
+2. every agent's outbox message is broadcast on :class:`dkcf_env.network.Network`;
+3. every agent fuses what the network delivers to it by ``t`` (late messages arrive later);
+4. ground truth, poses, detections, local and global tracks and message counters are recorded;
+5. the explorer picks each robot's command from its own observation only, and the env steps.
+
+The explorer never sees tracks, and every random stream (sensor noise, localization, network,
+policy) is a child of the episode seed, so for one scenario and seed every variant sees
+bit-identical scans and poses: comparisons between variants are paired.
+
+:func:`replay` runs any variant on the detections of a :class:`Recording` without simulating
+again (same poses, same network realisation), which makes variant sweeps over a fixed set of
+episodes cheap and exactly paired.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from dkcf_env.metrics import score
+from dkcf_env.recording import VIEWS, DetectionLog, Recording, TrackLog
+from dkcf_env.scenario import Scenario, get_scenario
+from trackers.messages import position_sigma
+from trackers.variants import make_agent
+
+MESSAGE_COUNTERS = ("sent", "delivered", "rejected")
+
+__all__ = ["EpisodeResult", "Recording", "make_scenario", "replay", "run_episode"]
+
+
+@dataclass
+class EpisodeResult:
+    """What :func:`run_episode` returns.
+
+    Attributes:
+        scenario: scenario name. variant: tracker variant. seed: episode seed.
+        metrics: one row per (robot, view) for view in ("local", "global"), see
+            :func:`dkcf_env.metrics.score` (keys robot, view, mota, motp, idf1, idsw, fp, fn,
+            gt, gospa, nees, ...), plus ``variant`` and ``seed``.
+        recording: the :class:`Recording` (None when ``record=False``).
+        agent_stats: each agent's counters at the end (messages rejected by reason, ...).
+        frames: ``{frame index: (H, W, 3) uint8 top-down image}`` for the frames asked for
+            with ``capture``; empty otherwise.
+        world_to_pixel: the camera's world (m) -> pixel (column, row) mapping of ``frames``.
+    """
+
+    scenario: str
+    variant: str
+    seed: int
+    metrics: list[dict]
+    recording: Recording | None
+    agent_stats: dict[str, dict] = field(default_factory=dict)
+    frames: dict[int, np.ndarray] = field(default_factory=dict)
+    world_to_pixel: Any = None
+
+
+def make_scenario(
+    scenario: str | Scenario = "paper",
+    seconds: float | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> Scenario:
+    """Resolve a preset name or Scenario, then apply ``seconds`` and dotted ``overrides``."""
+    sc = get_scenario(scenario)
+    changes = dict(overrides or {})
+    if seconds is not None:
+        changes["seconds"] = seconds
+    return sc.with_overrides(changes) if changes else sc
+
+
+class _Recorder:
+    """Accumulates one episode frame by frame into preallocated / per-frame lists."""
+
+    def __init__(self, agents: Sequence[str], n_frames: int, n_objects: int, n_beams: int):
+        n = len(agents)
+        self.agents = list(agents)
+        self.t = np.zeros(n_frames)
+        self.object_ids = np.zeros(n_objects, np.int64)
+        self.object_pos = np.zeros((n_frames, n_objects, 2))
+        self.object_vel = np.zeros((n_frames, n_objects, 2))
+        self.visible = np.zeros((n_frames, n, n_objects), bool)
+        self.true_pose = np.zeros((n_frames, n, 3))
+        self.pose = np.zeros((n_frames, n, 3))
+        self.pose_cov = np.zeros((n_frames, n, 3, 3))
+        self.scans = np.zeros((n_frames, n, n_beams), np.float32)
+        self.det_z = {a: [] for a in agents}
+        self.det_R = {a: [] for a in agents}
+        self.tracks = {(a, v): [] for a in agents for v in VIEWS}
+        self.messages = {c: np.zeros((n_frames, n), np.int64) for c in MESSAGE_COUNTERS}
+
+    def truth(self, k: int, t: float, obs: Mapping, infos: Mapping) -> None:
+        self.t[k] = t
+        for i, a in enumerate(self.agents):
+            info = infos[a]
+            objects = info["objects"]
+            if i == 0:
+                self.object_ids[:] = objects["ids"]
+                self.object_pos[k] = objects["pos"]
+                self.object_vel[k] = objects["vel"]
+            self.visible[k, i] = np.isin(self.object_ids, info["visible"])
+            self.true_pose[k, i] = info["true_pose"]
+            self.pose[k, i] = obs[a]["pose"]
+            self.pose_cov[k, i] = obs[a]["pose_cov"]
+            self.scans[k, i] = obs[a]["scan"]
+
+    def agents_frame(self, agents: Mapping) -> None:
+        """Append every agent's detections and local / global tracks of this frame."""
+        for a, agent in agents.items():
+            z, R = agent.last_detections()
+            self.det_z[a].append(np.asarray(z, float).reshape(-1, 2))
+            self.det_R[a].append(np.asarray(R, float).reshape(-1, 2, 2))
+            self.tracks[(a, "local")].append(agent.local_tracks())
+            self.tracks[(a, "global")].append(agent.global_tracks())
+
+    def finish(self, scenario: Scenario, variant: str, seed: int) -> Recording:
+        return Recording(
+            scenario_name=scenario.name,
+            variant=variant,
+            seed=int(seed),
+            dt=scenario.physics.control_period,
+            agents=self.agents,
+            t=self.t,
+            object_ids=self.object_ids,
+            object_pos=self.object_pos,
+            object_vel=self.object_vel,
+            visible=self.visible,
+            true_pose=self.true_pose,
+            pose=self.pose,
+            pose_cov=self.pose_cov,
+            scans=self.scans,
+            detections={
+                a: DetectionLog.from_frames(self.det_z[a], self.det_R[a]) for a in self.agents
+            },
+            tracks={key: TrackLog.from_sets(sets) for key, sets in self.tracks.items()},
+            messages=self.messages,
+            scenario=_plain(scenario.to_dict()),
+        )
+
+
+def _plain(node: Any) -> Any:
+    """The scenario dict as JSON-ready data (tuples -> lists, numpy scalars -> Python floats).
+
+    Infinite values stay floats: Python's json writes and reads them as ``Infinity``.
+    """
+    if isinstance(node, Mapping):
+        return {str(k): _plain(v) for k, v in node.items()}
+    if isinstance(node, (list, tuple)):
+        return [_plain(v) for v in node]
+    if isinstance(node, np.generic):
+        return node.item()
+    return node
+
+
+def _communicate(k: int, t: float, agents: Mapping, network, rec: _Recorder | None) -> None:
+    """Outbox -> network -> deliver -> fuse for every agent at frame ``k``."""
+    names = list(agents)
+    for i, a in enumerate(names):
+        msg = agents[a].outbox(t)
+        if msg is not None:
+            network.send(a, msg, t)
+            if rec is not None:
+                rec.messages["sent"][k, i] = 1
+    for i, a in enumerate(names):
+        delivered = network.deliver(a, t)
+        before = _rejected(agents[a])
+        agents[a].fuse(delivered, t)
+        if rec is not None:
+            rec.messages["delivered"][k, i] = len(delivered)
+            rec.messages["rejected"][k, i] = _rejected(agents[a]) - before
+
+
+def _rejected(agent) -> int:
+    return int(sum(v for k, v in agent.stats.items() if k.startswith("messages_rejected")))
+
+
+def run_episode(
+    scenario: str | Scenario = "paper",
+    variant: str = "dkcf-adaptive",
+    seed: int = 0,
+    seconds: float | None = None,
+    record: bool = True,
+    overrides: Mapping[str, Any] | None = None,
+    agent_overrides: Mapping[str, Any] | None = None,
+    score_options: Mapping[str, Any] | None = None,
+    capture: Callable[[int, int], bool] | None = None,
+) -> EpisodeResult:
+    """Simulate one episode with one ``variant`` agent per robot and score it.
+
+    Args:
+        scenario: preset name ("paper", "empty") or a :class:`Scenario`.
+        variant: a name from :func:`trackers.variants.variant_names`.
+        seed: episode seed; the whole episode is a function of (scenario, seed).
+        seconds: episode length override (s of simulated time).
+        record: keep the :class:`Recording` in the result (metrics are computed either way).
+        overrides: dotted scenario overrides, e.g. ``{"network.latency_mean": 0.3}``.
+        agent_overrides: keyword overrides passed to :func:`trackers.variants.make_agent`.
+        score_options: keyword options of :func:`dkcf_env.metrics.score`.
+        capture: ``capture(k, n_frames) -> bool`` selects frames to render top-down into
+            ``EpisodeResult.frames`` (rendering never changes the episode).
+    """
+    from dkcf_env.env import parallel_env
+    from dkcf_env.policies import ExplorerPolicy
+
+    sc = make_scenario(scenario, seconds, overrides)
+    env = parallel_env(scenario=sc, render_mode="rgb_array" if capture else None)
+    frames: dict[int, np.ndarray] = {}
+    world_to_pixel = None
+    try:
+        obs, infos = env.reset(seed=seed)
+        u = env.unwrapped
+        network = u.make_network()
+        policies = {a: ExplorerPolicy(sc, a, u.policy_rng(a)) for a in env.possible_agents}
+        agents = {
+            a: make_agent(
+                variant,
+                a,
+                beam_angles=u.lidar_angles,
+                range_max=sc.robots[i].lidar.range_max,
+                **dict(agent_overrides or {}),
+            )
+            for i, a in enumerate(env.possible_agents)
+        }
+        n_frames = sc.max_cycles
+        rec = _Recorder(env.possible_agents, n_frames, len(sc.objects), len(u.lidar_angles))
+        for k in range(n_frames):
+            t = float(infos[env.possible_agents[0]]["t"])
+            for a, agent in agents.items():
+                agent.observe(obs[a], t)
+            network.update_positions({a: infos[a]["true_pose"][:2] for a in agents})
+            _communicate(k, t, agents, network, rec)
+            rec.truth(k, t, obs, infos)
+            rec.agents_frame(agents)
+            if capture is not None and capture(k, n_frames):
+                frames[k] = env.render()
+                world_to_pixel = u.renderer.world_to_pixel
+            if k + 1 < n_frames:
+                actions = {a: policies[a](obs[a]) for a in env.agents}
+                obs, _, _, _, infos = env.step(actions)
+    finally:
+        env.close()
+    recording = rec.finish(sc, variant, seed)
+    rows = _label(score(recording, **dict(score_options or {})), variant, seed)
+    stats = {a: dict(agents[a].stats) for a in agents}
+    return EpisodeResult(sc.name, variant, int(seed), rows, recording if record else None, stats,
+                         frames, world_to_pixel)
+
+
+def _label(rows: list[dict], variant: str, seed: int) -> list[dict]:
+    return [{"variant": variant, "seed": int(seed), **r} for r in rows]
+
+
+def replay(
+    recording: Recording,
+    variant: str,
+    agent_overrides: Mapping[str, Any] | None = None,
+    score_options: Mapping[str, Any] | None = None,
+) -> EpisodeResult:
+    """Run ``variant`` on the detections and poses of ``recording`` without re-simulating.
+
+    The agents receive the recorded detections (``observe_detections``) with the position
+    sigma of the recorded pose covariance, and messages travel on a network realised from the recording's seed exactly
+    as in the original run, so replaying a recording with its own variant reproduces its tracks.
+    The returned recording shares the ground truth and poses of ``recording``.
+    """
+    from dkcf_env.env import network_for_seed
+    from dkcf_env.lidar import beam_angles
+
+    sc = Scenario.from_dict(recording.scenario)
+    network = network_for_seed(sc, recording.seed)
+    agents = {
+        a: make_agent(
+            variant,
+            a,
+            beam_angles=np.zeros(1),
+            range_max=sc.robots[i].lidar.range_max,
+            **dict(agent_overrides or {}),
+        )
+        for i, a in enumerate(recording.agents)
+    }
+    rec = _Recorder(recording.agents, recording.n_frames, len(recording.object_ids),
+                    recording.scans.shape[2])
+    for k in range(recording.n_frames):
+        t = float(recording.t[k])
+        for i, a in enumerate(recording.agents):
+            z, R = recording.detections[a].at(k)
+            agents[a].observe_detections(t, z, R, position_sigma(recording.pose_cov[k, i]))
+        network.update_positions(
+            {a: recording.true_pose[k, i, :2] for i, a in enumerate(recording.agents)}
+        )
+        _communicate(k, t, agents, network, rec)
+        rec.agents_frame(agents)
+    out = rec.finish(sc, variant, recording.seed)
+    for name in ("t", "object_ids", "object_pos", "object_vel", "visible", "true_pose", "pose",
+                 "pose_cov", "scans"):
+        setattr(out, name, getattr(recording, name))
+    rows = _label(score(out, **dict(score_options or {})), variant, recording.seed)
+    stats = {a: dict(agents[a].stats) for a in agents}
+    return EpisodeResult(sc.name, variant, recording.seed, rows, out, stats)

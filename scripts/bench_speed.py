@@ -1,0 +1,21 @@
+"""Speed benchmarks of dkcf-env, each a ratio measured side by side in one run.
+
+Sections (run all, or name some: ``python scripts/bench_speed.py env tracker``):
+
+* ``env``       env step vs the raw MuJoCo floor (mj_step x frame_skip + one mj_multiRay/robot)
+* ``detection`` our DBSCAN vs scikit-learn's on 360-beam scans
+* ``tracker``   the local tracker vs Stone Soup's standard GNN pipeline, 4 and 20 targets
+* ``scoring``   our CLEAR MOT / IDF1 scoring vs py-motmetrics on a 120 s episode
+* ``pipeline``  env + two agents + fusion + recording vs the raw MuJoCo floor
+
+Each section prints its own lines; nothing here asserts a speed (tests never time anything).
+"""
+
+from __future__ import annotations
+
+import sys
+
+from dkcf_env.cli import run_benchmarks
+
+if __name__ == "__main__":
+    sys.exit(run_benchmarks(sys.argv[1:]))

@@ -1,0 +1,126 @@
+"""Episodes and recordings: pairing across variants, persistence, replay."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dkcf_env.metrics import score
+from dkcf_env.recording import FORMAT_VERSION, Recording
+from dkcf_env.rollout import replay, run_episode
+from trackers.variants import variant_names
+
+SECONDS = 4.0
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    """One short paper episode per variant, same seed."""
+    return {v: run_episode("paper", v, seed=3, seconds=SECONDS) for v in variant_names()}
+
+
+def test_every_variant_sees_identical_scans_and_poses(episodes):
+    ref = episodes["local"].recording
+    assert ref.n_frames == round(SECONDS / ref.dt)
+    assert ref.scans.shape == (ref.n_frames, 2, 360)
+    for v, res in episodes.items():
+        rec = res.recording
+        for name in ("scans", "true_pose", "pose", "pose_cov", "object_pos", "visible"):
+            assert np.array_equal(getattr(rec, name), getattr(ref, name)), (v, name)
+        for a in rec.agents:  # detections depend on scan and pose only
+            assert np.array_equal(rec.detections[a].z, ref.detections[a].z), (v, a)
+
+
+def test_metrics_rows_cover_every_robot_and_view(episodes):
+    for v, res in episodes.items():
+        keys = {(r["robot"], r["view"]) for r in res.metrics}
+        assert keys == {(a, view) for a in ("robot_0", "robot_1") for view in ("local", "global")}
+        for r in res.metrics:
+            assert r["variant"] == v and r["seed"] == 3
+            assert r["gt"] == 4 * res.recording.n_frames  # gt_set "all": 4 objects per frame
+            for k in ("mota", "motp", "idf1", "gospa"):
+                assert k in r
+
+
+def test_local_variant_global_view_equals_local_view(episodes):
+    rec = episodes["local"].recording
+    for a in rec.agents:
+        loc, glo = rec.tracks[(a, "local")], rec.tracks[(a, "global")]
+        assert np.array_equal(loc.x, glo.x) and np.array_equal(loc.ids, glo.ids)
+
+
+def test_messages_flow_only_for_distributed_variants(episodes):
+    assert episodes["local"].recording.messages["sent"].sum() == 0
+    rec = episodes["dkcf"].recording
+    sent, delivered = rec.messages["sent"].sum(), rec.messages["delivered"].sum()
+    assert sent > 0 and 0 < delivered <= sent
+
+
+def test_recording_round_trip_gives_identical_metrics(episodes, tmp_path):
+    res = episodes["dkcf-adaptive"]
+    path = tmp_path / "sub" / "episode.npz"
+    path.parent.mkdir()
+    written = res.recording.save(path)
+    assert written == path and path.is_file()
+    assert sorted(p.name for p in path.parent.iterdir()) == ["episode.npz"]  # no temp files left
+    loaded = Recording.load(path)
+    assert loaded.version == FORMAT_VERSION and loaded.agents == res.recording.agents
+    for (a, view), log in res.recording.tracks.items():
+        other = loaded.tracks[(a, view)]
+        assert np.array_equal(log.x, other.x) and np.array_equal(log.P, other.P)
+    rows = score(loaded)
+    expected = [{k: v for k, v in r.items() if k not in ("variant", "seed")} for r in res.metrics]
+    assert rows == expected
+
+
+def test_load_rejects_other_files(tmp_path):
+    path = tmp_path / "x.npz"
+    np.savez(path, a=np.zeros(3))
+    with pytest.raises((ValueError, KeyError)):
+        Recording.load(path)
+
+
+def test_replay_with_the_same_variant_reproduces_the_episode(episodes):
+    for v in ("local", "dkcf-adaptive"):
+        res = episodes[v]
+        again = replay(res.recording, v)
+        for key, log in res.recording.tracks.items():
+            other = again.recording.tracks[key]
+            assert np.array_equal(log.ids, other.ids), (v, key)
+            assert np.array_equal(log.x, other.x), (v, key)
+        assert again.metrics == res.metrics
+
+
+def test_replay_other_variant_matches_its_simulated_episode(episodes):
+    """Replaying dkcf on the local episode's recording equals simulating dkcf."""
+    again = replay(episodes["local"].recording, "dkcf")
+    assert again.metrics == episodes["dkcf"].metrics
+
+
+def test_episode_is_deterministic_and_seed_dependent():
+    a = run_episode("paper", "dkcf", seed=11, seconds=2.0, record=True)
+    b = run_episode("paper", "dkcf", seed=11, seconds=2.0, record=True)
+    c = run_episode("paper", "dkcf", seed=12, seconds=2.0, record=True)
+    assert a.metrics == b.metrics
+    assert np.array_equal(a.recording.scans, b.recording.scans)
+    assert not np.array_equal(a.recording.scans, c.recording.scans)
+
+
+def test_capture_renders_requested_frames_without_changing_the_episode():
+    plain = run_episode("paper", "local", seed=5, seconds=1.0)
+    shot = run_episode("paper", "local", seed=5, seconds=1.0, capture=lambda k, n: k == n - 1)
+    assert list(shot.frames) == [shot.recording.n_frames - 1]
+    frame = shot.frames[shot.recording.n_frames - 1]
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert frame.std() > 1.0
+    assert shot.metrics == plain.metrics
+    assert np.array_equal(shot.recording.scans, plain.recording.scans)
+
+
+def test_bad_arguments_name_the_field():
+    with pytest.raises(ValueError, match="variant|nope"):
+        run_episode("paper", "nope", seed=0, seconds=1.0)
+    with pytest.raises(ValueError, match="seconds"):
+        run_episode("paper", "local", seed=0, seconds=-1.0)
+    with pytest.raises(ValueError, match="latency_mean|network"):
+        run_episode("paper", "local", seed=0, seconds=1.0, overrides={"network.latency_mean": -1})
