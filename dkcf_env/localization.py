@@ -110,9 +110,11 @@ class LocalizationSpec:
     """Slip events per second per wheel (Poisson)."""
     slip_std: float = 0.1
     """Std of the reading error during a slip event, as a fraction of that period's rotation."""
-    unmodelled_slip: float = 0.01
+    unmodelled_slip: float = 0.04
     """Std, as a fraction of each wheel's rotation, of physical slip in MuJoCo (not injected,
-    only added to the EKF's noise so the env-level error is covered). 0 for ideal kinematics."""
+    only added to the EKF's noise so the env-level error is covered). 0 for ideal kinematics.
+    Measured on the paper scene: the chassis turns ~0.994x and drives ~0.998x what its wheel
+    rotations predict; 0.04 brings the env-level pose NEES of both presets to ~2.6-2.8 (3 dof)."""
     fix_rate: float = 2.0
     """Map-matching fixes per second (0 = pure dead reckoning)."""
     fix_std: tuple[float, float, float] = (0.03, 0.03, 0.01)
@@ -167,7 +169,7 @@ class LocalizationSpec:
             encoder_floor=5e-4,
             slip_rate=0.5,
             slip_std=0.3,
-            unmodelled_slip=0.01,
+            unmodelled_slip=0.04,
             fix_rate=0.5,
             fix_std=(0.15, 0.15, 0.05),
             fix_regions=tuple(fix_regions),

@@ -1,0 +1,242 @@
+"""Planar scanning lidars: one ``mj_multiRay`` per robot per scan.
+
+Rays leave the robot's lidar site horizontally (the scan plane is the world-horizontal plane
+through the site, turned by the robot's yaw only, like a gimballed 2D scanner), so a slightly
+pitching chassis never makes the lidar see the floor. The robot never sees itself: the ray cast
+excludes its chassis body (which holds the site, the casters and the housing) and the geom groups
+of wheels, casters and floor (see :mod:`dkcf_env.scene`).
+
+Range model, per beam: true distance ``d`` to the first geom hit; no hit, or ``d > range_max``,
+reads exactly ``range_max`` (no return); otherwise ``clip(max(d, range_min) + noise_std * N(0,1),
+range_min, range_max)``; independently with probability ``dropout`` the beam gives no return.
+
+:class:`LidarBank` scans several robots whose lidars share beam count and field of view with
+array operations over all of them (the env's hot path); :class:`Lidar` is a bank of one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+
+from dkcf_env.scenario import LidarSpec
+from dkcf_env.scene import LIDAR_GEOMGROUP
+
+__all__ = ["NOISE_CHUNK", "Lidar", "LidarBank", "beam_angles"]
+
+#: Scans whose noise is drawn in one call per robot (bulk draws are cheaper than per-scan ones).
+NOISE_CHUNK = 64
+
+
+def beam_angles(spec: LidarSpec) -> np.ndarray:
+    """Beam directions (n_beams,) in rad in the robot frame, increasing, within [-pi, pi).
+
+    A full circle (fov == 2 pi) starts at -pi with spacing 2 pi / n_beams; a partial fov is
+    centred on the robot's x axis with beams at the centres of n_beams equal sectors.
+    """
+    n = spec.n_beams
+    if abs(spec.fov - 2.0 * math.pi) < 1e-9:
+        return -math.pi + np.arange(n) * (2.0 * math.pi / n)
+    return -0.5 * spec.fov + (np.arange(n) + 0.5) * (spec.fov / n)
+
+
+class LidarBank:
+    """The lidars of N robots of one model that share ``n_beams`` and ``fov``.
+
+    Range limits, noise and dropout may differ per robot. Each robot's noise comes from its own
+    generator (see :meth:`reset`), so it does not depend on which other robots share the bank.
+
+    Args:
+        model: the MjModel.
+        sites: (N,) ids of the lidar sites (ray origins).
+        bodies: (N,) ids of the robots' chassis bodies (each excluded from its own rays).
+        specs: the N lidar specs.
+    """
+
+    def __init__(self, model: mujoco.MjModel, sites: Sequence[int], bodies: Sequence[int],
+                 specs: Sequence[LidarSpec]) -> None:
+        specs = tuple(specs)
+        if not (len(specs) == len(sites) == len(bodies)) or not specs:
+            raise ValueError("sites, bodies and specs must have the same, non-zero length")
+        if len({(s.n_beams, s.fov) for s in specs}) != 1:
+            raise ValueError(f"lidars of one bank must share n_beams and fov, got "
+                             f"{[(s.n_beams, s.fov) for s in specs]}")
+        self.specs = specs
+        self._model = model
+        self._sites = [int(s) for s in sites]
+        self._bodies = [int(b) for b in bodies]
+        self.angles = beam_angles(specs[0])
+        self.angles.setflags(write=False)
+        n_rob, n = len(specs), specs[0].n_beams
+        self.n_robots, self.n_beams = n_rob, n
+        self._local = np.stack([np.cos(self.angles), np.sin(self.angles)], axis=1)
+        self._rot = np.zeros((n_rob, 2, 2))
+        self._vec = np.zeros((n_rob, n, 3))  # z stays 0: horizontal rays
+        self._vec_xy = self._vec[:, :, :2]
+        self._dist = np.empty((n_rob, n))
+        self._geomid = np.empty((n_rob, n), dtype=np.int32)
+        self._normal = np.empty((n_rob, 3 * n))
+        self._geomgroup = LIDAR_GEOMGROUP.copy()
+
+        def col(values, dtype=float):
+            return np.array(values, dtype=dtype).reshape(-1, 1)
+
+        self._rmax_list = [s.range_max for s in specs]
+        self._rmin, self._rmax = col([s.range_min for s in specs]), col(self._rmax_list)
+        self._half = 0.5 * self._rmax
+        self._rmin32 = self._rmin.astype(np.float32)
+        self._rmax32 = self._rmax.astype(np.float32)
+        # putmask needs the replacement laid out like the target
+        self._rmax_full = np.broadcast_to(self._rmax, (n_rob, n)).copy()
+        self._rmax32_full = self._rmax_full.astype(np.float32)
+        # scratch buffers of the hot path (no allocation per scan except the returned ranges)
+        self._tmp = np.empty((n_rob, n))
+        self._miss = np.empty((n_rob, n), dtype=bool)
+        self._drop = np.empty((n_rob, n), dtype=bool)
+        self._d32 = np.empty((n_rob, n), dtype=np.float32)
+        self._views: tuple | None = None  # (data, [(site_xpos row, site_xmat row)] per robot)
+        self._rngs: list[np.random.Generator] | None = None
+        self._noise = np.empty((0, n_rob, n), dtype=np.float32)
+        self._dropped = np.empty((0, n_rob, n), dtype=bool)
+        self._next = 0
+
+    @property
+    def sites(self) -> list[int]:
+        """Ids of the lidar sites (ray origins)."""
+        return list(self._sites)
+
+    @property
+    def bodies(self) -> list[int]:
+        """Ids of the bodies excluded from each robot's rays (the chassis)."""
+        return list(self._bodies)
+
+    @property
+    def geomgroup(self) -> np.ndarray:
+        """The geom-group mask passed to mj_multiRay (a copy)."""
+        return self._geomgroup.copy()
+
+    def reset(self, rngs: Sequence[np.random.Generator]) -> None:
+        """Make ``rngs[i]`` the source of robot i's noise, discarding noise drawn before.
+
+        Robot i's noise is drawn NOISE_CHUNK scans at a time from ``rngs[i]``: that many scans'
+        float32 standard normals, then as many float32 uniforms; so the noise of every scan is
+        a function of the generator's state at reset and of the scan's index only.
+        """
+        rngs = list(rngs)
+        if len(rngs) != self.n_robots or not all(
+                isinstance(r, np.random.Generator) for r in rngs):
+            raise TypeError(f"need {self.n_robots} numpy Generators, got {rngs!r}")
+        self._rngs = rngs
+        self._noise = np.empty((0, self.n_robots, self.n_beams), dtype=np.float32)
+        self._next = 0  # refill on the next scan
+
+    def _refill(self) -> None:
+        k, n = NOISE_CHUNK, self.n_beams
+        noise = np.empty((k, self.n_robots, n), dtype=np.float32)
+        dropped = np.empty((k, self.n_robots, n), dtype=bool)
+        for i, (rng, spec) in enumerate(zip(self._rngs, self.specs)):
+            noise[:, i] = rng.standard_normal((k, n), dtype=np.float32) * spec.noise_std
+            dropped[:, i] = rng.random((k, n), dtype=np.float32) < spec.dropout
+        self._noise, self._dropped, self._next = noise, dropped, 0
+
+    def cast(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """Noise-free scans at the current kinematics of ``data`` (mj_kinematics current).
+
+        Returns ``(ranges (N, n), geom (N, n))``: ranges in m in [range_min, range_max] with no
+        return == range_max, and the id of the geom each beam hit (-1 for no return). Both are
+        internal buffers, overwritten by the next call; copy what you keep.
+        """
+        views = self._views
+        if views is None or views[0] is not data:  # row views into data's arrays, made once
+            views = self._views = (data, [(data.site_xpos[s], data.site_xmat[s])
+                                          for s in self._sites])
+        rot = self._rot
+        for i, (_, xmat) in enumerate(views[1]):
+            c, s = xmat[0], xmat[3]  # site x axis projected on the floor plane
+            norm = math.hypot(c, s)
+            rot[i, 0, 0] = rot[i, 1, 1] = c / norm
+            rot[i, 0, 1] = s / norm
+            rot[i, 1, 0] = -s / norm
+        np.matmul(self._local, rot, out=self._vec_xy)  # rows: R(yaw) @ [cos a, sin a]
+        model, group, n = self._model, self._geomgroup, self.n_beams
+        vec = self._vec.reshape(self.n_robots, -1)
+        for i, (xpos, _) in enumerate(views[1]):
+            mujoco.mj_multiRay(model, data, xpos, vec[i], group, 1, self._bodies[i],
+                               self._geomid[i], self._dist[i], self._normal[i], n,
+                               self._rmax_list[i])
+        d, g, tmp, miss = self._dist, self._geomid, self._tmp, self._miss
+        # mj_multiRay reports -1 for no hit and may report hits beyond its cutoff:
+        # a miss is a distance outside [0, range_max], i.e. |d - rmax/2| > rmax/2.
+        np.subtract(d, self._half, out=tmp)
+        np.abs(tmp, out=tmp)
+        np.greater(tmp, self._half, out=miss)
+        np.putmask(g, miss, -1)
+        np.copyto(d, self._rmax_full, where=miss)
+        np.maximum(d, self._rmin, out=d)
+        return d, g
+
+    def scan(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """Noisy scans: ``(ranges (N, n) float32 new array, geom (N, n) internal buffer)``.
+
+        ``geom`` is the noise-free hit of each beam as from :meth:`cast`. The range arithmetic
+        is done in float32, the dtype of the observation.
+        """
+        if self._rngs is None:
+            raise RuntimeError("scan needs generators: call reset(rngs) first")
+        d, g = self.cast(data)
+        if self._next >= len(self._noise):
+            self._refill()
+        k = self._next
+        self._next = k + 1
+        np.copyto(self._d32, d)  # then float32 arithmetic: 3x cheaper than mixed
+        out = np.add(self._d32, self._noise[k])
+        np.maximum(out, self._rmin32, out=out)
+        np.minimum(out, self._rmax32, out=out)
+        drop = np.logical_or(self._dropped[k], self._miss, out=self._drop)
+        np.copyto(out, self._rmax32_full, where=drop)  # no return: scene miss or dropout
+        return out, g
+
+
+class Lidar:
+    """The lidar of one robot: a :class:`LidarBank` of one with (n,) results.
+
+    Args:
+        model: the MjModel.
+        site: id of the robot's lidar site (ray origin).
+        body: id of the robot's chassis body (excluded from the rays).
+        spec: beams, range limits and noise.
+    """
+
+    def __init__(self, model: mujoco.MjModel, site: int, body: int, spec: LidarSpec) -> None:
+        self.spec = spec
+        self._bank = LidarBank(model, [site], [body], [spec])
+        self.angles = self._bank.angles
+
+    @property
+    def site(self) -> int:
+        return self._bank.sites[0]
+
+    @property
+    def body(self) -> int:
+        return self._bank.bodies[0]
+
+    @property
+    def geomgroup(self) -> np.ndarray:
+        return self._bank.geomgroup
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Make ``rng`` the source of all further noise (see :meth:`LidarBank.reset`)."""
+        self._bank.reset([rng])
+
+    def cast(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """Noise-free ``(ranges (n,), geom (n,))``, internal buffers (see LidarBank.cast)."""
+        d, g = self._bank.cast(data)
+        return d[0], g[0]
+
+    def scan(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """Noisy ``(ranges (n,) float32 new array, geom (n,) buffer)`` (see LidarBank.scan)."""
+        r, g = self._bank.scan(data)
+        return r[0], g[0]

@@ -1,0 +1,256 @@
+"""PettingZoo API conformance, spaces, infos, truncation, bad actions, pickling, seeding helpers."""
+
+from __future__ import annotations
+
+import math
+import pickle
+
+import numpy as np
+import pytest
+from pettingzoo import AECEnv, ParallelEnv
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, seed_test
+from pettingzoo.utils.conversions import parallel_to_aec
+
+import dkcf_env
+from dkcf_env.env import network_for_seed
+from dkcf_env.localization import Localizer
+from dkcf_env.network import Network
+
+# PettingZoo's checkers warn that Dict observations are not plain arrays; the Dict is the
+# documented contract. Any other warning fails these tests.
+DICT_OBS_WARNINGS = (
+    pytest.mark.filterwarnings("error"),
+    pytest.mark.filterwarnings("ignore:Observation is not a NumPy array"),
+    pytest.mark.filterwarnings("ignore:Observation space for each agent probably should be"),
+)
+
+
+def _strict(test):
+    for mark in DICT_OBS_WARNINGS:
+        test = mark(test)
+    return test
+
+
+@_strict
+def test_parallel_api():
+    parallel_api_test(dkcf_env.parallel_env("paper"), num_cycles=1000)
+
+
+@_strict
+def test_aec_api():
+    api_test(parallel_to_aec(dkcf_env.parallel_env("paper")), num_cycles=300)
+
+
+@_strict
+def test_pettingzoo_seed_tests():
+    seed_test(lambda: dkcf_env.env("paper"), num_cycles=200)
+    parallel_seed_test(lambda: dkcf_env.parallel_env("paper"), num_cycles=200)
+
+
+def test_metadata_and_constructors():
+    env = dkcf_env.parallel_env()
+    assert isinstance(env, ParallelEnv) and isinstance(dkcf_env.env(), AECEnv)
+    md = env.metadata
+    assert md["name"] == "dkcf_tracking_v0" and md["render_modes"] == ["rgb_array"]
+    assert md["is_parallelizable"] is True
+    assert md["render_fps"] == pytest.approx(1.0 / env.scenario.physics.control_period)
+    fast = env.scenario.with_overrides({"physics.control_period": 0.05})
+    assert dkcf_env.parallel_env(fast).metadata["render_fps"] == pytest.approx(20.0)
+    u = env.unwrapped
+    assert u.model.opt.timestep == pytest.approx(0.005) and u.frame_skip == 20
+    assert u.scenario == dkcf_env.get_scenario("paper")
+    assert env.possible_agents == ["robot_0", "robot_1"]
+    for bad in ({"render_mode": "human"}, {"max_cycles": 0}, {"max_cycles": 2.5},
+                {"scenario": 3}, {"scenario": "nowhere"}):
+        with pytest.raises(ValueError):
+            dkcf_env.parallel_env(**bad)
+
+
+def test_spaces_are_cached_finite_and_contain_observations():
+    env = dkcf_env.parallel_env("paper")
+    obs, _ = env.reset(seed=0)
+    for a in env.possible_agents:
+        assert env.observation_space(a) is env.observation_space(a)
+        assert env.action_space(a) is env.action_space(a)
+        space = env.observation_space(a)
+        assert set(space.spaces) == {"scan", "pose", "pose_cov", "odom"}
+        for key, box in space.spaces.items():
+            assert box.dtype == np.float32 and np.isfinite(box.low).all()
+            assert np.isfinite(box.high).all()
+            assert obs[a][key].dtype == np.float32 and obs[a][key].shape == box.shape
+        np.testing.assert_allclose(env.action_space(a).high, [0.5, 1.5])
+    with pytest.raises(ValueError, match="robot_9"):
+        env.observation_space("robot_9")
+    for _ in range(50):
+        obs, _, terms, truncs, _ = env.step({a: env.action_space(a).sample() for a in env.agents})
+        for a in env.agents:
+            assert env.observation_space(a).contains(obs[a])
+            assert type(terms[a]) is bool and type(truncs[a]) is bool
+    st = env.state()
+    assert st.shape == env.state_space.shape == (2 * 6 + 4 * 4 + 1,)
+    assert env.state_space.contains(st) and np.isfinite(env.state_space.high).all()
+    assert st[-1] == pytest.approx(5.0)
+
+
+def test_infos_rewards_and_state_are_ground_truth():
+    env = dkcf_env.parallel_env("paper")
+    _, infos = env.reset(seed=1)
+    u = env.unwrapped
+    for k in range(1, 30):
+        _, rewards, _, _, infos = env.step({a: np.array([0.3, 0.5]) for a in env.agents})
+        st = env.state()
+        for i, a in enumerate(env.agents):
+            info = infos[a]
+            assert info["t"] == pytest.approx(0.1 * k)
+            base = u.scene.robot_body[i]
+            np.testing.assert_allclose(info["true_pose"][:2], u.data.xpos[base, :2], atol=1e-12)
+            xmat = u.data.xmat[base]
+            assert info["true_pose"][2] == pytest.approx(math.atan2(xmat[3], xmat[0]), abs=1e-9)
+            np.testing.assert_array_equal(info["objects"]["ids"], np.arange(4))
+            np.testing.assert_allclose(info["objects"]["pos"],
+                                       u.data.mocap_pos[u.scene.object_mocap, :2])
+            vis = info["visible"]
+            assert set(vis.tolist()) <= {0, 1, 2, 3} and np.all(np.diff(vis) > 0)
+            assert rewards[a] == float(len(vis))
+            # visible == hit by a noise-free beam (independent recast)
+            _, geoms = u.lidars[i].cast(u.data)
+            assert set(vis.tolist()) == {int(np.flatnonzero(u.scene.object_geom == g)[0])
+                                         for g in geoms if g in u.scene.object_geom}
+            np.testing.assert_allclose(st[6 * i:6 * i + 3], info["true_pose"], atol=1e-5)
+        np.testing.assert_allclose(st[12:28].reshape(4, 4)[:, :2], infos["robot_0"]["objects"]["pos"],
+                                   atol=1e-5)
+    env.close()
+
+
+def test_truncation_exactly_at_max_cycles():
+    env = dkcf_env.parallel_env("paper", max_cycles=7)
+    env.reset(seed=0)
+    for k in range(1, 8):
+        _, _, terms, truncs, _ = env.step({a: np.zeros(2) for a in env.agents})
+        assert truncs == {a: k == 7 for a in env.possible_agents}
+        assert terms == {a: False for a in env.possible_agents}
+    assert env.agents == []
+    with pytest.raises(RuntimeError):
+        env.step({})
+    env.reset(seed=0)
+    assert env.agents == env.possible_agents
+    default = dkcf_env.parallel_env(dkcf_env.get_scenario("paper").with_overrides({"seconds": 0.5}))
+    default.reset(seed=0)
+    assert default.max_cycles == 5
+
+
+@pytest.mark.parametrize("action, agent, what", [
+    ({"robot_0": [float("nan"), 0.0]}, "robot_0", "finite"),
+    ({"robot_1": np.array([0.1, np.inf])}, "robot_1", "finite"),
+    ({"robot_0": [0.1, 0.2, 0.3]}, "robot_0", "shape"),
+    ({"robot_1": 0.5}, "robot_1", "shape"),
+    ({"robot_0": "fast"}, "robot_0", "numeric"),
+    ({"robot_7": [0.0, 0.0]}, "robot_7", "unknown agent"),
+    ({3: [0.0, 0.0]}, "3", "unknown agent"),
+])
+def test_bad_actions_raise_naming_the_agent_and_change_nothing(action, agent, what):
+    env = dkcf_env.parallel_env("paper")
+    env.reset(seed=0)
+    env.step({a: np.array([0.3, 0.1]) for a in env.agents})
+    u = env.unwrapped
+    before = (u.data.qpos.copy(), u.data.ctrl.copy(), u.data.time, u.t)
+    good = {"robot_0": np.array([0.2, 0.0]), "robot_1": np.array([0.2, 0.0])}
+    with pytest.raises(ValueError) as err:
+        env.step({**good, **action})
+    assert agent in str(err.value) and what in str(err.value)
+    np.testing.assert_array_equal(u.data.qpos, before[0])
+    np.testing.assert_array_equal(u.data.ctrl, before[1])
+    assert (u.data.time, u.t) == before[2:]
+    env.step(good)  # still usable
+
+
+def test_missing_agent_action_means_stop():
+    env = dkcf_env.parallel_env("paper")
+    env.reset(seed=0)
+    for _ in range(10):
+        _, _, _, _, infos = env.step({"robot_0": np.array([0.4, 0.0])})
+    u = env.unwrapped
+    np.testing.assert_allclose(u.data.ctrl[u.scene.wheel_actuator[1]], 0.0)
+    assert np.hypot(*(infos["robot_1"]["true_pose"][:2] - [3.8, 0.5])) < 1e-3
+
+
+def test_pickle_round_trip_reproduces_the_episode():
+    env = dkcf_env.parallel_env("paper", max_cycles=40)
+    clone = pickle.loads(pickle.dumps(env))
+    assert clone.scenario == env.scenario and clone.max_cycles == 40
+    outs = []
+    for e in (env, clone):
+        obs, _ = e.reset(seed=11)
+        for _ in range(10):
+            obs, *_ = e.step({a: np.array([0.2, 0.3]) for a in e.agents})
+        outs.append(obs["robot_1"]["scan"])
+    np.testing.assert_array_equal(*outs)
+
+
+def test_localizer_gets_the_true_wheel_increments():
+    env = dkcf_env.parallel_env("paper")
+    env.reset(seed=0)
+    u = env.unwrapped
+    assert all(isinstance(loc, Localizer) for loc in u.localizers)
+    seen = []
+    original = Localizer.step
+
+    def spy(self, wheel_dphi, true_pose, t, dt):
+        seen.append((self, np.array(wheel_dphi), np.array(true_pose), t, dt))
+        return original(self, wheel_dphi, true_pose, t, dt)
+
+    q0 = u.data.qpos[u.scene.wheel_qpos].copy()
+    Localizer.step = spy
+    try:
+        _, _, _, _, infos = env.step({a: np.array([0.4, 0.5]) for a in env.agents})
+    finally:
+        Localizer.step = original
+    q1 = u.data.qpos[u.scene.wheel_qpos]
+    assert [s[0] for s in seen] == list(u.localizers)
+    for i, (_, dphi, pose, t, dt) in enumerate(seen):
+        np.testing.assert_array_equal(dphi, q1[i] - q0[i])
+        np.testing.assert_array_equal(pose, infos[env.possible_agents[i]]["true_pose"])
+        assert t == pytest.approx(0.1) and dt == pytest.approx(0.1)
+    assert np.all(np.abs(q1 - q0) > 0.1)  # the wheels did turn
+
+
+def test_network_and_policy_streams():
+    env = dkcf_env.parallel_env("paper")
+    env.reset(seed=5)
+    u = env.unwrapped
+    net_a, net_b = u.make_network(), network_for_seed("paper", 5)
+    assert isinstance(net_a, Network) and net_a.agents == ("robot_0", "robot_1")
+    for net in (net_a, net_b):
+        for k in range(50):
+            net.send("robot_0", k, 0.1 * k)
+    assert net_a.deliver("robot_1", 10.0) == net_b.deliver("robot_1", 10.0)
+    r0 = u.policy_rng("robot_0").random(5)
+    np.testing.assert_array_equal(r0, u.policy_rng("robot_0").random(5))
+    assert not np.array_equal(r0, u.policy_rng("robot_1").random(5))
+    env.reset(seed=6)
+    assert not np.array_equal(r0, u.policy_rng("robot_0").random(5))
+    with pytest.raises(ValueError, match="robot_3"):
+        u.policy_rng("robot_3")
+
+
+def test_streams_are_independent_of_each_other():
+    """Changing the lidar noise must not change localization, objects or network draws."""
+    base = dkcf_env.get_scenario("paper")
+    quiet = base.with_overrides({"robots.0.lidar.noise_std": 0.0, "robots.1.lidar.dropout": 0.3})
+    runs = []
+    for sc in (base, quiet):
+        env = dkcf_env.parallel_env(sc)
+        obs, _ = env.reset(seed=9)
+        u = env.unwrapped
+        for _ in range(5):
+            obs, *_ = env.step({a: np.array([0.2, 0.1]) for a in env.agents})
+        net = u.make_network()
+        runs.append((obs, u.object_motion.phase.copy(), [net.send("robot_0", 1, 0.0)
+                                                         for _ in range(20)]))
+    (o1, p1, n1), (o2, p2, n2) = runs
+    for a in o1:
+        np.testing.assert_array_equal(o1[a]["pose"], o2[a]["pose"])
+        np.testing.assert_array_equal(o1[a]["pose_cov"], o2[a]["pose_cov"])
+    np.testing.assert_array_equal(p1, p2)
+    assert n1 == n2
+    assert not np.array_equal(o1["robot_0"]["scan"], o2["robot_0"]["scan"])
