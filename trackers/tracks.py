@@ -42,7 +42,7 @@ class TrackSet:
         object.__setattr__(self, "P", P)
 
     @classmethod
-    def empty(cls) -> "TrackSet":
+    def empty(cls) -> TrackSet:
         """A set with no tracks (arrays of shape (0,), (0, 4), (0, 4, 4))."""
         return cls(np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros((0, 4, 4)))
 
@@ -64,12 +64,12 @@ class TrackSet:
         """(n, 2, 2) position covariances (the (x, y) block of P)."""
         return self.P[:, [0, 2]][:, :, [0, 2]]
 
-    def subset(self, mask_or_index: np.ndarray) -> "TrackSet":
+    def subset(self, mask_or_index: np.ndarray) -> TrackSet:
         """The tracks selected by a boolean mask or an index array."""
         return TrackSet(self.ids[mask_or_index], self.x[mask_or_index], self.P[mask_or_index])
 
     @staticmethod
-    def concatenate(sets: "list[TrackSet]") -> "TrackSet":
+    def concatenate(sets: list[TrackSet]) -> TrackSet:
         """All tracks of ``sets`` in order (ids must stay unique: the caller's promise)."""
         if not sets:
             return TrackSet.empty()

@@ -1,0 +1,261 @@
+"""Detection: DBSCAN equality with scikit-learn, scan geometry, measurement covariance, edges."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from sklearn.cluster import DBSCAN
+from synthetic_streams import synthetic_scan
+
+from trackers.dbscan import dbscan
+from trackers.detection import DetectorConfig, detect
+
+CYL = np.array([[2.0, 1.0], [-1.5, 2.0], [1.0, -3.0], [-3.0, -2.5]])
+RADIUS = 0.2
+POSE = np.array([0.3, -0.5, 0.4])
+
+
+def sk_labels(p, eps, ms):
+    return DBSCAN(eps=eps, min_samples=ms).fit(p).labels_
+
+
+def assert_same_as_sklearn(p, eps, ms):
+    ours = dbscan(p, eps, ms)
+    ref = sk_labels(p, eps, ms) if len(p) else np.zeros(0, int)
+    np.testing.assert_array_equal(ours, ref)
+    np.testing.assert_array_equal(dbscan(p, eps, ms, backend="sklearn"), ref)
+
+
+# ---------------------------------------------------------------- DBSCAN equality
+coords = st.floats(-5, 5, allow_nan=False, width=64)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    p=arrays(np.float64, st.tuples(st.integers(1, 60), st.just(2)), elements=coords),
+    eps=st.floats(0.05, 3.0),
+    ms=st.integers(1, 6),
+)
+def test_dbscan_equals_sklearn_random(p, eps, ms):
+    assert_same_as_sklearn(p, eps, ms)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    cells=arrays(np.int64, st.tuples(st.integers(1, 50), st.just(2)), elements=st.integers(-6, 6)),
+    k=st.integers(1, 4),
+    ms=st.integers(1, 5),
+    dup=st.integers(0, 10),
+)
+def test_dbscan_equals_sklearn_dyadic_ties_and_duplicates(cells, k, ms, dup):
+    # dyadic coordinates: every distance computation is exact, so many pairs sit at exactly eps
+    # (axis-aligned and 3-4-5 triangles), and repeated rows are exact duplicates
+    unit = 0.125
+    eps = unit * [1, 2, 3, 5][k - 1]
+    p = np.concatenate([cells * unit, cells[:dup] * unit])
+    assert_same_as_sklearn(p, eps, ms)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    n=st.integers(1, 80),
+    step=st.sampled_from([0.05, 0.1, 0.25, 0.3]),
+    angle=st.floats(-math.pi, math.pi),
+    ms=st.integers(1, 5),
+    eps=st.sampled_from([0.1, 0.25, 0.3, 0.5]),
+    shuffle=st.randoms(use_true_random=False),
+)
+def test_dbscan_equals_sklearn_collinear(n, step, angle, ms, eps, shuffle):
+    t = np.arange(n) * step
+    idx = list(range(n))
+    shuffle.shuffle(idx)
+    p = np.stack([1.0 + t * math.cos(angle), -2.0 + t * math.sin(angle)], axis=1)[idx]
+    assert_same_as_sklearn(p, eps, ms)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    eps=st.sampled_from([0.1, 0.2, 0.3, 0.5]),
+    ms=st.integers(1, 6),
+    n_beams=st.sampled_from([90, 360, 720]),
+)
+def test_dbscan_equals_sklearn_on_scans(seed, eps, ms, n_beams):
+    rng = np.random.default_rng(seed)
+    pose = (*rng.uniform(-3, 3, 2), rng.uniform(-math.pi, math.pi))
+    circles = rng.uniform(-4.5, 4.5, (rng.integers(0, 6), 2))
+    ang, r = synthetic_scan(pose, circles, 0.25, n_beams=n_beams, noise=0.01, rng=rng)
+    valid = r < 8.0
+    p = np.stack([r * np.cos(ang + pose[2]), r * np.sin(ang + pose[2])], axis=1)[valid]
+    assert_same_as_sklearn(p, eps, ms)
+
+
+def test_dbscan_large_and_empty():
+    rng = np.random.default_rng(3)
+    p = np.concatenate([rng.normal(0, 0.3, (3000, 2)), rng.uniform(-20, 20, (2000, 2))])
+    assert_same_as_sklearn(p, 0.2, 5)
+    assert dbscan(np.zeros((0, 2)), 0.3, 3).shape == (0,)
+
+
+def test_dbscan_rejects_bad_arguments():
+    p = np.zeros((3, 2))
+    for args in [(p, 0.0, 3), (p, -1.0, 3), (p, np.nan, 3), (p, 0.3, 0), (p, 0.3, 1.5)]:
+        with pytest.raises(ValueError):
+            dbscan(*args)
+    with pytest.raises(ValueError, match="finite"):
+        dbscan(np.array([[0.0, np.nan]]), 0.3, 1)
+    with pytest.raises(ValueError, match="shape"):
+        dbscan(np.zeros((3, 3)), 0.3, 1)
+    with pytest.raises(ValueError, match="backend"):
+        dbscan(p, 0.3, 1, backend="cuda")
+
+
+# ---------------------------------------------------------------- detection geometry
+def scan(pose=POSE, circles=CYL, **kw):
+    return synthetic_scan(pose, circles, RADIUS, **kw)
+
+
+def test_detections_are_the_cylinders_and_walls_are_rejected():
+    ang, r = scan()
+    det = detect(r, ang, POSE, np.zeros((3, 3)), DetectorConfig(range_max=8.0))
+    assert len(det.z) == len(CYL)
+    assert det.n_rejected >= 1  # the walls
+    d = np.linalg.norm(det.z[:, None] - CYL[None], axis=2)
+    nearest = d.min(axis=1)
+    assert len(set(d.argmin(axis=1))) == len(CYL)
+    # the centroid of the visible arc lies between the surface and the centre, sensor side
+    assert (nearest < RADIUS).all() and (nearest > 0.3 * RADIUS).all()
+    # every valid beam end point is on a wall or a cylinder surface
+    on_cyl = np.abs(np.linalg.norm(det.points[:, None] - CYL[None], axis=2) - RADIUS).min(1) < 1e-9
+    on_wall = (np.abs(np.abs(det.points) - 5.0) < 1e-9).any(axis=1)
+    assert (on_cyl | on_wall).all()
+    assert (det.labels[on_wall] < 0).all()
+    assert (det.sizes == np.bincount(det.labels[det.labels >= 0])).all()
+
+
+def test_cylinder_centroid_correction_recovers_centres():
+    ang, r = scan()
+    cfg = DetectorConfig(range_max=8.0, cylinder_radius=RADIUS)
+    det = detect(r, ang, POSE, np.zeros((3, 3)), cfg)
+    d = np.linalg.norm(det.z[:, None] - CYL[None], axis=2).min(axis=1)
+    assert (d < 1e-6).all()
+
+
+def test_max_extent_discards_large_clusters():
+    ang, r = scan()
+    det = detect(r, ang, POSE, np.zeros((3, 3)), DetectorConfig(range_max=8.0, max_extent=0.05))
+    assert len(det.z) == 0 and det.n_rejected >= len(CYL)
+    assert set(np.unique(det.labels)) <= {-1, -2}
+
+
+def test_pose_term_of_R_matches_numerical_jacobian():
+    ang, r = scan()
+    cfg = DetectorConfig(
+        range_max=8.0, range_std=0.0, bearing_std=0.0, spread_scale=0.0, floor_std=1e-9
+    )
+    sigma = np.diag([0.04, 0.01, 0.003])
+    sigma[0, 1] = sigma[1, 0] = 0.005
+    det = detect(r, ang, POSE, sigma, cfg)
+    h = 1e-6
+    J = np.zeros((len(det.z), 2, 3))
+    for i in range(3):
+        dp = np.zeros(3)
+        dp[i] = h
+        zp = detect(r, ang, POSE + dp, np.zeros((3, 3)), cfg).z
+        zm = detect(r, ang, POSE - dp, np.zeros((3, 3)), cfg).z
+        J[:, :, i] = (zp - zm) / (2 * h)
+    expected = J @ sigma @ J.swapaxes(1, 2)
+    np.testing.assert_allclose(det.R, expected, rtol=1e-5, atol=1e-12)
+
+
+def test_sensor_term_of_R_matches_monte_carlo():
+    ang, r = scan(circles=CYL[:1])
+    cfg = DetectorConfig(
+        range_max=8.0, range_std=0.03, bearing_std=0.01, spread_scale=0.0, floor_std=1e-9
+    )
+    det = detect(r, ang, POSE, np.zeros((3, 3)), cfg)
+    idx = np.flatnonzero(np.isin(np.arange(len(r)), np.flatnonzero(r < 8.0)[det.labels == 0]))
+    rng = np.random.default_rng(0)
+    n = 4000
+    zs = np.empty((n, 2))
+    for k in range(n):
+        rk = r[idx] + rng.normal(0, cfg.range_std, len(idx))
+        ak = ang[idx] + POSE[2] + rng.normal(0, cfg.bearing_std, len(idx))
+        zs[k] = [np.mean(POSE[0] + rk * np.cos(ak)), np.mean(POSE[1] + rk * np.sin(ak))]
+    emp = np.cov(zs.T)
+    # standard error of a sample covariance with n = 4000 is about sqrt(2/n) ~ 2.2 %
+    np.testing.assert_allclose(det.R[0], emp, rtol=0.1, atol=0.1 * np.abs(emp).max())
+
+
+def test_R_is_symmetric_positive_definite():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        pose = np.array([*rng.uniform(-3, 3, 2), rng.uniform(-3, 3)])
+        ang, r = scan(pose=pose, noise=0.01, rng=rng)
+        a = rng.normal(size=(3, 3)) * 0.05
+        det = detect(r, ang, pose, a @ a.T, DetectorConfig(range_max=8.0))
+        np.testing.assert_array_equal(det.R, det.R.swapaxes(1, 2))
+        assert (np.linalg.eigvalsh(det.R) > 0).all()
+
+
+# ---------------------------------------------------------------- edge inputs
+def assert_finite(det):
+    for a in (det.z, det.R, det.points):
+        assert np.isfinite(a).all()
+    assert det.z.shape[1:] == (2,) and det.R.shape[1:] == (2, 2)
+    assert len(det.labels) == len(det.points)
+
+
+def test_edge_scans():
+    cfg = DetectorConfig(range_max=8.0)
+    cov = np.eye(3) * 1e-4
+    det = detect(np.zeros(0), np.zeros(0), POSE, cov, cfg)  # empty scan
+    assert_finite(det)
+    assert len(det.z) == 0 and det.n_invalid == 0 and det.n_no_return == 0
+
+    ang = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+    det = detect(np.full(360, 8.0), ang, POSE, cov, cfg)  # all no-return
+    assert_finite(det)
+    assert len(det.z) == 0 and len(det.points) == 0 and det.n_no_return == 360
+
+    one = np.full(360, 8.0)
+    one[10] = 2.0
+    det = detect(one, ang, POSE, cov, cfg)  # one point: noise for min_samples 3
+    assert len(det.z) == 0 and len(det.points) == 1 and det.labels[0] == -1
+    det = detect(one, ang, POSE, cov, DetectorConfig(range_max=8.0, min_samples=1))
+    assert_finite(det)
+    assert len(det.z) == 1 and (np.linalg.eigvalsh(det.R) > 0).all()
+    a = ang[10] + POSE[2]
+    np.testing.assert_allclose(det.z[0], POSE[:2] + 2.0 * np.array([np.cos(a), np.sin(a)]))
+
+    ang_big, r_big = scan(n_beams=10000)  # 10,000 points
+    det = detect(r_big, ang_big, POSE, cov, cfg)
+    assert_finite(det)
+    assert len(det.z) == len(CYL)
+
+    ang, r = scan()
+    bad = r.copy()
+    bad[[0, 5, 50]] = [np.nan, np.inf, -np.inf]
+    bad[7] = -1.0
+    det = detect(bad, ang, POSE, cov, cfg)
+    assert_finite(det)
+    assert det.n_invalid == 4
+    assert len(det.points) == int((r < 8.0).sum()) - int((r[[0, 5, 50, 7]] < 8.0).sum())
+
+
+def test_bad_detect_arguments_raise():
+    ang, r = scan()
+    cov = np.zeros((3, 3))
+    with pytest.raises(ValueError, match="same shape"):
+        detect(r[:-1], ang, POSE, cov)
+    with pytest.raises(ValueError, match="pose"):
+        detect(r, ang, np.array([0.0, np.nan, 0.0]), cov)
+    with pytest.raises(ValueError, match="pose_cov"):
+        detect(r, ang, POSE, np.full((3, 3), np.inf))
+    for kw in [{"eps": 0}, {"min_samples": 0}, {"range_std": -1}, {"backend": "x"},
+               {"cylinder_radius": -0.1}, {"max_extent": math.nan}]:
+        with pytest.raises(ValueError, match="DetectorConfig"):
+            DetectorConfig(**kw)

@@ -1,0 +1,98 @@
+"""Batched CV Kalman filter against filterpy, and its numerical hygiene."""
+
+import numpy as np
+import pytest
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+
+from trackers import kalman
+from trackers.tracks import H
+
+
+@pytest.mark.parametrize("dt", [0.0, 0.05, 0.1, 0.37, 2.0])
+@pytest.mark.parametrize("q", [0.01, 1.0, 4.0])
+def test_model_matrices_match_paper_and_filterpy(dt, q):
+    F = kalman.transition(dt)
+    expected_F = np.array([[1, dt, 0, 0], [0, 1, 0, 0], [0, 0, 1, dt], [0, 0, 0, 1.0]])
+    np.testing.assert_array_equal(F, expected_F)
+    np.testing.assert_allclose(
+        kalman.process_noise(dt, q), Q_discrete_white_noise(2, dt=dt, var=q, block_size=2),
+        rtol=1e-15, atol=0,
+    )
+    np.testing.assert_array_equal(H, [[1, 0, 0, 0], [0, 0, 1, 0]])
+
+
+def test_step_for_step_equal_to_filterpy():
+    rng = np.random.default_rng(0)
+    n, q = 6, 2.0
+    x = rng.normal(size=(n, 4))
+    P = np.stack([np.diag(rng.uniform(0.01, 2.0, 4)) for _ in range(n)])
+    filters = []
+    for i in range(n):
+        f = KalmanFilter(dim_x=4, dim_z=2)
+        f.x = x[i].reshape(4, 1).copy()
+        f.P = P[i].copy()
+        f.H = H.copy()
+        filters.append(f)
+    for step in range(300):
+        dt = float(rng.choice([0.1, 0.1, 0.05, 0.2, 0.0]))
+        F, Q = kalman.transition(dt), kalman.process_noise(dt, q)
+        x, P = kalman.predict(x, P, F, Q)
+        sel = np.flatnonzero(rng.random(n) < 0.7)
+        z = rng.normal(size=(len(sel), 2)) + x[sel][:, ::2]
+        a = rng.normal(size=(len(sel), 2, 2)) * 0.1
+        R = a @ a.swapaxes(1, 2) + 1e-3 * np.eye(2)
+        if len(sel):
+            xs, Ps = kalman.update(x[sel], P[sel], z, R)
+            x[sel], P[sel] = xs, Ps
+        for i, f in enumerate(filters):
+            f.F, f.Q = F, Q
+            f.predict()
+            if i in sel:
+                j = int(np.flatnonzero(sel == i)[0])
+                f.update(z[j].reshape(2, 1), R=R[j])
+            np.testing.assert_allclose(x[i], f.x.ravel(), rtol=0, atol=1e-9)
+            np.testing.assert_allclose(P[i], f.P, rtol=0, atol=1e-9)
+
+
+def test_inputs_not_modified_and_outputs_symmetric():
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(3, 4))
+    a = rng.normal(size=(3, 4, 4))
+    P = a @ a.swapaxes(1, 2) + np.eye(4)
+    z = rng.normal(size=(3, 2))
+    R = np.broadcast_to(0.01 * np.eye(2), (3, 2, 2)).copy()
+    copies = [v.copy() for v in (x, P, z, R)]
+    xp, Pp = kalman.predict(x, P, kalman.transition(0.1), kalman.process_noise(0.1, 1.0))
+    _xu, Pu = kalman.update(xp, Pp, z, R)
+    for v, c in zip((x, P, z, R), copies):
+        np.testing.assert_array_equal(v, c)
+    for M in (Pp, Pu):
+        np.testing.assert_array_equal(M, M.swapaxes(1, 2))
+    # the update shrinks the position uncertainty below both prior and measurement
+    assert (Pu[:, 0, 0] < np.minimum(Pp[:, 0, 0], R[:, 0, 0])).all()
+
+
+def test_covariances_symmetric_pd_over_1e5_steps_with_coasting():
+    """1e5 periods, tracks updated in bursts and coasting up to 2 s in between, with very
+    different measurement accuracies: P stays exactly symmetric and positive definite."""
+    rng = np.random.default_rng(2)
+    n = 4
+    x = np.zeros((n, 4))
+    P = np.stack([np.eye(4)] * n)
+    R = np.stack([s * np.eye(2) for s in (1e-8, 1e-4, 1e-2, 1e2)])
+    F, Q = kalman.transition(0.1), kalman.process_noise(0.1, 1.0)
+    coast = np.zeros(n, int)
+    for k in range(100_000):
+        x, P = kalman.predict(x, P, F, Q)
+        coast = np.where(coast > 0, coast - 1, np.where(rng.random(n) < 0.01, 20, 0))
+        sel = np.flatnonzero(coast == 0)
+        if len(sel):
+            z = x[sel][:, ::2] + rng.normal(size=(len(sel), 2)) * np.sqrt(R[sel, 0, 0])[:, None]
+            x[sel], P[sel] = kalman.update(x[sel], P[sel], z, R[sel])
+        if k % 97 == 0:
+            assert np.array_equal(P, P.swapaxes(1, 2))
+            assert (np.linalg.eigvalsh(P) > 0).all()
+            assert np.isfinite(x).all()
+    assert np.array_equal(P, P.swapaxes(1, 2))
+    np.linalg.cholesky(P)

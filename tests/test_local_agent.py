@@ -1,0 +1,170 @@
+"""LocalAgent and the variant registry on analytic lidar scans of moving cylinders."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from synthetic_streams import StreamSpec, make_stream, mot_summary, synthetic_scan
+
+import trackers
+from trackers.agent import LocalAgent, TrackingAgent
+from trackers.detection import DetectorConfig
+from trackers.tracker import TrackerConfig
+from trackers.variants import VARIANTS, VariantConfig, configure, make_agent, variant_names
+
+N_BEAMS = 360
+ANGLES = np.linspace(-np.pi, np.pi, N_BEAMS, endpoint=False)
+RANGE_MAX = 8.0
+RADIUS = 0.2
+POSE_COV = np.diag([1e-4, 1e-4, 1e-5])
+
+
+def obs_for(pose, circles, rng, n_beams=N_BEAMS):
+    _, r = synthetic_scan(pose, circles, RADIUS, n_beams=n_beams, range_max=RANGE_MAX,
+                          noise=0.01, rng=rng)
+    return {
+        "scan": r.astype(np.float32),
+        "pose": np.asarray(pose, np.float32),
+        "pose_cov": POSE_COV.astype(np.float32),
+        "odom": np.zeros(2, np.float32),
+    }
+
+
+def episode(agent, seconds=40.0, seed=0):
+    """Cylinders moving on lines in a 10 m room, robot circling slowly and turning."""
+    rng = np.random.default_rng(seed)
+    spec = StreamSpec(n_targets=3, duration=seconds, area=(-4.0, 4.0, -4.0, 4.0),
+                      length=(2.0, 4.0), clearance=1.2, speed=(0.2, 0.5), clutter_rate=0.0)
+    stream = make_stream(spec, rng)
+    frames = []
+    for k, t in enumerate(stream.t):
+        pose = (0.5 * np.cos(0.05 * t), 0.5 * np.sin(0.05 * t), np.angle(np.exp(0.3j * t)))
+        frames.append(agent.observe(obs_for(pose, stream.truth_pos(k), rng), float(t)))
+    return stream, frames
+
+
+def test_registry_and_factory():
+    assert "local" in variant_names()
+    assert variant_names() == list(VARIANTS)
+    with pytest.raises(TypeError):
+        VARIANTS["mine"] = VARIANTS["local"]  # read-only registry
+    agent = make_agent("local", "robot_0", beam_angles=ANGLES, range_max=RANGE_MAX)
+    assert isinstance(agent, TrackingAgent) and isinstance(agent, LocalAgent)
+    assert trackers.make_agent is make_agent
+    a2 = make_agent("local", "robot_1", beam_angles=ANGLES, range_max=RANGE_MAX,
+                    tracker__max_misses=9, detector=DetectorConfig(eps=0.2))
+    assert a2.tracker.config.max_misses == 9 and a2.detector_config.eps == 0.2
+    assert a2.detector_config.range_max == RANGE_MAX
+    cfg = configure("local", tracker=TrackerConfig(confirm_hits=2))
+    assert cfg.tracker.confirm_hits == 2 and VARIANTS["local"].tracker.confirm_hits == 3
+    custom = dataclasses.replace(VARIANTS["local"], description="mine")
+    assert isinstance(make_agent(custom, "r", beam_angles=ANGLES, range_max=5.0), LocalAgent)
+    bad = [
+        {"variant": "nope"},
+        {"tracker__no_such_field": 1},
+        {"sensor": 1},
+        {"tracker": DetectorConfig()},
+        {"aligner__x": 1},
+        {"tracker__max_misses": 0},
+    ]
+    for kw in bad:
+        variant = kw.pop("variant", "local")
+        with pytest.raises(ValueError):
+            make_agent(variant, "r", beam_angles=ANGLES, range_max=RANGE_MAX, **kw)
+    for args in [{"beam_angles": np.array([np.nan]), "range_max": 8.0},
+                 {"beam_angles": ANGLES, "range_max": 0.0}]:
+        with pytest.raises(ValueError, match="robot_9"):
+            make_agent("local", "robot_9", **args)
+    assert isinstance(VARIANTS["local"], VariantConfig)
+
+
+def test_tracks_moving_cylinders_from_scans():
+    agent = make_agent("local", "robot_0", beam_angles=ANGLES, range_max=RANGE_MAX,
+                       detector__cylinder_radius=RADIUS)
+    stream, frames = episode(agent)
+    summary = mot_summary(stream, frames, max_distance=0.3)
+    assert summary["mota"] >= 0.9, summary
+    assert summary["num_false_positives"] <= 0.01 * summary["num_objects"]
+    # global tracks are the local ones, no messages are produced
+    assert agent.global_tracks() is agent.local_tracks()
+    assert agent.outbox(stream.t[-1]) is None
+    assert agent.fuse(["m1", "m2"], stream.t[-1]) is agent.local_tracks()
+    s = agent.stats
+    assert s["scans"] == len(stream.t) and s["messages_ignored"] == 2
+    assert s["clusters_rejected"] >= len(stream.t)  # the walls, every scan
+    z, R = agent.last_detections()
+    assert z.shape[1:] == (2,) and R.shape == (len(z), 2, 2)
+
+
+def test_uncorrected_centroids_are_biased_toward_the_sensor():
+    agent = make_agent("local", "robot_0", beam_angles=ANGLES, range_max=RANGE_MAX)
+    stream, frames = episode(agent, seconds=10.0)
+    errs = []
+    for k, f in enumerate(frames[20:], start=20):
+        truth = stream.truth_pos(k)
+        for p in f.pos:
+            d = np.linalg.norm(truth - p, axis=1)
+            errs.append(d.min())
+    errs = np.array(errs)
+    assert len(errs) > 0
+    # arc centroid: between 0.3 r and r from the centre (noise-free value ~0.6-0.8 r)
+    assert 0.3 * RADIUS < np.median(errs) < RADIUS
+
+
+def test_edge_observations():
+    rng = np.random.default_rng(0)
+    agent = make_agent("local", "robot_0", beam_angles=ANGLES, range_max=RANGE_MAX)
+    circles = np.array([[2.0, 0.0], [-2.0, 1.0]])
+    base = obs_for((0.0, 0.0, 0.0), circles, rng)
+    t = 0.0
+    cases = []
+    cases.append(dict(base, scan=np.full(N_BEAMS, RANGE_MAX, np.float32)))  # all no return
+    one = np.full(N_BEAMS, RANGE_MAX, np.float32)
+    one[0] = 1.0
+    cases.append(dict(base, scan=one))  # one point
+    nan_scan = base["scan"].copy()
+    nan_scan[:40] = np.nan
+    nan_scan[40:60] = np.inf
+    cases.append(dict(base, scan=nan_scan))  # NaN / inf ranges
+    cases.append(base)
+    invalid_before = agent.stats["beams_invalid"]
+    for obs in cases:
+        t += 0.1
+        out = agent.observe(obs, t)
+        assert np.isfinite(out.x).all() and np.isfinite(out.P).all()
+        z, R = agent.last_detections()
+        assert np.isfinite(z).all() and np.isfinite(R).all()
+    assert agent.stats["beams_invalid"] - invalid_before == 60
+    big = np.linspace(-np.pi, np.pi, 10_000, endpoint=False)
+    # static cylinders: the variants' moving-object gate would (rightly) never confirm them
+    agent_big = make_agent("local", "robot_1", beam_angles=big, range_max=RANGE_MAX,
+                           tracker__min_confirm_displacement=0.0)
+    for k in range(3):
+        out = agent_big.observe(obs_for((0.0, 0.0, 0.0), circles, rng, n_beams=10_000), 0.1 * k)
+    assert len(out) == 2 and np.isfinite(out.P).all()
+
+
+def test_bad_observations_raise_naming_agent_and_leave_state():
+    rng = np.random.default_rng(1)
+    agent = make_agent("local", "robot_7", beam_angles=ANGLES, range_max=RANGE_MAX)
+    good = obs_for((0.0, 0.0, 0.0), np.array([[2.0, 0.0]]), rng)
+    for k in range(4):
+        agent.observe(good, 0.1 * k)
+    before = (agent.local_tracks(), agent.tracker.t, agent.stats)
+    bad = [
+        ({k: v for k, v in good.items() if k != "pose"}, 0.5, "pose"),
+        (dict(good, scan=good["scan"][:-1]), 0.5, "scan"),
+        (dict(good, pose=np.array([0.0, np.nan, 0.0])), 0.5, "pose"),
+        (dict(good, pose_cov=np.full((3, 3), np.inf)), 0.5, "pose_cov"),
+        (dict(good, pose_cov=-np.eye(3)), 0.5, "pose_cov"),
+        (dict(good, pose_cov=np.array([[1.0, 0.5, 0], [0, 1.0, 0], [0, 0, 1.0]])), 0.5,
+         "pose_cov"),
+        (good, 0.1, "t"),
+        ([1, 2, 3], 0.5, "mapping"),
+    ]
+    for obs, t, field in bad:
+        with pytest.raises(ValueError, match="robot_7") as e:
+            agent.observe(obs, t)
+        assert field in str(e.value)
+        assert agent.local_tracks() is before[0] and agent.tracker.t == before[1]
+        assert agent.stats == before[2]

@@ -1,0 +1,57 @@
+"""StaticMap distances against analytic geometry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from trackers.static_map import StaticMap
+
+
+def test_axis_aligned_box_faces_and_corners():
+    m = StaticMap.from_boxes(boxes=[[0.0, 0.0, 1.0, 0.5, 0.0]])
+    pts = np.array([[2.0, 0.0], [0.0, 1.5], [2.0, 1.5], [0.0, 0.0], [1.0, 0.2]])
+    # right face at x=1 -> 1; top face y=0.5 -> 1; corner (1,0.5) -> hypot(1,1);
+    # centre -> 0.5 to the long faces; on the right face -> 0
+    expected = [1.0, 1.0, math.sqrt(2.0), 0.5, 0.0]
+    assert m.distance(pts) == pytest.approx(expected, abs=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    yaw=st.floats(-math.pi, math.pi),
+    u=st.floats(-1.0, 1.0),
+    off=st.floats(0.0, 3.0),
+)
+def test_rotated_box_distance_off_a_face(yaw, u, off):
+    """A point at `off` outward from face x=+hx of a rotated box is `off` away (if it is the
+    nearest face, which holds for points above the face's interior)."""
+    hx, hy = 0.8, 0.6
+    m = StaticMap.from_boxes(boxes=[[1.0, -2.0, hx, hy, yaw]])
+    local = np.array([hx + off, u * hy])
+    c, s = math.cos(yaw), math.sin(yaw)
+    p = np.array([1.0 + c * local[0] - s * local[1], -2.0 + s * local[0] + c * local[1]])
+    assert m.distance(p[None])[0] == pytest.approx(off, abs=1e-9)
+
+
+def test_circles_and_walls():
+    m = StaticMap.from_boxes(circles=[[3.0, 3.0, 0.5]], walls=[[[-5, -5], [5, -5]]])
+    pts = np.array([[3.0, 4.0], [3.0, 3.0], [0.0, -4.0], [7.0, -5.0]])
+    assert m.distance(pts) == pytest.approx([0.5, 0.5, 1.0, 2.0], abs=1e-12)
+    assert m.on_structure(pts, 0.5).tolist() == [True, True, False, False]
+
+
+def test_empty_map_and_bad_input():
+    m = StaticMap(np.zeros((0, 2, 2)), np.zeros((0, 3)))
+    assert np.isinf(m.distance(np.zeros((3, 2)))).all()
+    assert m.distance(np.zeros((0, 2))).shape == (0,)
+    with pytest.raises(ValueError, match="radius"):
+        StaticMap(np.zeros((0, 2, 2)), [[0, 0, -1]])
+    with pytest.raises(ValueError, match="finite"):
+        StaticMap([[[0, 0], [np.nan, 1]]], np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="margin"):
+        m.on_structure(np.zeros((1, 2)), -0.1)

@@ -1,0 +1,251 @@
+"""The per-robot tracking pipeline: the :class:`TrackingAgent` protocol and :class:`LocalAgent`.
+
+A rollout drives every agent the same way each control period::
+
+    local = agent.observe(obs, t)          # scan -> detections -> local tracker
+    msg = agent.outbox(t)                  # Message for the network, or None
+    fused = agent.fuse(received, t)        # fold neighbours' messages in -> global tracks
+
+``obs`` is the environment's observation of one robot (float32 arrays): ``scan (n_beams,)``
+ranges in metres (no return reads ``range_max``), ``pose (3,)`` believed ``[x, y, yaw]`` in the
+robot's map frame, ``pose_cov (3, 3)`` and ``odom (2,)``. All tracks are in the robot's map
+frame, state ``[x, vx, y, vy]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from trackers.detection import DEFAULT_DETECTOR, Detections, DetectorConfig, detect
+from trackers.messages import Message  # re-export: the protocol's message type
+from trackers.tracker import DEFAULT_TRACKER, LocalTracker, TrackerConfig
+from trackers.tracks import TrackSet
+
+if TYPE_CHECKING:
+    from trackers.variants import VariantConfig
+
+__all__ = ["LocalAgent", "TrackingAgent", "parse_observation"]
+
+
+@runtime_checkable
+class TrackingAgent(Protocol):
+    """What the rollout needs from a robot's tracking pipeline.
+
+    Implementations never let bad input corrupt their state: a malformed observation or a
+    decreasing ``t`` raises ValueError naming the agent and field; a malformed, stale or
+    non-finite message is rejected and counted in ``stats`` (``messages_rejected_<reason>``).
+    """
+
+    name: str
+
+    def observe(self, obs: Mapping[str, np.ndarray], t: float) -> TrackSet:
+        """Process one observation taken at time ``t`` (s); return the local tracks."""
+        ...
+
+    def outbox(self, t: float) -> Message | None:
+        """The message to broadcast at time ``t``, or None when there is nothing to send."""
+        ...
+
+    def fuse(self, messages: Sequence[Message], t: float) -> TrackSet:
+        """Fold the neighbours' messages received at ``t`` in; return the global tracks."""
+        ...
+
+    def local_tracks(self) -> TrackSet:
+        """Tracks from this robot's own sensing after the last ``observe``."""
+        ...
+
+    def global_tracks(self) -> TrackSet:
+        """Tracks after the last ``fuse`` (the local tracks for a non-communicating agent)."""
+        ...
+
+    def last_detections(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(z (k, 2), R (k, 2, 2))`` of the last ``observe``, map frame."""
+        ...
+
+    @property
+    def stats(self) -> dict[str, int | float]:
+        """Counters since construction (scans, detections, invalid beams, messages, ...)."""
+        ...
+
+
+def parse_observation(
+    obs: Mapping[str, Any], n_beams: int, agent: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validated float64 ``(scan (n_beams,), pose (3,), pose_cov (3, 3))`` of an observation.
+
+    The scan may hold NaN/inf (counted as invalid beams by the detector). The pose must be
+    finite; ``pose_cov`` finite, symmetric (to 1e-6 relative) and positive semi-definite up to
+    rounding (eigenvalues >= -1e-6 of its scale); it is returned symmetrised with negative
+    rounding-level eigenvalues clipped to zero.
+
+    Raises:
+        ValueError: naming the agent and the field at fault.
+    """
+    if not isinstance(obs, Mapping):
+        raise ValueError(  # noqa: TRY004 - the team contract: bad input raises ValueError
+            f"agent {agent!r}: observation must be a mapping, got {type(obs).__name__}"
+        )
+    for key in ("scan", "pose", "pose_cov"):
+        if key not in obs:
+            raise ValueError(f"agent {agent!r}: observation lacks field {key!r}")
+    try:
+        scan = np.asarray(obs["scan"], dtype=np.float64)
+        pose = np.asarray(obs["pose"], dtype=np.float64)
+        cov = np.asarray(obs["pose_cov"], dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"agent {agent!r}: observation field is not numeric: {e}") from None
+    if scan.shape != (n_beams,):
+        raise ValueError(
+            f"agent {agent!r}: obs['scan'] must have shape ({n_beams},), got {scan.shape}"
+        )
+    if pose.shape != (3,) or not np.isfinite(pose).all():
+        raise ValueError(f"agent {agent!r}: obs['pose'] must be 3 finite numbers, got {pose!r}")
+    if cov.shape != (3, 3) or not np.isfinite(cov).all():
+        raise ValueError(f"agent {agent!r}: obs['pose_cov'] must be a finite (3, 3) array")
+    scale = max(float(np.abs(cov).max()), 1e-300)
+    if np.abs(cov - cov.T).max() > 1e-6 * scale:
+        raise ValueError(f"agent {agent!r}: obs['pose_cov'] is not symmetric")
+    cov = 0.5 * (cov + cov.T)
+    w, v = np.linalg.eigh(cov)
+    if w[0] < -1e-6 * scale:
+        raise ValueError(
+            f"agent {agent!r}: obs['pose_cov'] is not positive semi-definite (eigenvalue {w[0]:g})"
+        )
+    if w[0] < 0:
+        cov = (v * np.maximum(w, 0.0)) @ v.T
+    return scan, pose, cov
+
+
+class LocalAgent:
+    """Detection + local tracking only: no messages; global tracks are the local tracks.
+
+    Args:
+        name: the agent's name (e.g. ``"robot_0"``), used in error messages.
+        beam_angles: (n_beams,) beam angles in the laser frame, rad.
+        range_max: the lidar's maximum range, m: readings at or beyond it are no return.
+        detector: detection parameters (its ``range_max`` is replaced by the argument).
+        tracker: local tracker thresholds.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        *,
+        beam_angles: np.ndarray,
+        range_max: float,
+        detector: DetectorConfig = DEFAULT_DETECTOR,
+        tracker: TrackerConfig = DEFAULT_TRACKER,
+    ) -> None:
+        angles = np.array(beam_angles, dtype=np.float64).reshape(-1)
+        if len(angles) == 0 or not np.isfinite(angles).all():
+            raise ValueError(f"agent {name!r}: beam_angles must be a non-empty finite array")
+        range_max = float(range_max)
+        if not (math.isfinite(range_max) and range_max > 0):
+            raise ValueError(f"agent {name!r}: range_max must be finite and > 0, got {range_max!r}")
+        if not isinstance(detector, DetectorConfig):
+            raise ValueError(f"agent {name!r}: detector must be a DetectorConfig")  # noqa: TRY004
+        angles.flags.writeable = False
+        self.name = name
+        self.beam_angles = angles
+        self.range_max = range_max
+        self.detector_config = dataclasses.replace(detector, range_max=range_max)
+        self.tracker = LocalTracker(tracker)
+        self._detections: Detections | None = None
+        self._replayed: tuple[np.ndarray, np.ndarray] | None = None
+        self._local = TrackSet.empty()
+        self._counts = {
+            "scans": 0,
+            "detections": 0,
+            "beams_invalid": 0,
+            "beams_no_return": 0,
+            "clusters_rejected": 0,
+            "points_static": 0,
+            "messages_received": 0,
+            "messages_ignored": 0,
+        }
+
+    @classmethod
+    def from_variant(
+        cls, name: str, variant: VariantConfig, *, beam_angles: np.ndarray, range_max: float
+    ) -> LocalAgent:
+        """Factory used by :func:`trackers.variants.make_agent`."""
+        return cls(
+            name,
+            beam_angles=beam_angles,
+            range_max=range_max,
+            detector=variant.detector,
+            tracker=variant.tracker,
+        )
+
+    def observe(self, obs: Mapping[str, np.ndarray], t: float) -> TrackSet:
+        """Detect objects in ``obs['scan']`` and run the local tracker at time ``t``."""
+        t = float(t)
+        last = self.tracker.t
+        if not math.isfinite(t) or (last is not None and t < last):
+            raise ValueError(f"agent {self.name!r}: t must be finite and not decrease, got {t!r}")
+        scan, pose, cov = parse_observation(obs, len(self.beam_angles), self.name)
+        det = detect(scan, self.beam_angles, pose, cov, self.detector_config)
+        self._local = self.tracker.step(t, det.z, det.R)
+        self._detections = det
+        c = self._counts
+        c["scans"] += 1
+        c["detections"] += len(det.z)
+        c["beams_invalid"] += det.n_invalid
+        c["beams_no_return"] += det.n_no_return
+        c["clusters_rejected"] += det.n_rejected
+        c["points_static"] += det.n_static
+        return self._local
+
+    def observe_detections(self, t: float, z: np.ndarray, R: np.ndarray, sigma: float) -> TrackSet:
+        """:meth:`observe` from detections instead of a scan (replays, synthetic data): step the
+        tracker with ``z (k, 2)``, ``R (k, 2, 2)`` (map frame) at ``t`` (s). ``sigma`` (the
+        robot's position std, m) is accepted for protocol symmetry with fusion agents, which
+        put it in their messages; a local agent sends none. Lidar counters are not touched."""
+        if not (isinstance(sigma, (int, float)) and math.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"agent {self.name!r}: sigma must be finite and > 0, got {sigma!r}")
+        z = np.asarray(z, np.float64).reshape(-1, 2)
+        R = np.asarray(R, np.float64).reshape(-1, 2, 2)
+        try:
+            self._local = self.tracker.step(float(t), z, R)
+        except ValueError as e:
+            raise ValueError(f"agent {self.name!r}: {e}") from None
+        self._detections = None
+        self._replayed = (z.copy(), R.copy())
+        return self._local
+
+    def outbox(self, t: float) -> None:
+        """A local agent sends nothing."""
+        return
+
+    def fuse(self, messages: Sequence[Message], t: float) -> TrackSet:
+        """Messages are counted and ignored; returns the local tracks."""
+        n = len(messages)
+        self._counts["messages_received"] += n
+        self._counts["messages_ignored"] += n
+        return self._local
+
+    def local_tracks(self) -> TrackSet:
+        return self._local
+
+    def global_tracks(self) -> TrackSet:
+        return self._local
+
+    def last_detections(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._detections is not None:
+            return self._detections.z.copy(), self._detections.R.copy()
+        if self._replayed is not None:
+            return self._replayed[0].copy(), self._replayed[1].copy()
+        return np.zeros((0, 2)), np.zeros((0, 2, 2))
+
+    def last_detection_result(self) -> Detections | None:
+        """Everything the detector produced for the last scan (points, labels, counts)."""
+        return self._detections
+
+    @property
+    def stats(self) -> dict[str, int | float]:
+        return {**self._counts, **self.tracker.stats}
