@@ -1,0 +1,265 @@
+"""Frame alignment: Kabsch in 2D, transforms of means and covariances (against Monte Carlo),
+and the robust sliding-window aligner on two synthetic robots in different frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from fusion_synthetic import RobotSpec, SceneSpec, make_scene, se2_apply
+from scipy.stats import chi2
+
+from trackers.alignment import (
+    AlignerConfig,
+    FrameAligner,
+    kabsch_2d,
+    rotation,
+    transform_measurements,
+    transform_states,
+    wrap_angle,
+)
+
+
+def _inverse(frame):
+    """Parameters of the inverse of p -> R(th) p + t."""
+    tx, ty, th = frame
+    t = -rotation(-th) @ np.array([tx, ty])
+    return np.array([t[0], t[1], -th])
+
+
+def test_kabsch_recovers_exact_transform():
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-5, 5, size=(6, 2))
+    true = np.array([1.2, -0.7, 2.5])
+    p = se2_apply(true, q)
+    est, sse = kabsch_2d(p, q, rng.uniform(0.5, 2.0, 6))
+    np.testing.assert_allclose(est, true, atol=1e-10)
+    assert sse < 1e-18
+
+
+def test_kabsch_returns_best_proper_rotation_for_mirrored_points():
+    """Points mirrored in x admit no rotation; the result is still a rotation (reflection
+    fix) and no rotation on a fine grid fits better."""
+    rng = np.random.default_rng(1)
+    q = rng.uniform(-3, 3, size=(8, 2))
+    p = q * np.array([-1.0, 1.0])
+    est, sse = kabsch_2d(p, q)
+    assert np.isfinite(est).all()
+    for th in np.linspace(-np.pi, np.pi, 3601):
+        Rm = rotation(th)
+        t = p.mean(0) - Rm @ q.mean(0)
+        assert sse <= np.sum((p - q @ Rm.T - t) ** 2) + 1e-9
+
+
+def test_kabsch_rejects_bad_input():
+    with pytest.raises(ValueError):
+        kabsch_2d(np.zeros((1, 2)), np.zeros((1, 2)))
+    with pytest.raises(ValueError):
+        kabsch_2d(np.zeros((3, 2)), np.zeros((3, 2)), np.zeros(3))
+
+
+def test_transform_states_matches_monte_carlo():
+    """Mean and covariance (with alignment uncertainty) against sampling the exact map."""
+    rng = np.random.default_rng(2)
+    params = np.array([0.5, -1.0, 0.8])
+    cov = np.diag([0.02, 0.03, 0.002])
+    x = np.array([[3.0, 0.4, -2.0, 0.2]])
+    A = rng.normal(size=(4, 4)) * 0.1
+    P = (A @ A.T + 0.01 * np.eye(4))[None]
+    xo, Po = transform_states(params, cov, x, P)
+    n = 200_000
+    ps = rng.multivariate_normal(params, cov, n)
+    xs = rng.multivariate_normal(x[0], P[0], n)
+    c, s = np.cos(ps[:, 2]), np.sin(ps[:, 2])
+    out = np.empty_like(xs)
+    out[:, 0] = c * xs[:, 0] - s * xs[:, 2] + ps[:, 0]
+    out[:, 2] = s * xs[:, 0] + c * xs[:, 2] + ps[:, 1]
+    out[:, 1] = c * xs[:, 1] - s * xs[:, 3]
+    out[:, 3] = s * xs[:, 1] + c * xs[:, 3]
+    np.testing.assert_allclose(xo[0], out.mean(0), atol=0.01)
+    np.testing.assert_allclose(Po[0], np.cov(out.T), atol=0.004, rtol=0.05)
+    # Without alignment uncertainty it is the exact rigid map.
+    xe, Pe = transform_states(params, None, x, P)
+    Rm = rotation(params[2])
+    np.testing.assert_allclose(xe[0, [0, 2]], Rm @ x[0, [0, 2]] + params[:2])
+    np.testing.assert_allclose(np.trace(Pe[0]), np.trace(P[0]))
+
+
+def test_transform_measurements_matches_monte_carlo():
+    rng = np.random.default_rng(3)
+    params = np.array([-0.3, 0.2, -1.1])
+    cov = np.diag([0.01, 0.01, 0.004])
+    z = np.array([[4.0, 1.0]])
+    R = np.array([[[0.02, 0.005], [0.005, 0.01]]])
+    zo, Ro = transform_measurements(params, cov, z, R)
+    n = 200_000
+    ps = rng.multivariate_normal(params, cov, n)
+    zs = rng.multivariate_normal(z[0], R[0], n)
+    c, s = np.cos(ps[:, 2]), np.sin(ps[:, 2])
+    out = np.stack([c * zs[:, 0] - s * zs[:, 1] + ps[:, 0], s * zs[:, 0] + c * zs[:, 1] + ps[:, 1]],
+                   1)
+    np.testing.assert_allclose(zo[0], out.mean(0), atol=0.01)
+    np.testing.assert_allclose(Ro[0], np.cov(out.T), atol=0.003, rtol=0.05)
+
+
+def _feed(aligner, scene, k_range, own=0, nbr=1):
+    """Pair the two robots' detections of each instant (ids: the true target index, as a
+    tracker would give distinct ids; the aligner does not know they correspond)."""
+    a, b = scene.robots[own], scene.robots[nbr]
+    status = []
+    for k in k_range:
+        aligner.add_pairs(scene.t[k], a.origin[k], a.z[k], a.R[k], b.origin[k] + 100, b.z[k],
+                          b.R[k])
+        s = aligner.update(scene.t[k])
+        if s is not None:
+            status.append(s)
+    return status
+
+
+FRAME_B = (2.0, -1.5, 0.7)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_aligner_recovers_injected_offset(seed):
+    spec = SceneSpec(robots=(RobotSpec((-2.0, 0.0)), RobotSpec((2.0, 0.0), frame=FRAME_B)),
+                     duration=15.0)
+    scene = make_scene(spec, np.random.default_rng(seed))
+    al = FrameAligner(AlignerConfig(prior=None))
+    status = _feed(al, scene, range(len(scene.t)))
+    assert "accepted" in status
+    est = al.current(scene.t[-1])
+    true = _inverse(FRAME_B)  # robot 1's map -> robot 0's map (= world)
+    err = est.params - true
+    err[2] = wrap_angle(err[2])
+    assert np.hypot(*err[:2]) < 0.05 and abs(err[2]) < 0.01
+    # the reported uncertainty covers the error (chi-square, 3 dof, 99.9 %)
+    assert err @ np.linalg.solve(est.cov, err) < chi2.ppf(0.999, 3)
+    assert est.n_objects >= 2
+
+
+def test_aligner_ignores_a_target_seen_only_by_one_robot_and_clutter():
+    rng = np.random.default_rng(5)
+    spec = SceneSpec(robots=(RobotSpec((-2.0, 0.0)), RobotSpec((2.0, 0.0), frame=FRAME_B)),
+                     duration=15.0)
+    scene = make_scene(spec, rng)
+    al = FrameAligner(AlignerConfig(prior=None))
+    a, b = scene.robots
+    for k in range(len(scene.t)):
+        ghost = rng.uniform(-5, 5, size=(2, 2))  # two clutter detections per robot
+        za = np.vstack([a.z[k], ghost[:1]])
+        zb = np.vstack([b.z[k], ghost[1:]])
+        Ra = np.concatenate([a.R[k], 0.0025 * np.eye(2)[None]])
+        Rb = np.concatenate([b.R[k], 0.0025 * np.eye(2)[None]])
+        al.add_pairs(scene.t[k], np.append(a.origin[k], 50), za, Ra,
+                     np.append(b.origin[k] + 100, 150), zb, Rb)
+        al.update(scene.t[k])
+    err = al.current(scene.t[-1]).params - _inverse(FRAME_B)
+    assert np.hypot(*err[:2]) < 0.05 and abs(wrap_angle(err[2])) < 0.01
+
+
+def _static_scene(points_world, frame, n=60, sigma=0.03, seed=0):
+    """Both robots see the given static points; robot 1 in ``frame``."""
+    rng = np.random.default_rng(seed)
+    pts = np.asarray(points_world, dtype=float)
+    out = []
+    for k in range(n):
+        za = pts + rng.normal(0, sigma, pts.shape)
+        zb = se2_apply(frame, pts) + rng.normal(0, sigma, pts.shape)
+        out.append((k * 0.1, za, zb))
+    return out
+
+
+def _run_static(al, frames_data):
+    statuses = []
+    def R(m):
+        return np.broadcast_to(0.03 ** 2 * np.eye(2), (m, 2, 2))
+
+    for t, za, zb in frames_data:
+        ids = np.arange(len(za))
+        al.add_pairs(t, ids, za, R(len(za)), ids + 10, zb, R(len(zb)))
+        s = al.update(t)
+        if s is not None:
+            statuses.append(s)
+    return statuses
+
+
+def test_one_object_yields_no_alignment_and_is_flagged():
+    al = FrameAligner(AlignerConfig(prior=None))
+    statuses = _run_static(al, _static_scene([[1.0, 2.0]], FRAME_B))
+    assert statuses and set(statuses) == {"few_objects"}
+    assert al.current(10.0) is None
+    assert al.stats["alignment_few_objects"] == len(statuses)
+    assert al.stats["alignment_accepted"] == 0
+
+
+def test_one_moving_object_on_a_line_yields_no_alignment():
+    """A single target moving straight: many pairs, but one object (and collinear)."""
+    pts = [[[-3.0 + 0.05 * k, 1.0 + 0.02 * k]] for k in range(80)]
+    rng = np.random.default_rng(1)
+    data = [(k * 0.1, np.asarray(p) + rng.normal(0, 0.03, (1, 2)),
+             se2_apply(FRAME_B, np.asarray(p)) + rng.normal(0, 0.03, (1, 2)))
+            for k, p in enumerate(pts)]
+    al = FrameAligner(AlignerConfig(prior=None))
+    statuses = _run_static(al, data)
+    assert "accepted" not in statuses and al.current(8.0) is None
+
+
+def test_collinear_objects_yield_no_alignment_and_are_flagged():
+    al = FrameAligner(AlignerConfig(prior=None))
+    line = [[-2.0, -1.0], [0.0, 0.0], [2.0, 1.0], [4.0, 2.0]]  # on y = x / 2
+    statuses = _run_static(al, _static_scene(line, FRAME_B))
+    # the first update has too few pairs; every later one is flagged collinear
+    assert statuses[0] == "few_pairs" and set(statuses[1:]) == {"collinear"}
+    assert al.current(10.0) is None
+    assert al.stats["alignment_collinear"] == len(statuses) - 1
+    assert al.stats["alignment_accepted"] == 0
+
+
+def test_degenerate_geometry_keeps_the_prior():
+    cfg = AlignerConfig(prior=(0.1, 0.0, 0.0))
+    al = FrameAligner(cfg)
+    _run_static(al, _static_scene([[1.0, 2.0], [3.0, 4.0]], FRAME_B))
+    np.testing.assert_array_equal(al.current(10.0).params, [0.1, 0.0, 0.0])
+
+
+def test_non_collinear_static_objects_align():
+    al = FrameAligner(AlignerConfig(prior=None))
+    pts = [[-2.0, -1.0], [0.0, 1.5], [2.0, -0.5], [1.0, 3.0]]
+    statuses = _run_static(al, _static_scene(pts, FRAME_B))
+    assert "accepted" in statuses
+    err = al.current(6.0).params - _inverse(FRAME_B)
+    assert np.hypot(*err[:2]) < 0.05 and abs(wrap_angle(err[2])) < 0.01
+
+
+def test_inconsistent_jump_is_rejected_then_reset():
+    pts = [[-2.0, -1.0], [0.0, 1.5], [2.0, -0.5], [1.0, 3.0]]
+    cfg = AlignerConfig(prior=None, window=2.0, update_interval=0.5, max_inconsistent=4)
+    al = FrameAligner(cfg)
+    _run_static(al, _static_scene(pts, FRAME_B, n=40))
+    before = al.current(4.0).params.copy()
+    jumped = (FRAME_B[0] + 1.0, FRAME_B[1], FRAME_B[2] + 0.3)
+    later = [(4.0 + t, za, zb) for t, za, zb in _static_scene(pts, jumped, n=60, seed=1)]
+    statuses = _run_static(al, later)
+    assert "inconsistent" in statuses
+    first_bad = statuses.index("inconsistent")
+    assert "reset" in statuses[first_bad:]
+    reset_at = statuses.index("reset")
+    assert statuses[first_bad:reset_at] == ["inconsistent"] * (cfg.max_inconsistent - 1)
+    err = al.current(10.0).params - _inverse(jumped)
+    assert np.hypot(*err[:2]) < 0.05 and abs(wrap_angle(err[2])) < 0.01
+    assert not np.allclose(before, al.current(10.0).params)
+
+
+def test_covariance_grows_with_age():
+    al = FrameAligner(AlignerConfig(prior=(0.0, 0.0, 0.0)))
+    al.update(0.0)
+    c0, c1 = al.current(0.0).cov, al.current(100.0).cov
+    np.testing.assert_allclose(c1 - c0, 100.0 * AlignerConfig().drift_cov_rate)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="window"):
+        AlignerConfig(window=0.0)
+    with pytest.raises(ValueError, match="min_objects"):
+        AlignerConfig(min_objects=1)
+    with pytest.raises(ValueError, match="prior"):
+        AlignerConfig(prior=(0.0, np.nan, 0.0))

@@ -1,0 +1,366 @@
+"""The distributed agent on synthetic two-robot scenes (no MuJoCo): alignment + DKCF against
+local-only tracking, adaptive weights under localisation drift, field-of-view extension with
+global ids, cross-robot association, and late / out-of-order delivery through
+``dkcf_env.network``."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import motmetrics as mm
+import numpy as np
+import pytest
+from fusion_synthetic import RobotSpec, SceneSpec, make_scene, position_rmse
+from synthetic_streams import synthetic_scan
+
+from dkcf_env.network import Network, NetworkSpec
+from trackers.agent import TrackingAgent
+from trackers.alignment import AlignerConfig
+from trackers.cross_association import CrossAssociationConfig, CrossAssociator, track_distance2
+from trackers.fusion import ConsensusConfig, FusionAgent, WeightConfig
+from trackers.messages import MessageLimits
+from trackers.variants import VARIANTS, make_agent, variant_names
+
+ANGLES = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+IDEAL = NetworkSpec(latency_mean=0.0, latency_jitter=0.0, drop_prob=0.0)
+
+
+def _agents(variant, n, **overrides):
+    """Agents of a registered variant for robots r0, r1, ... (``aligner=None``: no aligner)."""
+    cfg = VARIANTS[variant]
+    if "aligner" in overrides and overrides["aligner"] is None:  # the TF-tree mode
+        cfg = dataclasses.replace(cfg, aligner=overrides.pop("aligner"))
+    return [make_agent(cfg, f"r{i}", beam_angles=ANGLES, range_max=8.0, **overrides)
+            for i in range(n)]
+
+
+def run(scene, agents, net=IDEAL, seed=0, inspect=None):
+    """Drive agents through the scene like the rollout: observe, send, deliver, fuse.
+
+    Returns per agent the local (after fusion) and global track sets of every period."""
+    names = [a.name for a in agents]
+    network = Network(net, names, np.random.default_rng(seed))
+    local = [[] for _ in agents]
+    glob = [[] for _ in agents]
+    for k, t in enumerate(scene.t):
+        for a, rd in zip(agents, scene.robots):
+            a.observe_detections(t, rd.z[k], rd.R[k], float(rd.sigma[k]))
+            network.send(a.name, a.outbox(t), t)
+        for i, a in enumerate(agents):
+            msgs = network.deliver(a.name, t)
+            if inspect is not None:
+                inspect(i, t, msgs)
+            glob[i].append(a.fuse(msgs, t))
+            local[i].append(a.local_tracks())
+    return local, glob
+
+
+def rmse(frames, scene, i, start=50):
+    return position_rmse(frames[i], scene.robots[i].truth_pos, start=start)
+
+
+# ---------------------------------------------------------------------- registry
+def test_variants_are_registered_and_satisfy_the_protocol():
+    assert {"local", "dkcf", "dkcf-adaptive", "dkcf-adaptive-tc", "ci"} <= set(variant_names())
+    for name in variant_names():
+        a = make_agent(name, "robot_0", beam_angles=ANGLES, range_max=8.0)
+        assert isinstance(a, TrackingAgent)
+    assert VARIANTS["dkcf-adaptive-tc"].consensus.time_compensation
+    assert VARIANTS["dkcf-adaptive"].weights.rule == "inverse_sigma"
+    assert VARIANTS["ci"].consensus.rule == "ci"
+
+
+def test_bad_configuration_raises_value_error():
+    with pytest.raises(ValueError, match="rule"):
+        ConsensusConfig(rule="magic")
+    with pytest.raises(ValueError, match="tau"):
+        WeightConfig(rule="exponential", tau=-1.0)
+    with pytest.raises(ValueError, match="aligner"):
+        FusionAgent("r0", beam_angles=ANGLES, range_max=8.0, aligner=ConsensusConfig())
+
+
+# ---------------------------------------------------------------------- alignment + DKCF
+FRAMES = SceneSpec(robots=(RobotSpec((-2.5, 0.0)), RobotSpec((2.5, 0.0), frame=(1.5, -2.0, 0.6))),
+                   duration=25.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_dkcf_with_alignment_beats_local_only_for_each_robot(seed):
+    scene = make_scene(FRAMES, np.random.default_rng(seed))
+    loc_local, _ = run(scene, _agents("local", 2))
+    agents = _agents("dkcf", 2, aligner=AlignerConfig(prior=None))
+    loc_dkcf, glob = run(scene, agents)
+    for i in range(2):
+        assert rmse(loc_dkcf, scene, i) < 0.9 * rmse(loc_local, scene, i)
+        # one global track per target once aligned (no duplicates from the other frame; the
+        # local tracker itself may briefly split a track at a reversal)
+        assert np.mean([len(g) == 4 for g in glob[i][-100:]]) >= 0.9
+    assert agents[0].stats["alignment_accepted"] > 0
+    assert agents[0].stats["tracks_fused"] > 0
+
+
+def test_without_alignment_frames_do_not_match_and_little_is_fused():
+    """With a 2.5 m / 34 deg frame offset and no aligner, neighbour tracks rarely gate: they
+    stay separate (duplicates in the global set) and almost nothing is fused."""
+    scene = make_scene(FRAMES, np.random.default_rng(0))
+    aligned = _agents("dkcf", 2, aligner=AlignerConfig(prior=None))
+    run(scene, aligned)
+    agents = _agents("dkcf", 2, aligner=None)
+    _, glob = run(scene, agents)
+    assert agents[0].stats["tracks_fused"] < 0.05 * aligned[0].stats["tracks_fused"]
+    assert np.mean([len(g) for g in glob[0][-50:]]) > 6
+
+
+@pytest.mark.parametrize("variant", ["dkcf-adaptive", "ci"])
+def test_other_rules_also_improve_on_local(variant):
+    scene = make_scene(FRAMES, np.random.default_rng(2))
+    loc_local, _ = run(scene, _agents("local", 2))
+    loc, _ = run(scene, _agents(variant, 2, aligner=AlignerConfig(prior=None)))
+    for i in range(2):
+        assert rmse(loc, scene, i) < rmse(loc_local, scene, i)
+
+
+# ---------------------------------------------------------------------- drift + adaptive
+def _drift_scene(seed):
+    """Robot 0's pose drifts (0.15 m per axis, correlated over 5 s; its detection R is the
+    sensor noise only, its reported sigma is honest); robot 1 is well localised."""
+    spec = SceneSpec(robots=(RobotSpec((-2.5, 0.0), pose_error_std=0.15, pose_error_tau=5.0),
+                             RobotSpec((2.5, 0.0))), duration=30.0)
+    return make_scene(spec, np.random.default_rng(seed))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_adaptive_weights_favour_the_well_localised_neighbour(seed):
+    """Frames from the TF tree (no alignment), as in the paper's experiments."""
+    scene = _drift_scene(seed)
+    loc_local, _ = run(scene, _agents("local", 2))
+    std = _agents("dkcf", 2, aligner=None)
+    loc_std, _ = run(scene, std)
+    paper = _agents("dkcf-adaptive", 2, aligner=None)
+    run(scene, paper)
+    info = _agents("dkcf-adaptive-info", 2, aligner=None)
+    loc_info, _ = run(scene, info)
+    # weights shift toward the well-localised robot: (1/0.02) / (1/0.15 + 1/0.02) = 0.88
+    for agents in (paper, info):
+        assert agents[0].stats["neighbour_weight_mean"] == pytest.approx(0.15 / 0.17)
+        assert agents[1].stats["neighbour_weight_mean"] == pytest.approx(0.02 / 0.17)
+    local0, std0, info0 = (rmse(f, scene, 0) for f in (loc_local, loc_std, loc_info))
+    assert local0 - info0 > local0 - std0 > 0  # the drifting robot gains more
+    # ... because the stable robot is no longer contaminated by the drifting one
+    assert rmse(loc_info, scene, 1) < rmse(loc_std, scene, 1)
+    assert rmse(loc_info, scene, 1) < 1.1 * rmse(loc_local, scene, 1)
+
+
+# ---------------------------------------------------------------------- field of view, ids
+def _fov_scene(seed):
+    """Short sensor ranges: each robot sees part of the area; targets cross between."""
+    spec = SceneSpec(robots=(RobotSpec((-3.0, 0.0), sensor_range=4.5),
+                             RobotSpec((3.0, 0.0), sensor_range=4.5)),
+                     n_targets=4, duration=30.0, area=(-6.0, 6.0, -3.0, 3.0))
+    return make_scene(spec, np.random.default_rng(seed))
+
+
+def _mot(frames, truth_pos, start=30):
+    acc = mm.MOTAccumulator(auto_id=True)
+    for k in range(start, len(frames)):
+        d = mm.distances.norm2squared_matrix(truth_pos[k], frames[k].pos, max_d2=0.5 ** 2)
+        acc.update(list(range(truth_pos.shape[1])), frames[k].ids.tolist(), d)
+    return mm.metrics.create().compute(acc, metrics=["mota", "num_switches", "recall"],
+                                       name="x").iloc[0]
+
+
+def test_global_tracks_extend_the_field_of_view_with_stable_ids():
+    scene = _fov_scene(3)
+    agents = _agents("dkcf", 2)
+    loc, glob = run(scene, agents)
+    truth = scene.robots[0].truth_pos  # frames coincide: world
+    local = _mot(loc[0], truth)
+    fused = _mot(glob[0], truth)
+    assert fused["recall"] > local["recall"] + 0.15
+    assert fused["mota"] > local["mota"]
+    assert fused["num_switches"] <= 4
+    for g in glob[0]:
+        assert len(np.unique(g.ids)) == len(g.ids)
+    assert agents[0].stats["neighbour_only_tracks"] >= 0
+
+
+# ---------------------------------------------------------------------- association unit
+def _pos_cov(var, n):
+    return np.broadcast_to(var * np.eye(2), (n, 2, 2)).copy()
+
+
+def _own(pos, var=0.01):
+    pos = np.asarray(pos, dtype=float)
+    x = np.zeros((len(pos), 4))
+    x[:, [0, 2]] = pos
+    P = np.broadcast_to(np.diag([var, 0.1, var, 0.1]), (len(pos), 4, 4)).copy()
+    return x, P
+
+
+def test_track_distance_matches_brute_force():
+    rng = np.random.default_rng(0)
+    x, P = _own(rng.normal(size=(3, 2)))
+    P[:, 0, 2] = P[:, 2, 0] = 0.003
+    pb, Pb = rng.normal(size=(4, 2)), _pos_cov(0.02, 4)
+    d2 = track_distance2(x, P, pb, Pb)
+    for i in range(3):
+        for j in range(4):
+            dp = x[i, [0, 2]] - pb[j]
+            S = P[i][np.ix_([0, 2], [0, 2])] + Pb[j]
+            assert d2[i, j] == pytest.approx(dp @ np.linalg.solve(S, dp))
+
+
+def test_association_is_persistent_and_hungarian():
+    ca = CrossAssociator()
+    x, P = _own([[0.0, 0.0], [1.0, 0.0]])
+    # neighbour track 7 is between the two but closer to own 1; track 8 sits on own 0
+    r = ca.associate("n", np.array([10, 11]), x, P, np.array([7, 8]),
+                     np.array([[0.7, 0.0], [0.05, 0.0]]), _pos_cov(0.01, 2))
+    np.testing.assert_array_equal(r.nbr_to_own, [1, 0])
+    g = r.own_gids.copy()
+    np.testing.assert_array_equal(r.nbr_gids, g[[1, 0]])
+    # next period the neighbour estimates wander but stay in the wide re-check gate: kept
+    r = ca.associate("n", np.array([10, 11]), x, P, np.array([7, 8]),
+                     np.array([[0.6, 0.2], [0.2, 0.1]]), _pos_cov(0.01, 2))
+    np.testing.assert_array_equal(r.nbr_to_own, [1, 0])
+    np.testing.assert_array_equal(r.own_gids, g)
+
+
+def test_new_own_track_takes_the_global_id_of_a_neighbour_only_track():
+    ca = CrossAssociator()
+    x, P = _own([[5.0, 5.0]])
+    r = ca.associate("n", np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros((0, 4, 4)),
+                     np.array([3]), np.array([[0.0, 0.0]]), _pos_cov(0.01, 1))
+    assert r.nbr_to_own.tolist() == [-1]
+    gid = int(r.nbr_gids[0])
+    x, P = _own([[0.02, -0.01], [5.0, 5.0]])
+    r = ca.associate("n", np.array([0, 1]), x, P, np.array([3]), np.array([[0.0, 0.0]]),
+                     _pos_cov(0.01, 1))
+    assert r.nbr_to_own.tolist() == [0] and r.own_gids[0] == gid
+    assert r.own_gids[1] != gid
+
+
+def test_persistently_inconsistent_link_is_removed_as_mistrack():
+    ca = CrossAssociator(CrossAssociationConfig(mistrack_patience=3))
+    x, P = _own([[0.0, 0.0], [3.0, 0.0]])
+    ids = np.array([1, 2])
+    r = ca.associate("n", ids, x, P, np.array([9]), np.array([[0.0, 0.0]]), _pos_cov(0.01, 1))
+    assert r.nbr_to_own.tolist() == [0]
+    for _ in range(2):  # far from own 0, near own 1: still linked until patience runs out
+        r = ca.associate("n", ids, x, P, np.array([9]), np.array([[3.0, 0.0]]),
+                         _pos_cov(0.01, 1))
+        assert r.nbr_to_own.tolist() == [0]
+    r = ca.associate("n", ids, x, P, np.array([9]), np.array([[3.0, 0.0]]), _pos_cov(0.01, 1))
+    assert ca.stats["mistracks_removed"] == 1
+    assert r.nbr_to_own.tolist() == [1]  # re-associated with the track it now matches
+
+
+# ---------------------------------------------------------------------- latency
+def test_stale_and_out_of_order_messages_are_rejected_and_counted():
+    scene = make_scene(FRAMES, np.random.default_rng(4))
+    limits = MessageLimits(max_age=0.5)
+    cons = dataclasses.replace(VARIANTS["dkcf"].consensus, limits=limits)
+    agents = _agents("dkcf", 2, aligner=AlignerConfig(prior=None), consensus=cons)
+    net = NetworkSpec(latency_mean=0.4, latency_jitter=0.35, drop_prob=0.0)
+    expect = {"stale": 0, "out_of_order": 0, "superseded": 0, "accepted": 0}
+    newest: dict[int, float] = {}
+
+    def inspect(i, t, msgs):
+        if i != 0:
+            return
+        fresh = [m for m in msgs if t - m.stamp <= limits.max_age]
+        expect["stale"] += len(msgs) - len(fresh)
+        ok = [m for m in fresh if m.stamp > newest.get(i, -np.inf)]
+        expect["out_of_order"] += len(fresh) - len(ok)
+        if ok:
+            expect["accepted"] += 1
+            expect["superseded"] += len(ok) - 1
+            newest[i] = max(m.stamp for m in ok)
+
+    loc, _ = run(scene, agents, net=net, inspect=inspect)
+    s = agents[0].stats
+    assert expect["stale"] > 0 and expect["out_of_order"] > 0
+    assert s["messages_rejected_stale"] == expect["stale"]
+    assert s["messages_rejected_out_of_order"] == expect["out_of_order"]
+    assert s["messages_superseded"] == expect["superseded"]
+    assert s["messages_accepted"] == expect["accepted"]
+    assert np.isfinite(rmse(loc, scene, 0))
+
+
+def _disjoint_scene(seed):
+    """Robots far apart with short range: most targets are seen by one robot only."""
+    spec = SceneSpec(robots=(RobotSpec((-4.0, 0.0), sensor_range=3.5),
+                             RobotSpec((4.0, 0.0), sensor_range=3.5)),
+                     n_targets=4, duration=25.0, area=(-7.0, 7.0, -3.0, 3.0),
+                     speed=(0.6, 1.0))
+    return make_scene(spec, np.random.default_rng(seed))
+
+
+def _neighbour_only_errors(glob, loc, truth, start=30):
+    """Distances (m) of the global tracks that are not own tracks (the late neighbour
+    estimates) to the nearest true target, pairs beyond 1 m left out."""
+    out = []
+    for k in range(start, len(glob)):
+        nb = glob[k].pos[len(loc[k]):]
+        if len(nb):
+            d = np.linalg.norm(truth[k][:, None] - nb[None], axis=2).min(axis=0)
+            out.extend(d[d < 1.0].tolist())
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_time_compensation_reduces_the_error_of_late_estimates(seed):
+    """0.3 s latency, targets at 0.6-1 m/s: as received, a neighbour estimate lags by about
+    0.2-0.3 m; predicted to the receive time it does not (except right after reversals,
+    where the constant-velocity prediction overshoots)."""
+    scene = _disjoint_scene(seed)
+    net = NetworkSpec(latency_mean=0.3, latency_jitter=0.0, drop_prob=0.0)
+    truth = scene.robots[0].truth_pos
+    err = {}
+    for variant in ("dkcf-adaptive", "dkcf-adaptive-tc"):
+        loc, glob = run(scene, _agents(variant, 2, aligner=None), net=net)
+        err[variant] = _neighbour_only_errors(glob[0], loc[0], truth)
+    late, comp = err["dkcf-adaptive"], err["dkcf-adaptive-tc"]
+    assert len(late) > 100 and len(comp) > 100
+    assert np.median(comp) < 0.6 * np.median(late)
+    assert np.sqrt(np.mean(comp ** 2)) < np.sqrt(np.mean(late ** 2))
+
+
+# ---------------------------------------------------------------------- lidar path
+def test_observe_from_lidar_scans_end_to_end():
+    """The protocol path (scan -> detection -> tracker -> message -> fusion) with exact scans
+    of two static cylinders seen by both robots (walls out of lidar range)."""
+    circles = np.array([[0.5, 1.5], [1.0, -1.5]])
+    poses = [np.array([-3.0, 0.0, 0.0]), np.array([3.0, 0.5, np.pi])]
+    rng = np.random.default_rng(0)
+    # the cylinders stand still: switch the variants' moving-object gate off
+    agents = _agents("dkcf", 2, tracker__min_confirm_displacement=0.0)
+    net = Network(IDEAL, [a.name for a in agents], rng)
+    for k in range(15):
+        t = 0.1 * k
+        for a, pose in zip(agents, poses):
+            _, ranges = synthetic_scan(pose, circles, 0.2, room=(-12, 12, -12, 12), range_max=8.0,
+                                       n_beams=360, noise=0.01, rng=rng)
+            obs = {"scan": ranges.astype(np.float32), "pose": pose.astype(np.float32),
+                   "pose_cov": (1e-4 * np.eye(3)).astype(np.float32),
+                   "odom": np.zeros(2, np.float32)}
+            a.observe(obs, t)
+            net.send(a.name, a.outbox(t), t)
+        for a in agents:
+            g = a.fuse(net.deliver(a.name, t), t)
+    assert agents[0].stats["scans"] == 15 and agents[0].stats["tracks_fused"] > 0
+    assert len(g) == 2
+    d = np.linalg.norm(g.pos[:, None] - circles[None], axis=2).min(axis=1)
+    assert np.all(d < 0.25)
+    with pytest.raises(ValueError, match="r0"):
+        agents[0].observe({"scan": np.zeros(3), "pose": np.zeros(3), "pose_cov": np.eye(3)}, 2.0)
+
+
+def test_same_inputs_give_bit_identical_output():
+    scene = make_scene(dataclasses.replace(FRAMES, duration=8.0), np.random.default_rng(7))
+    outs = []
+    for _ in range(2):
+        _, glob = run(scene, _agents("dkcf-adaptive-tc", 2, aligner=AlignerConfig(prior=None)),
+                      net=NetworkSpec(latency_mean=0.15, latency_jitter=0.05, drop_prob=0.1))
+        outs.append(b"".join(g.ids.tobytes() + g.x.tobytes() + g.P.tobytes() for g in glob[0]))
+    assert outs[0] == outs[1]

@@ -1,0 +1,511 @@
+"""The distributed tracking agent: local tracker + messages + alignment + association + consensus.
+
+One :class:`FusionAgent` per robot implements the ``TrackingAgent`` protocol of
+``trackers.agent``. Per control period (the rollout's order):
+
+1. :meth:`FusionAgent.observe` -- lidar scan -> detections (``trackers.detection``) ->
+   :class:`~trackers.tracker.LocalTracker` step; the result is x_i^+, P_i^+ (predicted to the
+   scan time and updated with the robot's own detections). The outgoing message is built here,
+   so it carries exactly x_i^+ and this period's measurement information u_i, U_i.
+2. :meth:`FusionAgent.outbox` -- that message.
+3. :meth:`FusionAgent.fuse` -- for the messages the network delivered: validate
+   (``trackers.messages``; rejects are counted, never raised), keep the newest per sender
+   (older copies of one delivery are ``messages_superseded``, a stamp not newer than one already
+   fused from that sender is rejected as ``out_of_order``), feed the aligner with pairs of raw
+   detections of the same instant, bring the neighbour's tracks and measurements into the own
+   frame with the current alignment (covariances include its uncertainty), optionally predict
+   them from their stamp to now (``time_compensation``), associate them with the own tracks
+   (``trackers.cross_association``), apply the consensus rule and write the result back into the
+   local tracker.
+
+What is fed to the DKCF equations, and why. ``LocalTracker.step`` has already applied the
+robot's own detection, so the tracker's state *is* x_i^+ (posterior). By the information form
+of the Kalman update, ``P_post^-1 = P_prior^-1 + U_i + sum_j U_j`` can be reached either from
+(prior, all u including u_i) or from (posterior, neighbours' u only). The agent uses the second:
+x_plus, P_plus = the tracker's posterior, and y_i = sum_{j in N_i} u_j, Y_i = sum_{j in N_i} U_j
+(neighbours only). Feeding the paper's y_i including u_i on top of the posterior would count the
+own detection twice; the prior is not exposed by the tracker, and the two are algebraically
+equal. The consensus functions themselves take exactly the paper's inputs.
+
+Where the paper's ``P_i = A M_i A^T + Q`` happens. The fused state and M_i are written back with
+``LocalTracker.set_estimates``; the tracker's next step predicts with its F (= A) and Q, which
+is exactly that equation. (For CI the written-back covariance is the intersected one.)
+
+Global tracks (:meth:`FusionAgent.global_tracks`): the own confirmed tracks after fusion plus
+the neighbours' tracks that match no own track, brought into the own frame (the field-of-view
+extension), all with global ids from the :class:`~trackers.cross_association.CrossAssociator`.
+Neighbour-only tracks come from the newest accepted message of each sender while it is younger
+than ``limits.max_age`` (predicted to now when ``time_compensation`` is on).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from trackers import consensus
+from trackers import weights as weight_rules
+from trackers.agent import LocalAgent
+from trackers.alignment import (
+    AlignerConfig,
+    Alignment,
+    FrameAligner,
+    transform_measurements,
+    transform_states,
+)
+from trackers.cross_association import CrossAssociationConfig, CrossAssociator
+from trackers.detection import DetectorConfig
+from trackers.kalman import predict, process_noise, transition
+from trackers.messages import (
+    REJECTION_REASONS,
+    Message,
+    MessageLimits,
+    MessageRejected,
+    information_from_measurements,
+    make_message,
+    measurements_from_information,
+    position_sigma,
+    validate_message,
+)
+from trackers.tracker import TrackerConfig
+from trackers.tracks import TrackSet
+
+if TYPE_CHECKING:
+    from trackers.variants import VariantConfig
+
+__all__ = ["RULES", "WEIGHT_RULES", "ConsensusConfig", "FusionAgent", "WeightConfig"]
+
+#: Consensus rules: local only, the paper's standard and adaptive DKCF, covariance intersection.
+RULES = ("none", "dkcf", "adaptive", "ci")
+#: Weight rules of the adaptive DKCF (``trackers.weights``).
+WEIGHT_RULES = ("inverse_sigma", "inverse_trace", "exponential")
+
+_POS = np.array([0, 2])
+
+
+@dataclass(frozen=True)
+class ConsensusConfig:
+    """How an agent fuses its neighbours' messages (the variant's ``consensus`` part).
+
+    Attributes:
+        rule: one of :data:`RULES` (default ``"dkcf"``, the paper's standard consensus).
+        time_compensation: predict a neighbour's estimates and measurements from the message
+            stamp to the receiver's time with F(dt), Q(dt) before fusion (default False: fuse
+            as received, as in the paper).
+        use_information: add the neighbours' measurement information u_j, U_j in the DKCF
+            rules (default True, the paper).
+        weight_information: with ``rule="adaptive"``, let the weights also discount the
+            neighbours' information (:func:`trackers.consensus.adaptive_dkcf_weighted_information`,
+            an extension; default False: the paper's rule, weights in the consensus term only).
+        limits: what a received message must satisfy (max age etc.).
+        association: cross-robot association parameters.
+    """
+
+    rule: str = "dkcf"
+    time_compensation: bool = False
+    use_information: bool = True
+    weight_information: bool = False
+    limits: MessageLimits = field(default_factory=MessageLimits)
+    association: CrossAssociationConfig = field(default_factory=CrossAssociationConfig)
+
+    def __post_init__(self) -> None:
+        if self.rule not in RULES:
+            raise ValueError(f"ConsensusConfig.rule must be one of {RULES}, got {self.rule!r}")
+        for name in ("time_compensation", "use_information", "weight_information"):
+            if type(getattr(self, name)) is not bool:
+                raise ValueError(f"ConsensusConfig.{name} must be a bool, got "
+                                 f"{getattr(self, name)!r}")
+        if type(self.limits) is not MessageLimits:
+            raise ValueError(f"ConsensusConfig.limits must be a MessageLimits, got "
+                             f"{self.limits!r}")
+        if type(self.association) is not CrossAssociationConfig:
+            raise ValueError("ConsensusConfig.association must be a CrossAssociationConfig, "
+                             f"got {self.association!r}")
+
+
+@dataclass(frozen=True)
+class WeightConfig:
+    """Neighbour weights of the adaptive DKCF (the variant's ``weights`` part).
+
+    Attributes:
+        rule: one of :data:`WEIGHT_RULES` (default ``"inverse_sigma"``, the paper's).
+        tau: temperature (m^2) of the ``"exponential"`` rule (default 0.05).
+    """
+
+    rule: str = "inverse_sigma"
+    tau: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.rule not in WEIGHT_RULES:
+            raise ValueError(f"WeightConfig.rule must be one of {WEIGHT_RULES}, got "
+                             f"{self.rule!r}")
+        if not (isinstance(self.tau, (int, float)) and math.isfinite(self.tau)
+                and self.tau > 0):
+            raise ValueError(f"WeightConfig.tau must be finite and > 0, got {self.tau!r}")
+
+
+@dataclass(frozen=True)
+class _Neighbour:
+    """One sender's contribution this period, in the own frame."""
+
+    sender: str
+    stamp: float
+    t_x: float  # time x refers to: the receiver's time with time compensation, else stamp
+    sigma: float
+    x: np.ndarray  # (m, 4)
+    P: np.ndarray  # (m, 4, 4)
+    gids: np.ndarray  # (m,)
+    to_own: np.ndarray  # (m,) own index or -1
+    info_rows: np.ndarray  # (k,) rows of x that carry information
+    u: np.ndarray  # (k, 4)
+    U: np.ndarray  # (k, 4, 4)
+
+
+_IDENTITY = Alignment(np.zeros(3), np.zeros((3, 3)), 0.0)
+
+
+class FusionAgent:
+    """A robot's tracking agent with distributed fusion (``TrackingAgent`` protocol).
+
+    Detection and local tracking are a :class:`~trackers.agent.LocalAgent` (its tracker is
+    :attr:`tracker`); this class adds messages, alignment, association and consensus.
+
+    Args:
+        name: the robot's agent name (e.g. ``"robot_0"``); its own messages are ignored.
+        beam_angles: ``(n_beams,)`` lidar beam angles in the laser frame (rad).
+        range_max: lidar range (m); readings at or beyond it are no return.
+        detector, tracker: the local pipeline's parts (None: defaults).
+        aligner: frame alignment (None: the map frames are trusted to coincide, the paper's TF
+            tree: identity transform without uncertainty).
+        consensus: fusion rule and message handling (None: the default standard DKCF).
+        weights: weight rule of the adaptive DKCF (None: the paper's inverse sigma).
+    """
+
+    def __init__(self, name: str, *, beam_angles: np.ndarray, range_max: float,
+                 detector: DetectorConfig | None = None, tracker: TrackerConfig | None = None,
+                 aligner: AlignerConfig | None = None, consensus: ConsensusConfig | None = None,
+                 weights: WeightConfig | None = None):
+        consensus = ConsensusConfig() if consensus is None else consensus
+        weights = WeightConfig() if weights is None else weights
+        for what, v, cls in (("aligner", aligner, AlignerConfig),
+                             ("consensus", consensus, ConsensusConfig),
+                             ("weights", weights, WeightConfig)):
+            if v is not None and type(v) is not cls:
+                raise ValueError(f"agent {name!r}: {what} must be a {cls.__name__}, got {v!r}")
+        self._local = LocalAgent(name, beam_angles=beam_angles, range_max=range_max,
+                                 detector=DetectorConfig() if detector is None else detector,
+                                 tracker=TrackerConfig() if tracker is None else tracker)
+        self.name = name
+        self.tracker = self._local.tracker
+        self.aligner = aligner
+        self.consensus = consensus
+        self.weights = weights
+        self._assoc = CrossAssociator(consensus.association)
+        self._aligners: dict[str, FrameAligner] = {}
+        self._last_stamp: dict[str, float] = {}
+        self._latest: dict[str, _Neighbour] = {}
+        self._history: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._outgoing: Message | None = None
+        self._sigma = math.nan
+        self._det = (np.zeros((0, 2)), np.zeros((0, 2, 2)))
+        self._global = TrackSet.empty()
+        self._gauges: dict[str, float] = {"neighbour_weight_mean": 0.0}
+        self._counters: dict[str, int] = {
+            "messages_received": 0, "messages_accepted": 0, "messages_superseded": 0,
+            "messages_unaligned": 0, "tracks_fused": 0, "fusion_rejected": 0,
+            **{f"messages_rejected_{r}": 0 for r in (*REJECTION_REASONS, "out_of_order")},
+        }
+
+    @classmethod
+    def from_variant(cls, name: str, variant: VariantConfig, *, beam_angles: np.ndarray,
+                     range_max: float) -> FusionAgent:
+        """Factory used by :func:`trackers.variants.make_agent`."""
+        return cls(name, beam_angles=beam_angles, range_max=range_max,
+                   detector=variant.detector, tracker=variant.tracker, aligner=variant.aligner,
+                   consensus=variant.consensus, weights=variant.weights)
+
+    # ------------------------------------------------------------------ protocol
+    def observe(self, obs: Mapping[str, np.ndarray], t: float) -> TrackSet:
+        """Detect objects in this period's scan and step the local tracker.
+
+        Args:
+            obs: the env observation: ``scan (n_beams,)`` ranges (m), ``pose (3,)`` believed
+                [x, y, yaw] in the map frame, ``pose_cov (3, 3)``.
+            t: time of the scan (s), not earlier than the previous one.
+
+        Returns:
+            The confirmed local tracks x_i^+ (map frame, local ids).
+
+        Raises:
+            ValueError: naming this agent and the field, for a malformed observation or a
+                decreasing ``t`` (nothing is changed then).
+        """
+        tracks = self._local.observe(obs, t)  # validates obs and t
+        self._after_step(float(t), position_sigma(np.asarray(obs["pose_cov"], np.float64)),
+                         *self._local.last_detections())
+        return tracks
+
+    def observe_detections(self, t: float, z: np.ndarray, R: np.ndarray,
+                           sigma: float) -> TrackSet:
+        """:meth:`observe` from detections instead of a scan (synthetic data, replays): step the
+        tracker with ``z (k, 2)``, ``R (k, 2, 2)`` (map frame) at ``t`` (s); ``sigma`` (m, > 0)
+        is the robot's position std for its message. The lidar counters of :attr:`stats`
+        (scans, beams, ...) count :meth:`observe` only."""
+        if not (isinstance(sigma, (int, float)) and math.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"agent {self.name!r}: sigma must be finite and > 0, got {sigma!r}")
+        try:
+            self.tracker.step(t, z, R)
+        except ValueError as e:
+            raise ValueError(f"agent {self.name!r}: {e}") from None
+        self._after_step(float(t), float(sigma), np.asarray(z, np.float64).reshape(-1, 2),
+                         np.asarray(R, np.float64).reshape(-1, 2, 2))
+        return self.tracker.confirmed()
+
+    def _after_step(self, t: float, sigma: float, z: np.ndarray, R: np.ndarray) -> None:
+        self._sigma = sigma
+        self._det = (z.copy(), R.copy())
+        ids, zm, Rm = self.tracker.measured()
+        keep = self.consensus.limits.max_age + 1e-6
+        self._history = [h for h in self._history if h[0] >= t - keep] + [(t, ids, zm, Rm)]
+        self._outgoing = make_message(self.name, t, sigma, self.tracker.confirmed(), ids, zm, Rm)
+        # Global ids are assigned in fuse(), after association: a new own track may take the
+        # global id of a neighbour-only track of the same object.
+
+    def outbox(self, t: float) -> Message | None:
+        """The message of the last observation (x_i^+, u_i, U_i stamped with its time), or None
+        before the first observation."""
+        return self._outgoing
+
+    def local_tracks(self) -> TrackSet:
+        """The robot's own confirmed tracks (after fusion once :meth:`fuse` ran), local ids."""
+        return self.tracker.confirmed()
+
+    def global_tracks(self) -> TrackSet:
+        """Own fused tracks (first, in local-track order) plus neighbour-only tracks in the own
+        frame, with global ids, as of the last :meth:`fuse`."""
+        return self._global
+
+    def last_detections(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(z (k, 2), R (k, 2, 2))`` of the last observation, map frame."""
+        return self._det[0].copy(), self._det[1].copy()
+
+    @property
+    def stats(self) -> dict[str, int | float]:
+        """Counters: messages (received, accepted, ``messages_rejected_<reason>``, superseded,
+        unaligned), tracks fused, fusion results refused as non-finite or not positive
+        definite (``fusion_rejected``), alignment outcomes summed over neighbours, association
+        (links, merges, mistracks removed), the local tracker's counters, the current
+        numbers of global and neighbour-only tracks, and ``neighbour_weight_mean``: the mean
+        neighbour weight of the last adaptive fusion (0 before any)."""
+        out: dict[str, int | float] = dict(self._local.stats)
+        for k in ("messages_received", "messages_ignored"):
+            out.pop(k, None)
+        out.update(self._counters)
+        out.update(self._gauges)
+        align = {f"alignment_{s}": 0 for s in ("accepted", "reset", "few_objects", "few_pairs",
+                                                "collinear", "inconsistent")}
+        for a in self._aligners.values():
+            for k, v in a.stats.items():
+                align[k] = align.get(k, 0) + v
+        out.update(align)
+        out.update(self._assoc.stats)
+        out["global_tracks"] = len(self._global)
+        out["neighbour_only_tracks"] = int(sum((n.to_own < 0).sum() for n in self._latest.values()))
+        return out
+
+    def alignment(self, sender: str, t: float) -> Alignment | None:
+        """The current transform ``sender`` frame -> own frame at ``t`` (s), None if none."""
+        if self.aligner is None:
+            return _IDENTITY
+        a = self._aligners.get(sender)
+        return None if a is None else a.current(t)
+
+    # ------------------------------------------------------------------ fusion
+    def fuse(self, messages: Sequence[Message], t: float) -> TrackSet:
+        """Fuse the delivered ``messages`` at time ``t`` (s) and return the global tracks.
+
+        Invalid messages are rejected and counted in :attr:`stats`; they never raise or change
+        the agent's state. Call after :meth:`observe` of the same period.
+        """
+        t = float(t)
+        if self.tracker.t is None:
+            raise ValueError(f"agent {self.name!r}: fuse() before the first observe()")
+        newest = self._accept(messages, t)
+        own = self.tracker.confirmed()
+        nbrs = []
+        for sender in sorted(newest):
+            nb = self._prepare(newest[sender], own, t)
+            if nb is not None:
+                nbrs.append(nb)
+                self._latest[sender] = nb
+        self._assoc.own_gids(own.ids)
+        if nbrs and len(own) and self.consensus.rule != "none":
+            self._consensus(own, nbrs)
+        self._global = self._assemble(t)
+        return self._global
+
+    def _accept(self, messages: Sequence[Message], t: float) -> dict[str, Message]:
+        newest: dict[str, Message] = {}
+        try:
+            items = list(messages)
+        except TypeError:
+            items = [messages]
+        for payload in items:
+            self._counters["messages_received"] += 1
+            try:
+                m = validate_message(payload, receiver=self.name, now=t,
+                                     limits=self.consensus.limits)
+            except MessageRejected as e:
+                self._counters[f"messages_rejected_{e.reason}"] += 1
+                continue
+            last = self._last_stamp.get(m.sender)
+            if last is not None and m.stamp <= last:
+                self._counters["messages_rejected_out_of_order"] += 1
+                continue
+            prev = newest.get(m.sender)
+            if prev is not None:
+                self._counters["messages_superseded"] += 1
+                if m.stamp <= prev.stamp:
+                    continue
+            newest[m.sender] = m
+        for sender, m in newest.items():
+            self._last_stamp[sender] = m.stamp
+            self._counters["messages_accepted"] += 1
+        return newest
+
+    def _own_measurements_at(self, stamp: float):
+        for ts, ids, z, R in reversed(self._history):
+            if abs(ts - stamp) <= 1e-6 * max(1.0, abs(stamp)):
+                return ids, z, R
+        return None
+
+    def _prepare(self, m: Message, own: TrackSet, t: float) -> _Neighbour | None:
+        """Align, time-compensate and associate one validated message."""
+        cfg = self.consensus
+        nz, nR = measurements_from_information(m.u, m.U)
+        if self.aligner is not None:
+            aligner = self._aligners.get(m.sender)
+            if aligner is None:
+                aligner = self._aligners[m.sender] = FrameAligner(self.aligner)
+            mine = self._own_measurements_at(m.stamp)
+            if mine is not None:
+                aligner.add_pairs(m.stamp, mine[0], mine[1], mine[2], m.info_ids, nz, nR)
+            aligner.update(t)
+        al = self.alignment(m.sender, t)
+        if al is None:
+            self._counters["messages_unaligned"] += 1
+            return None
+        cov = None if self.aligner is None else al.cov
+        x, P = m.x, m.P
+        dt = t - m.stamp
+        order = np.argsort(m.ids)
+        rows = order[np.searchsorted(m.ids, m.info_ids, sorter=order)] if len(m.info_ids) \
+            else np.zeros(0, np.int64)
+        if cfg.time_compensation and dt > 0:
+            F = transition(dt)
+            Q = process_noise(dt, self.tracker.config.accel_var)
+            # The measurement moves with the track's velocity; its covariance grows by the
+            # process noise and the velocity uncertainty over dt (correlation neglected).
+            v = x[rows][:, [1, 3]]
+            Pvv = P[rows][:, [1, 3]][:, :, [1, 3]]
+            nz = nz + dt * v
+            nR = nR + Q[np.ix_(_POS, _POS)] + dt * dt * Pvv
+            x, P = predict(x, P, F, Q)
+        xo, Po = transform_states(al.params, cov, x, P)
+        zo, Ro = transform_measurements(al.params, cov, nz, nR)
+        uo, Uo = information_from_measurements(zo, Ro)
+        res = self._assoc.associate(m.sender, own.ids, own.x, own.P, m.ids, xo[:, _POS],
+                                    Po[:, _POS][:, :, _POS])
+        t_x = t if cfg.time_compensation else m.stamp
+        return _Neighbour(m.sender, m.stamp, t_x, m.sigma, xo, Po, res.nbr_gids,
+                          res.nbr_to_own, rows, uo, Uo)
+
+    def _consensus(self, own: TrackSet, nbrs: list[_Neighbour]) -> None:
+        cfg = self.consensus
+        n, J = len(own), len(nbrs)
+        xn = np.zeros((n, J, 4))
+        Pn = np.broadcast_to(np.eye(4), (n, J, 4, 4)).copy()
+        mask = np.zeros((n, J), dtype=bool)
+        u = np.zeros((n, J, 4))
+        U = np.zeros((n, J, 4, 4))
+        umask = np.zeros((n, J), dtype=bool)
+        for j, nb in enumerate(nbrs):
+            k = np.flatnonzero(nb.to_own >= 0)
+            i = nb.to_own[k]
+            xn[i, j], Pn[i, j], mask[i, j] = nb.x[k], nb.P[k], True
+            paired = nb.to_own[nb.info_rows] >= 0
+            ii = nb.to_own[nb.info_rows[paired]]
+            u[ii, j], U[ii, j], umask[ii, j] = nb.u[paired], nb.U[paired], True
+        rows = np.flatnonzero(mask.any(axis=1))
+        if not len(rows):
+            return
+        x0, P0 = own.x[rows], own.P[rows]
+        xn, Pn, mask, u, U, umask = xn[rows], Pn[rows], mask[rows], u[rows], U[rows], umask[rows]
+        if not cfg.use_information:
+            umask[:] = False
+        if cfg.rule == "ci":
+            out = consensus.covariance_intersection(x0, P0, xn, Pn, mask)
+        else:
+            y, Y = consensus.aggregate_information(u, U, umask)
+            if cfg.rule == "dkcf":
+                out = consensus.dkcf(x0, P0, y, Y, xn, mask)
+            elif cfg.weight_information:
+                out = consensus.adaptive_dkcf_weighted_information(
+                    x0, P0, u, U, umask, xn, mask, self._weights(P0, Pn, mask, nbrs))
+            else:
+                out = consensus.adaptive_dkcf(x0, P0, y, Y, xn, mask,
+                                              self._weights(P0, Pn, mask, nbrs)[:, 1:])
+        # A valid but numerically extreme message must not corrupt the tracker: only finite,
+        # symmetric positive definite results are written back.
+        ok = np.isfinite(out.x).all(axis=1) & np.isfinite(out.M).all(axis=(1, 2))
+        if ok.any():
+            ok[ok] = np.linalg.eigvalsh(out.M[ok])[:, 0] > 0
+        self._counters["fusion_rejected"] += int((~ok).sum())
+        if ok.any():
+            self.tracker.set_estimates(own.ids[rows[ok]], out.x[ok], out.M[ok])
+        self._counters["tracks_fused"] += int(ok.sum())
+
+    def _weights(self, P0: np.ndarray, Pn: np.ndarray, mask: np.ndarray,
+                 nbrs: list[_Neighbour]) -> np.ndarray:
+        """Weights ``(n, J + 1)`` over self (column 0) and the neighbours, per track."""
+        full = np.concatenate([np.ones((len(P0), 1), dtype=bool), mask], axis=1)
+        rule = self.weights.rule
+        if rule == "inverse_sigma":
+            sig = np.array([self._sigma] + [nb.sigma for nb in nbrs])
+            w = weight_rules.inverse_sigma_weights(np.broadcast_to(sig, full.shape), full)
+        else:
+            allP = np.concatenate([P0[:, None], Pn], axis=1)
+            if rule == "inverse_trace":
+                w = weight_rules.inverse_trace_weights(allP, full)
+            else:
+                w = weight_rules.exponential_weights(allP, full, tau=self.weights.tau)
+        self._gauges["neighbour_weight_mean"] = float(w[:, 1:][mask].mean()) if mask.any() else 0.0
+        return w
+
+    def _assemble(self, t: float) -> TrackSet:
+        """Own confirmed tracks (global ids) + neighbour-only tracks of recent messages."""
+        own = self.tracker.confirmed()
+        gids = self._assoc.own_gids(own.ids)
+        sets = [TrackSet(gids, own.x, own.P)]
+        taken = set(gids.tolist())
+        for sender in sorted(self._latest):
+            nb = self._latest[sender]
+            if t - nb.stamp > self.consensus.limits.max_age:
+                del self._latest[sender]
+                continue
+            k = np.flatnonzero(nb.to_own < 0)
+            k = k[[int(g) not in taken for g in nb.gids[k]]] if len(k) else k
+            if not len(k):
+                continue
+            x, P = nb.x[k], nb.P[k]
+            if self.consensus.time_compensation and t > nb.t_x:
+                dt = t - nb.t_x
+                x, P = predict(x, P, transition(dt),
+                               process_noise(dt, self.tracker.config.accel_var))
+            sets.append(TrackSet(nb.gids[k], x, P))
+            taken.update(nb.gids[k].tolist())
+        return TrackSet.concatenate(sets)

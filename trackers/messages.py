@@ -1,0 +1,316 @@
+"""The message one robot broadcasts each control period, and its validation on receipt.
+
+A :class:`Message` is a plain wire payload: it is built by the sender (:func:`make_message`)
+and travels through a network that may delay, reorder or (in tests) corrupt it. The receiver
+never trusts it: :func:`validate_message` checks every field and returns a normalised private
+copy (float64 / int64 arrays, covariances symmetrised) or raises :class:`MessageRejected`
+whose ``reason`` is a short tag the agent counts as ``messages_rejected_<reason>``.
+
+Contents (frames and units as in ``trackers.tracks``):
+
+* ``sender`` (str), ``stamp`` (s of simulated time of the sender's observation),
+* ``sigma`` (m): the sender's position standard deviation from its pose covariance,
+  ``sqrt(trace(pose_cov[:2, :2]) / 2)`` (the RMS per-axis std, see :func:`position_sigma`),
+* its confirmed tracks ``ids (n,)``, ``x (n, 4)``, ``P (n, 4, 4)`` in the sender's map frame,
+* its measurement information for the confirmed tracks it updated this period:
+  ``info_ids (m,)`` (a subset of ``ids``), ``u = H^T R^-1 z (m, 4)``, ``U = H^T R^-1 H (m, 4, 4)``
+  with ``z``, ``R`` the detection and its covariance in the sender's map frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from trackers.tracks import H, TrackSet
+
+__all__ = [
+    "REJECTION_REASONS",
+    "Message",
+    "MessageLimits",
+    "MessageRejected",
+    "information_from_measurements",
+    "make_message",
+    "measurements_from_information",
+    "position_sigma",
+    "validate_message",
+]
+
+#: Every tag :func:`validate_message` can reject with (the agent counts
+#: ``messages_rejected_<tag>``).
+REJECTION_REASONS = (
+    "not_message",  # payload is not a Message
+    "sender",  # sender not a non-empty str
+    "self",  # the receiver's own message
+    "stamp",  # stamp not a finite real number
+    "future",  # stamp later than the receiver's time
+    "stale",  # stamp older than max_age
+    "sigma",  # sigma not a finite positive real number
+    "shape",  # an array of the wrong shape or dtype kind
+    "nonfinite",  # NaN or inf in ids, x, P, u or U
+    "out_of_range",  # magnitude beyond the configured bounds (also of z = U^-1 u, R = U^-1)
+    "ids",  # duplicate track ids, or info ids that are not track ids
+    "asymmetric",  # P or U not symmetric
+    "not_pd",  # P not positive definite, or U's position block not positive definite
+    "info_structure",  # u or U not of the form H^T R^-1 z, H^T R^-1 H
+)
+
+_POS = np.array([0, 2])
+_VEL = np.array([1, 3])
+
+
+class MessageRejected(ValueError):
+    """A received payload failed validation; ``reason`` is one of :data:`REJECTION_REASONS`."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"message rejected ({reason}): {detail}")
+        self.reason = reason
+
+
+@dataclass(frozen=True, eq=False)
+class Message:
+    """One robot's broadcast for one control period (see the module docstring).
+
+    A wire payload: the constructor stores what it is given unchanged and checks nothing,
+    so a receiver must pass it through :func:`validate_message` before use.
+    """
+
+    sender: str
+    stamp: float
+    sigma: float
+    ids: np.ndarray
+    x: np.ndarray
+    P: np.ndarray
+    info_ids: np.ndarray
+    u: np.ndarray
+    U: np.ndarray
+
+    @property
+    def tracks(self) -> TrackSet:
+        """The sender's confirmed tracks (only meaningful on a validated message)."""
+        return TrackSet(self.ids, self.x, self.P)
+
+
+@dataclass(frozen=True)
+class MessageLimits:
+    """What a receiver accepts.
+
+    Attributes:
+        max_age: oldest accepted ``now - stamp`` in s (default 1.0 s: ten control periods at
+            10 Hz, several times the default network latency of 0.15 +- 0.05 s).
+        future_tolerance: a stamp up to this many s after ``now`` is still accepted (float
+            round-off between robots sharing the simulation clock); default 1e-6 s.
+        max_abs_state: bound on ``|x|`` entries (m, m/s); default 1e6.
+        max_abs_cov: bound on ``|P|`` and ``|U|`` entries (m^2 and m^-2 ...); default 1e12.
+        max_abs_info: bound on ``|u|`` entries; default 1e15.
+        symmetry_rtol: ``|A - A^T| <= symmetry_rtol * (1 + max|A|)`` counts as symmetric;
+            default 1e-6.
+        pd_rtol: smallest eigenvalue must exceed ``pd_rtol * max(|eig|)`` (and 0); default 1e-12.
+        structure_atol: entries of u (velocity) and U (outside the position block) that must
+            be zero may be off by this much relative to the largest entry; default 1e-9.
+        max_tracks: most tracks one message may carry; default 10000.
+    """
+
+    max_age: float = 1.0
+    future_tolerance: float = 1e-6
+    max_abs_state: float = 1e6
+    max_abs_cov: float = 1e12
+    max_abs_info: float = 1e15
+    symmetry_rtol: float = 1e-6
+    pd_rtol: float = 1e-12
+    structure_atol: float = 1e-9
+    max_tracks: int = 10000
+
+    def __post_init__(self) -> None:
+        for name in ("max_age", "future_tolerance", "max_abs_state", "max_abs_cov",
+                     "max_abs_info", "symmetry_rtol", "pd_rtol", "structure_atol"):
+            v = getattr(self, name)
+            if not _is_real(v) or math.isnan(v) or v < 0:
+                raise ValueError(f"MessageLimits.{name} must be a number >= 0, got {v!r}")
+        if not isinstance(self.max_tracks, int) or self.max_tracks < 0:
+            raise ValueError(f"MessageLimits.max_tracks must be an int >= 0, got "
+                             f"{self.max_tracks!r}")
+
+
+def _is_real(v: object) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+
+
+def position_sigma(pose_cov: np.ndarray) -> float:
+    """Position std (m) of a robot from its (3, 3) pose covariance over [x, y, yaw]:
+    ``sqrt(trace(pose_cov[:2, :2]) / 2)``, the RMS of the x and y standard deviations."""
+    c = np.asarray(pose_cov, dtype=np.float64)
+    if c.shape != (3, 3) or not np.isfinite(c).all():
+        raise ValueError(f"pose_cov must be a finite (3, 3) array, got shape {c.shape}")
+    var = 0.5 * (c[0, 0] + c[1, 1])
+    if var < 0:
+        raise ValueError(f"pose_cov has negative position variance {var!r}")
+    return float(math.sqrt(var))
+
+
+def information_from_measurements(z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``u = H^T R^-1 z (m, 4)`` and ``U = H^T R^-1 H (m, 4, 4)`` for ``z (m, 2)``, ``R (m, 2, 2)``
+    (R symmetric positive definite)."""
+    z = np.asarray(z, dtype=np.float64).reshape(-1, 2)
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 2, 2)
+    if len(z) != len(R):
+        raise ValueError(f"z and R disagree in length ({len(z)}, {len(R)})")
+    Ri = np.linalg.inv(R) if len(R) else np.zeros((0, 2, 2))
+    Ri = 0.5 * (Ri + np.swapaxes(Ri, 1, 2))
+    u = np.einsum("ji,mjk,mk->mi", H, Ri, z)
+    U = np.einsum("ji,mjk,kl->mil", H, Ri, H)
+    return u, U
+
+
+def measurements_from_information(u: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`information_from_measurements`: ``z (m, 2)``, ``R (m, 2, 2)`` from
+    ``u (m, 4)`` and ``U (m, 4, 4)`` whose position block is positive definite."""
+    u = np.asarray(u, dtype=np.float64).reshape(-1, 4)
+    U = np.asarray(U, dtype=np.float64).reshape(-1, 4, 4)
+    if len(u) == 0:
+        return np.zeros((0, 2)), np.zeros((0, 2, 2))
+    R = np.linalg.inv(U[:, _POS][:, :, _POS])
+    R = 0.5 * (R + np.swapaxes(R, 1, 2))
+    z = np.einsum("mij,mj->mi", R, u[:, _POS])
+    return z, R
+
+
+def make_message(sender: str, stamp: float, sigma: float, tracks: TrackSet,
+                 info_ids: np.ndarray, z: np.ndarray, R: np.ndarray) -> Message:
+    """Build a well-formed message from the sender's confirmed ``tracks`` and the detections
+    ``z (m, 2)``, ``R (m, 2, 2)`` that updated the tracks ``info_ids (m,)`` this period."""
+    u, U = information_from_measurements(z, R)
+    return Message(
+        sender=str(sender), stamp=float(stamp), sigma=float(sigma),
+        ids=tracks.ids.copy(), x=tracks.x.copy(), P=tracks.P.copy(),
+        info_ids=np.asarray(info_ids, dtype=np.int64).reshape(-1).copy(), u=u, U=U,
+    )
+
+
+def _array(name: str, value: object, shape_tail: tuple[int, ...], n: int | None,
+           kind: str) -> np.ndarray:
+    """``value`` as a float64/int64 array of shape ``(n, *shape_tail)``; MessageRejected("shape")
+    if it is not a numeric array of that shape (``n`` None: any leading length)."""
+    if not isinstance(value, np.ndarray):
+        raise MessageRejected("shape", f"{name} is a {type(value).__name__}, not an ndarray")
+    if value.dtype.kind not in ("f", "i", "u") or (kind == "i" and value.dtype.kind == "f"):
+        raise MessageRejected("shape", f"{name} has dtype {value.dtype}")
+    if value.ndim != 1 + len(shape_tail) or value.shape[1:] != shape_tail or (
+            n is not None and value.shape[0] != n):
+        want = ("n" if n is None else str(n),) + tuple(str(s) for s in shape_tail)
+        raise MessageRejected("shape", f"{name} has shape {value.shape}, want ({', '.join(want)})")
+    if kind == "i":
+        if value.dtype.kind == "u" and value.size and value.max() > np.iinfo(np.int64).max:
+            raise MessageRejected("out_of_range", f"{name} exceeds int64")
+        return value.astype(np.int64, copy=True)
+    return value.astype(np.float64, copy=True)
+
+
+def _check_symmetric(name: str, A: np.ndarray, rtol: float) -> np.ndarray:
+    if not len(A):
+        return A
+    scale = 1.0 + np.abs(A).max(axis=(1, 2))
+    asym = np.abs(A - np.swapaxes(A, 1, 2)).max(axis=(1, 2))
+    bad = np.flatnonzero(asym > rtol * scale)
+    if len(bad):
+        raise MessageRejected("asymmetric", f"{name}[{bad[0]}] is not symmetric "
+                              f"(max |A - A^T| = {asym[bad[0]]:.3g})")
+    return 0.5 * (A + np.swapaxes(A, 1, 2))
+
+
+def _check_pd(name: str, A: np.ndarray, rtol: float) -> None:
+    if not len(A):
+        return
+    eig = np.linalg.eigvalsh(A)
+    bad = np.flatnonzero(eig[:, 0] <= rtol * np.abs(eig).max(axis=1))
+    if len(bad):
+        raise MessageRejected("not_pd", f"{name}[{bad[0]}] is not positive definite "
+                              f"(smallest eigenvalue {eig[bad[0], 0]:.3g})")
+
+
+def validate_message(payload: object, *, receiver: str, now: float,
+                     limits: MessageLimits = MessageLimits()) -> Message:
+    """Check a received payload and return a normalised private copy of it.
+
+    Args:
+        payload: whatever the network delivered.
+        receiver: the receiving agent's name (its own messages are rejected as ``self``).
+        now: the receiver's current time in s.
+        limits: what is accepted.
+
+    Returns:
+        A new :class:`Message` with float64/int64 arrays owned by the caller, ``P`` and ``U``
+        exactly symmetric, ``stamp`` and ``sigma`` plain floats.
+
+    Raises:
+        MessageRejected: with ``reason`` in :data:`REJECTION_REASONS`; checks run in the order
+        of that tuple and the first failure is reported. Nothing is modified.
+    """
+    if not isinstance(payload, Message):
+        raise MessageRejected("not_message", f"payload is a {type(payload).__name__}")
+    m = payload
+    if not isinstance(m.sender, str) or not m.sender:
+        raise MessageRejected("sender", f"sender {m.sender!r} is not a non-empty str")
+    if m.sender == receiver:
+        raise MessageRejected("self", f"message from the receiver {receiver!r} itself")
+    if not _is_real(m.stamp) or not math.isfinite(float(m.stamp)):
+        raise MessageRejected("stamp", f"stamp {m.stamp!r} from {m.sender!r} is not finite")
+    stamp = float(m.stamp)
+    if stamp > now + limits.future_tolerance:
+        raise MessageRejected("future", f"stamp {stamp!r} from {m.sender!r} is after now={now!r}")
+    if now - stamp > limits.max_age:
+        raise MessageRejected("stale", f"stamp {stamp!r} from {m.sender!r} is "
+                              f"{now - stamp:.3g} s old (max_age {limits.max_age})")
+    if not _is_real(m.sigma) or not math.isfinite(float(m.sigma)) or not float(m.sigma) > 0:
+        raise MessageRejected("sigma", f"sigma {m.sigma!r} from {m.sender!r} is not finite > 0")
+
+    ids = _array("ids", m.ids, (), None, "i")
+    n = len(ids)
+    if n > limits.max_tracks:
+        raise MessageRejected("shape", f"{n} tracks exceed max_tracks={limits.max_tracks}")
+    x = _array("x", m.x, (4,), n, "f")
+    P = _array("P", m.P, (4, 4), n, "f")
+    info_ids = _array("info_ids", m.info_ids, (), None, "i")
+    k = len(info_ids)
+    u = _array("u", m.u, (4,), k, "f")
+    U = _array("U", m.U, (4, 4), k, "f")
+
+    for name, a in (("x", x), ("P", P), ("u", u), ("U", U)):
+        if not np.isfinite(a).all():
+            raise MessageRejected("nonfinite", f"{name} from {m.sender!r} has NaN or inf")
+    for name, a, bound in (("x", x, limits.max_abs_state), ("P", P, limits.max_abs_cov),
+                           ("u", u, limits.max_abs_info), ("U", U, limits.max_abs_cov)):
+        if a.size and np.abs(a).max() > bound:
+            raise MessageRejected("out_of_range", f"|{name}| from {m.sender!r} exceeds {bound:g}")
+
+    if len(np.unique(ids)) != n:
+        raise MessageRejected("ids", f"duplicate track ids from {m.sender!r}")
+    if len(np.unique(info_ids)) != k or not np.isin(info_ids, ids).all():
+        raise MessageRejected("ids", f"info_ids from {m.sender!r} are duplicated or not among "
+                              "its track ids")
+
+    P = _check_symmetric("P", P, limits.symmetry_rtol)
+    U = _check_symmetric("U", U, limits.symmetry_rtol)
+    _check_pd("P", P, limits.pd_rtol)
+    _check_pd("U[pos]", U[:, _POS][:, :, _POS], limits.pd_rtol)
+
+    if k:
+        scale_u = np.abs(u).max(axis=1)
+        scale_U = np.abs(U).max(axis=(1, 2))
+        off = np.ones((4, 4), dtype=bool)
+        off[np.ix_(_POS, _POS)] = False
+        bad_u = np.abs(u[:, _VEL]).max(axis=1) > limits.structure_atol * scale_u
+        bad_U = np.abs(U[:, off]).max(axis=1) > limits.structure_atol * scale_U
+        if bad_u.any() or bad_U.any():
+            raise MessageRejected("info_structure", f"u/U from {m.sender!r} are not of the form "
+                                  "H^T R^-1 z, H^T R^-1 H (velocity entries must be 0)")
+        z, R = measurements_from_information(u, U)
+        if not (np.isfinite(z).all() and np.abs(z).max() <= limits.max_abs_state
+                and np.abs(R).max() <= limits.max_abs_cov):
+            raise MessageRejected("out_of_range", f"measurements z = U^-1 u from {m.sender!r} "
+                                  f"exceed {limits.max_abs_state:g} (or R = U^-1 exceeds "
+                                  f"{limits.max_abs_cov:g})")
+    return Message(sender=m.sender, stamp=stamp, sigma=float(m.sigma), ids=ids, x=x, P=P,
+                   info_ids=info_ids, u=u, U=U)

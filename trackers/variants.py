@@ -1,0 +1,183 @@
+"""Named tracking variants: each name maps to a frozen configuration of parts.
+
+A variant is data (:class:`VariantConfig`): the factory of its agent class and the frozen
+configs of its parts (detector, tracker, aligner, consensus rule, weight rule). Adding a
+variant is one entry in :data:`VARIANTS`, not a subclass. A factory is called as
+``factory(name, variant, *, beam_angles, range_max)`` and returns a
+:class:`~trackers.agent.TrackingAgent`; it reads the parts it needs from ``variant``.
+
+Overrides given to :func:`make_agent` change parts without touching the registry:
+
+* ``part=config`` replaces a whole part (``detector=DetectorConfig(eps=0.2)``);
+* ``part__field=value`` replaces one field of a part (``tracker__max_misses=10``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from trackers.agent import LocalAgent, TrackingAgent
+from trackers.alignment import AlignerConfig
+from trackers.detection import DetectorConfig
+from trackers.fusion import ConsensusConfig, FusionAgent, WeightConfig
+from trackers.tracker import TrackerConfig
+
+__all__ = ["PARTS", "VARIANTS", "VariantConfig", "configure", "make_agent", "variant_names"]
+
+#: Names of the replaceable parts of a variant (fields of :class:`VariantConfig`).
+PARTS = ("detector", "tracker", "aligner", "consensus", "weights")
+
+
+#: The tracker of every registered variant: the default thresholds plus the moving-object gate
+#: (a track is confirmed once it has moved 0.4 m from its birth position), so static structure
+#: that leaks through the detector (walls seen by a drifting robot, whose believed pose jumps by
+#: up to ~0.2 m at a map-matching fix) is never confirmed as an object.
+VARIANT_TRACKER = TrackerConfig(min_confirm_displacement=0.4)
+
+
+@dataclass(frozen=True)
+class VariantConfig:
+    """One tracking pipeline.
+
+    Attributes:
+        factory: builds the agent: ``factory(name, variant, *, beam_angles, range_max)``.
+        detector: scan -> detections parameters.
+        tracker: local tracker thresholds.
+        aligner: frame-alignment config (fusion variants), None when unused.
+        consensus: fusion-rule config (fusion variants), None when unused.
+        weights: neighbour-weight rule config (fusion variants), None when unused.
+        description: one line for listings and reports.
+    """
+
+    factory: Callable[..., TrackingAgent]
+    detector: DetectorConfig = dataclasses.field(default_factory=DetectorConfig)
+    tracker: TrackerConfig = dataclasses.field(default_factory=lambda: VARIANT_TRACKER)
+    aligner: Any = None
+    consensus: Any = None
+    weights: Any = None
+    description: str = ""
+
+
+#: The registry: variant name -> configuration. Read-only; one entry per variant.
+VARIANTS: Mapping[str, VariantConfig] = MappingProxyType(
+    {
+        "local": VariantConfig(
+            factory=LocalAgent.from_variant,
+            description="single-robot detection + KF/GNN tracking, no communication",
+        ),
+        "dkcf": VariantConfig(
+            factory=FusionAgent.from_variant,
+            aligner=AlignerConfig(),
+            consensus=ConsensusConfig(rule="dkcf"),
+            description="standard DKCF (paper) with MOTLEE frame alignment",
+        ),
+        "dkcf-adaptive": VariantConfig(
+            factory=FusionAgent.from_variant,
+            aligner=AlignerConfig(),
+            consensus=ConsensusConfig(rule="adaptive"),
+            weights=WeightConfig(rule="inverse_sigma"),
+            description="adaptive DKCF (paper): inverse-sigma weights in the consensus term",
+        ),
+        "dkcf-adaptive-tc": VariantConfig(
+            factory=FusionAgent.from_variant,
+            aligner=AlignerConfig(),
+            consensus=ConsensusConfig(rule="adaptive", time_compensation=True),
+            weights=WeightConfig(rule="inverse_sigma"),
+            description="adaptive DKCF with neighbour estimates predicted to the receive time",
+        ),
+        "dkcf-adaptive-info": VariantConfig(
+            factory=FusionAgent.from_variant,
+            aligner=AlignerConfig(),
+            consensus=ConsensusConfig(rule="adaptive", weight_information=True),
+            weights=WeightConfig(rule="inverse_sigma"),
+            description="extension: adaptive DKCF whose weights also discount the information "
+            "of less trusted neighbours",
+        ),
+        "ci": VariantConfig(
+            factory=FusionAgent.from_variant,
+            aligner=AlignerConfig(),
+            consensus=ConsensusConfig(rule="ci"),
+            description="covariance intersection of own and aligned neighbour tracks (baseline)",
+        ),
+    }
+)
+
+
+def variant_names() -> list[str]:
+    """Names of the registered variants, in registry order."""
+    return list(VARIANTS)
+
+
+def configure(variant: str | VariantConfig, **overrides: Any) -> VariantConfig:
+    """The variant's configuration with ``overrides`` applied (see the module docstring).
+
+    Raises:
+        ValueError: on an unknown variant, part or field, or a part of the wrong type.
+    """
+    if isinstance(variant, VariantConfig):
+        cfg = variant
+    elif variant in VARIANTS:
+        cfg = VARIANTS[variant]
+    else:
+        raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
+    whole = {k: v for k, v in overrides.items() if "__" not in k}
+    fieldwise = {k: v for k, v in overrides.items() if "__" in k}
+    changes: dict[str, Any] = {}
+    for key, value in whole.items():
+        if key not in PARTS:
+            raise ValueError(f"unknown override {key!r}; parts are {', '.join(PARTS)}")
+        current = getattr(cfg, key)
+        if current is not None and not isinstance(value, type(current)):
+            raise ValueError(
+                f"override {key!r} must be a {type(current).__name__}, got {type(value).__name__}"
+            )
+        changes[key] = value
+    per_part: dict[str, dict[str, Any]] = {}
+    for key, value in fieldwise.items():
+        part, field = key.split("__", 1)
+        if part not in PARTS:
+            raise ValueError(f"unknown override {key!r}; parts are {', '.join(PARTS)}")
+        per_part.setdefault(part, {})[field] = value
+    for part, kw in per_part.items():
+        base = changes.get(part, getattr(cfg, part))
+        if base is None or not dataclasses.is_dataclass(base):
+            raise ValueError(f"override {part}__...: variant has no {part} config to modify")
+        known = {f.name for f in dataclasses.fields(base)}
+        for field in kw:
+            if field not in known:
+                raise ValueError(
+                    f"override {part}__{field}: {type(base).__name__} has no field {field!r}"
+                )
+        changes[part] = dataclasses.replace(base, **kw)
+    return dataclasses.replace(cfg, **changes) if changes else cfg
+
+
+def make_agent(
+    variant: str | VariantConfig,
+    name: str,
+    *,
+    beam_angles: np.ndarray,
+    range_max: float,
+    **overrides: Any,
+) -> TrackingAgent:
+    """Build the agent of ``variant`` for robot ``name``.
+
+    Args:
+        variant: a name from :func:`variant_names` or a :class:`VariantConfig`.
+        name: the robot/agent name (e.g. ``"robot_0"``).
+        beam_angles: (n_beams,) lidar beam angles in the laser frame, rad.
+        range_max: lidar maximum range, m.
+        **overrides: part replacements, see the module docstring.
+
+    Raises:
+        ValueError: on an unknown variant or a bad override (see :func:`configure`), or bad
+            sensor arguments (from the agent).
+    """
+    cfg = configure(variant, **overrides)
+    return cfg.factory(name, cfg, beam_angles=beam_angles, range_max=range_max)
