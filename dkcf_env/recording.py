@@ -246,7 +246,7 @@ class Recording:
                 true_pose=npz["true_pose"],
                 pose=npz["pose"],
                 pose_cov=npz["pose_cov"],
-                scans=npz["scans"] if "scans" in npz else None,
+                scans=npz.get("scans"),
                 detections=detections,
                 tracks=tracks,
                 messages=messages,

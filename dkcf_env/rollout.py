@@ -29,6 +29,7 @@ from dkcf_env.metrics import score
 from dkcf_env.recording import VIEWS, DetectionLog, Recording, TrackLog
 from dkcf_env.scenario import Scenario, get_scenario
 from trackers.messages import position_sigma
+from trackers.static_map import StaticMap
 from trackers.variants import make_agent
 
 MESSAGE_COUNTERS = ("sent", "delivered", "rejected")
@@ -144,6 +145,33 @@ class _Recorder:
         )
 
 
+def static_map_of(scenario: Scenario) -> StaticMap:
+    """The arena's static structure as the robots' map: the four interior wall faces, every box's
+    faces and every pillar, in the world frame (which is each robot's map frame at t = 0)."""
+    arena = scenario.arena
+    hx, hy = arena.half_extent
+    corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+    walls = np.stack([corners, np.roll(corners, -1, axis=0)], axis=1)
+    boxes = [[*b.center, *b.half_size, b.yaw] for b in arena.boxes]
+    circles = [[*c.center, c.radius] for c in arena.cylinders]
+    return StaticMap.from_boxes(boxes=boxes, circles=circles, walls=walls)
+
+
+def _make_agents(sc: Scenario, agents: Sequence[str], variant: str, use_map: bool,
+                 agent_overrides: Mapping[str, Any] | None) -> dict:
+    """One ``variant`` agent per robot; the detector gets the arena map unless ``use_map`` is
+    False; ``agent_overrides`` (make_agent keywords) come last and win."""
+    from dkcf_env.lidar import beam_angles
+
+    kw: dict[str, Any] = {"detector__static_map": static_map_of(sc)} if use_map else {}
+    kw.update(agent_overrides or {})
+    return {
+        a: make_agent(variant, a, beam_angles=beam_angles(sc.robots[i].lidar),
+                      range_max=sc.robots[i].lidar.range_max, **kw)
+        for i, a in enumerate(agents)
+    }  # fmt: skip
+
+
 def _plain(node: Any) -> Any:
     """The scenario dict as JSON-ready data (tuples -> lists, numpy scalars -> Python floats).
 
@@ -190,6 +218,7 @@ def run_episode(
     agent_overrides: Mapping[str, Any] | None = None,
     score_options: Mapping[str, Any] | None = None,
     capture: Callable[[int, int], bool] | None = None,
+    use_map: bool = True,
 ) -> EpisodeResult:
     """Simulate one episode with one ``variant`` agent per robot and score it.
 
@@ -204,6 +233,9 @@ def run_episode(
         score_options: keyword options of :func:`dkcf_env.metrics.score`.
         capture: ``capture(k, n_frames) -> bool`` selects frames to render top-down into
             ``EpisodeResult.frames`` (rendering never changes the episode).
+        use_map: give each robot's detector the arena's static structure
+            (:func:`static_map_of`) so lidar points on walls and obstacles are not clustered
+            as objects (the robots of the paper localize in a map). Default True.
     """
     from dkcf_env.env import parallel_env
     from dkcf_env.policies import ExplorerPolicy
@@ -217,16 +249,7 @@ def run_episode(
         u = env.unwrapped
         network = u.make_network()
         policies = {a: ExplorerPolicy(sc, a, u.policy_rng(a)) for a in env.possible_agents}
-        agents = {
-            a: make_agent(
-                variant,
-                a,
-                beam_angles=u.lidar_angles,
-                range_max=sc.robots[i].lidar.range_max,
-                **dict(agent_overrides or {}),
-            )
-            for i, a in enumerate(env.possible_agents)
-        }
+        agents = _make_agents(sc, env.possible_agents, variant, use_map, agent_overrides)
         n_frames = sc.max_cycles
         rec = _Recorder(env.possible_agents, n_frames, len(sc.objects), len(u.lidar_angles))
         for k in range(n_frames):
@@ -261,29 +284,20 @@ def replay(
     variant: str,
     agent_overrides: Mapping[str, Any] | None = None,
     score_options: Mapping[str, Any] | None = None,
+    use_map: bool = True,
 ) -> EpisodeResult:
     """Run ``variant`` on the detections and poses of ``recording`` without re-simulating.
 
     The agents receive the recorded detections (``observe_detections``) with the position
-    sigma of the recorded pose covariance, and messages travel on a network realised from the recording's seed exactly
-    as in the original run, so replaying a recording with its own variant reproduces its tracks.
+    sigma of the recorded pose covariance, and messages travel on a network realised from the
+    recording's seed exactly as in the original run, so replaying a recording with its own variant reproduces its tracks.
     The returned recording shares the ground truth and poses of ``recording``.
     """
     from dkcf_env.env import network_for_seed
-    from dkcf_env.lidar import beam_angles
 
     sc = Scenario.from_dict(recording.scenario)
     network = network_for_seed(sc, recording.seed)
-    agents = {
-        a: make_agent(
-            variant,
-            a,
-            beam_angles=np.zeros(1),
-            range_max=sc.robots[i].lidar.range_max,
-            **dict(agent_overrides or {}),
-        )
-        for i, a in enumerate(recording.agents)
-    }
+    agents = _make_agents(sc, recording.agents, variant, use_map, agent_overrides)
     rec = _Recorder(recording.agents, recording.n_frames, len(recording.object_ids),
                     recording.scans.shape[2])
     for k in range(recording.n_frames):

@@ -1,0 +1,911 @@
+"""Tracking metrics over a whole sequence: CLEAR MOT, IDF1, GOSPA, NEES / NIS.
+
+Every function takes ground truth and hypotheses (tracks) in "long" format, one row per
+(frame, object) or (frame, track), the way MOT challenge files and TrackEval do:
+
+* ``gt_frame (G,)`` int frame index in ``[0, n_frames)``, ``gt_ids (G,)`` int object ids,
+  ``gt_pos (G, 2)`` positions in metres;
+* ``hyp_frame (K,)``, ``hyp_ids (K,)``, ``hyp_pos (K, 2)`` likewise for the tracks, optionally
+  ``hyp_cov (K, 2, 2)`` their position covariances (m^2).
+
+Ids are unique within a frame; rows may come in any frame order (within a frame, the order of the
+rows is the order in which py-motmetrics would be given them, which only matters for its
+tie-breaking). Distances are Euclidean in metres.
+
+CLEAR MOT and IDF1 reproduce py-motmetrics 1.4 (``MOTAccumulator`` + ``metrics.compute``) exactly:
+the same events, counts and definitions, with the Hungarian step solved like motmetrics' ``scipy``
+solver (so even exact ties are broken the same way). The frame-by-frame dependency of CLEAR
+matching is confined to frames whose candidate pairs are ambiguous (a track or an object within
+the threshold of two partners); every other frame is matched in one vectorised pass.
+
+:func:`score` turns a :class:`dkcf_env.recording.Recording` into one row per (robot, view).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+#: Default match threshold (m). A correct track of a lidar-tracked cylinder (radius 0.2 m in the
+#: paper scenario) is off by the centroid bias of a one-sided scan (up to the radius) plus the
+#: robot's localisation drift (tens of cm); two of the paper's objects come within 1 m of each
+#: other in about 5 % of the frames. So 1 m accepts the former while rarely letting a track
+#: match a neighbouring object. It is also the middle centre-distance threshold of the nuScenes
+#: detection benchmark (0.5, 1, 2, 4 m). A pair matches when d <= threshold.
+DEFAULT_THRESHOLD = 1.0
+
+GT_SETS = ("all", "robot", "team")
+
+
+# ----------------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class ClearMot:
+    """CLEAR MOT of one sequence, as py-motmetrics defines every quantity.
+
+    Attributes:
+        mota: 1 - (fn + idsw + fp) / gt (nan or -inf when gt == 0, as motmetrics).
+        motp: mean Euclidean distance (m) of the matched pairs (motmetrics' convention: a
+            distance, lower is better; nan without matches).
+        gt, n_hyp: number of ground-truth rows and of track rows.
+        n_matches: matched rows (motmetrics' MATCH + SWITCH events).
+        fp, fn, idsw: false positives, misses, identity switches.
+        frag: fragmentations (tracked -> missed transitions inside an object's tracked span).
+        mt, pt, ml: objects tracked >= 80 %, in [20 %, 80 %), < 20 % of their frames.
+        n_objects: distinct ground-truth ids.
+        match: (G,) index of the hypothesis row matched to each gt row (input order), -1 if missed.
+        dist: (G,) matched distance (m), nan if missed.
+        switch: (G,) True where the match is an identity switch.
+    """
+
+    mota: float
+    motp: float
+    gt: int
+    n_hyp: int
+    n_matches: int
+    fp: int
+    fn: int
+    idsw: int
+    frag: int
+    mt: int
+    pt: int
+    ml: int
+    n_objects: int
+    match: np.ndarray
+    dist: np.ndarray
+    switch: np.ndarray
+
+
+@dataclass(frozen=True)
+class IdScores:
+    """Identity measures (Ristani et al. 2016) from the global min-cost id assignment.
+
+    Attributes: idtp, idfp, idfn counts; idf1 = 2 idtp / (gt + n_hyp), idp = idtp / (idtp + idfp),
+    idr = idtp / (idtp + idfn) (nan on 0 / 0, as motmetrics).
+    """
+
+    idf1: float
+    idp: float
+    idr: float
+    idtp: int
+    idfp: int
+    idfn: int
+
+
+@dataclass(frozen=True)
+class Gospa:
+    """GOSPA (Rahmathullah et al. 2017, alpha = 2) per frame.
+
+    Attributes:
+        c: cut-off distance (m); p: exponent.
+        distance: (T,) per-frame GOSPA distance (m) = (loc + missed + false) ** (1 / p).
+        loc: (T,) sum of d^p over assigned pairs (d < c) (m^p).
+        missed: (T,) c^p / 2 times the number of unassigned ground-truth points (m^p).
+        false: (T,) c^p / 2 times the number of unassigned estimates (m^p).
+        n_assigned, n_missed, n_false: (T,) int counts behind those parts.
+    """
+
+    c: float
+    p: float
+    distance: np.ndarray
+    loc: np.ndarray
+    missed: np.ndarray
+    false: np.ndarray
+    n_assigned: np.ndarray
+    n_missed: np.ndarray
+    n_false: np.ndarray
+
+    @property
+    def mean(self) -> float:
+        """Mean per-frame GOSPA distance (m); nan for an empty sequence."""
+        return float(self.distance.mean()) if len(self.distance) else float("nan")
+
+    @property
+    def total(self) -> float:
+        """Sum of the per-frame GOSPA distances (m)."""
+        return float(self.distance.sum())
+
+
+# ----------------------------------------------------------------------------- helpers
+def _divide(a: float, b: float) -> float:
+    """a / b with motmetrics' quiet_divide semantics (x/0 -> +-inf, 0/0 -> nan), no warning."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(np.true_divide(np.float64(a), np.float64(b)))
+
+
+def _check_rows(name: str, frame, ids, pos, n_frames: int) -> tuple[np.ndarray, ...]:
+    frame = np.asarray(frame)
+    pos = np.asarray(pos, dtype=np.float64)
+    if frame.ndim != 1:
+        raise ValueError(f"{name}_frame must be 1-d, got shape {frame.shape}")
+    n = len(frame)
+    if n == 0 and pos.size == 0:
+        pos = pos.reshape(0, 2)
+    if n and not np.issubdtype(frame.dtype, np.integer) and np.any(frame != np.round(frame)):
+        raise ValueError(f"{name}_frame must hold integers")
+    frame = frame.astype(np.int64)
+    if ids is None:  # points without identities (GOSPA)
+        ids = np.arange(n)
+    ids = np.asarray(ids)
+    if n and not np.issubdtype(ids.dtype, np.integer) and np.any(ids != np.round(ids)):
+        raise ValueError(f"{name}_ids must hold integers")
+    ids = ids.astype(np.int64).reshape(-1)
+    if ids.shape != (n,):
+        raise ValueError(f"{name}_ids must have shape ({n},), got {ids.shape}")
+    if pos.shape != (n, 2):
+        raise ValueError(f"{name}_pos must have shape ({n}, 2), got {pos.shape}")
+    if n and (frame.min() < 0 or frame.max() >= n_frames):
+        raise ValueError(
+            f"{name}_frame values must lie in [0, {n_frames}), got [{frame.min()}, {frame.max()}]"
+        )
+    if not np.all(np.isfinite(pos)):
+        raise ValueError(f"{name}_pos must be finite")
+    if n > 1:
+        span = int(ids.max()) - int(ids.min()) + 1
+        if span * (n_frames + 1) < 2**62:  # one sort of a combined key is cheaper than lexsort
+            key = np.sort(frame * span + (ids - ids.min()))
+            dup = np.flatnonzero(np.diff(key) == 0)
+            if len(dup):
+                k = int(key[dup[0]])
+                raise ValueError(f"{name}_ids: id {k % span + int(ids.min())} appears twice in "
+                                 f"frame {k // span}")  # fmt: skip
+        else:
+            o = np.lexsort((ids, frame))
+            dup = np.flatnonzero((np.diff(frame[o]) == 0) & (np.diff(ids[o]) == 0))
+            if len(dup):
+                raise ValueError(f"{name}_ids: id {ids[o][dup[0]]} appears twice in "
+                                 f"frame {frame[o][dup[0]]}")  # fmt: skip
+    return frame, ids, pos
+
+
+def _check_n_frames(n_frames) -> int:
+    if int(n_frames) != n_frames or n_frames < 0:
+        raise ValueError(f"n_frames must be a non-negative integer, got {n_frames!r}")
+    return int(n_frames)
+
+
+def _group_start(frame_sorted: np.ndarray, n_frames: int) -> np.ndarray:
+    """(n_frames + 1,) start of each frame's rows in a frame-sorted array."""
+    start = np.zeros(n_frames + 1, np.int64)
+    np.cumsum(np.bincount(frame_sorted, minlength=n_frames), out=start[1:])
+    return start
+
+
+def _same_frame_pairs(a_frame, a_pos, b_start, b_pos):
+    """All (a, b) row pairs of equal frame with their Euclidean distances.
+
+    ``a`` rows in any order, ``b`` rows sorted by frame with ``b_start`` from :func:`_group_start`.
+    Pairs come ordered by a row, then b row. Returns ``(ia, ib, d)``.
+    """
+    lo = b_start[a_frame]
+    reps = b_start[a_frame + 1] - lo
+    ia = np.repeat(np.arange(len(a_frame)), reps)
+    ib = np.arange(int(reps.sum())) + np.repeat(lo - (np.cumsum(reps) - reps), reps)
+    dx = a_pos[:, 0][ia] - b_pos[:, 0][ib]
+    dy = a_pos[:, 1][ia] - b_pos[:, 1][ib]
+    return ia, ib, np.sqrt(dx * dx + dy * dy)
+
+
+def _ambiguous_frames(frame_g, frame_h, eg, eh, n_g, n_h, n_frames):
+    """(n_frames,) True where some row has two or more candidate partners in ``(eg, eh)``."""
+    bad = np.zeros(n_frames, bool)
+    bad[frame_g[np.bincount(eg, minlength=n_g) >= 2]] = True
+    bad[frame_h[np.bincount(eh, minlength=n_h) >= 2]] = True
+    return bad
+
+
+def _motmetrics_lsa(dists: np.ndarray) -> list[tuple[int, int]]:
+    """Hungarian step of motmetrics' ``lsa_solve_scipy``: nan = forbidden, maximum cardinality
+    first (forbidden pairs get a cost larger than any assignment of allowed ones), then minimum
+    total distance; returns the allowed pairs in scipy's order."""
+    valid = np.isfinite(dists)
+    r = min(dists.shape)
+    c = np.abs(dists[valid]).max() + 1
+    costs = np.where(valid, dists, 2 * r * c + 1)
+    rows, cols = linear_sum_assignment(costs)
+    return [(int(i), int(j)) for i, j in zip(rows, cols) if valid[i, j]]
+
+
+@dataclass(frozen=True)
+class _Sequence:
+    """Validated rows sorted by frame (stable, so within-frame order is the input order) and
+    every same-frame (gt, hyp) pair with d <= radius, ordered by gt row then hyp row.
+
+    ``go``/``ho`` map sorted rows back to input rows; ``eg``/``eh`` index the sorted rows.
+    """
+
+    n_frames: int
+    go: np.ndarray
+    ho: np.ndarray
+    gf: np.ndarray
+    gi: np.ndarray
+    gp: np.ndarray
+    hf: np.ndarray
+    hi: np.ndarray
+    hp: np.ndarray
+    g_start: np.ndarray
+    h_start: np.ndarray
+    eg: np.ndarray
+    eh: np.ndarray
+    ed: np.ndarray
+
+
+def _prepare(gt_frame, gt_ids, gt_pos, hyp_frame, hyp_ids, hyp_pos, n_frames, radius) -> _Sequence:
+    n_frames = _check_n_frames(n_frames)
+    gf, gi, gp = _check_rows("gt", gt_frame, gt_ids, gt_pos, n_frames)
+    hf, hi, hp = _check_rows("hyp", hyp_frame, hyp_ids, hyp_pos, n_frames)
+    go = np.argsort(gf, kind="stable")
+    ho = np.argsort(hf, kind="stable")
+    gf, gi, gp, hf, hi, hp = gf[go], gi[go], gp[go], hf[ho], hi[ho], hp[ho]
+    h_start = _group_start(hf, n_frames)
+    eg, eh, ed = _same_frame_pairs(gf, gp, h_start, hp)
+    keep = ed <= radius
+    return _Sequence(n_frames, go, ho, gf, gi, gp, hf, hi, hp, _group_start(gf, n_frames),
+                     h_start, eg[keep], eh[keep], ed[keep])
+
+
+def _check_threshold(threshold) -> float:
+    if not (np.isfinite(threshold) and threshold >= 0):
+        raise ValueError(f"threshold must be a finite distance >= 0 m, got {threshold!r}")
+    return float(threshold)
+
+
+def _check_gospa(c, p) -> tuple[float, float]:
+    if not (np.isfinite(c) and c > 0):
+        raise ValueError(f"gospa c must be a positive distance (m), got {c!r}")
+    if not (np.isfinite(p) and p >= 1):
+        raise ValueError(f"gospa p must be >= 1, got {p!r}")
+    return float(c), float(p)
+
+
+# ----------------------------------------------------------------------------- CLEAR MOT
+def clear_mot(
+    gt_frame,
+    gt_ids,
+    gt_pos,
+    hyp_frame,
+    hyp_ids,
+    hyp_pos,
+    n_frames: int,
+    threshold: float = DEFAULT_THRESHOLD,
+) -> ClearMot:
+    """CLEAR MOT exactly as py-motmetrics' MOTAccumulator computes it.
+
+    A pair may match when its distance is <= ``threshold`` (m). Per frame, in order: an object
+    keeps the hypothesis it was last matched to (ever, not only in the previous frame) if that
+    hypothesis is present, unclaimed and within the threshold (objects visited in row order);
+    the rest are paired by a maximum-cardinality, minimum-distance assignment, a pair counting
+    as an identity switch when the object was last matched to another hypothesis id; unpaired
+    objects are misses, unpaired hypotheses false positives. Fragmentations, MT/PT/ML and MOTP
+    follow ``motmetrics.metrics``.
+    """
+    threshold = _check_threshold(threshold)
+    seq = _prepare(gt_frame, gt_ids, gt_pos, hyp_frame, hyp_ids, hyp_pos, n_frames, threshold)
+    return _clear_mot(seq, threshold)
+
+
+def _clear_mot(seq: _Sequence, threshold: float) -> ClearMot:
+    n_frames, go, ho = seq.n_frames, seq.go, seq.ho
+    gfs, gis, his, hfs = seq.gf, seq.gi, seq.hi, seq.hf
+    g_start, h_start = seq.g_start, seq.h_start
+    G, K = len(gfs), len(hfs)
+    codes, gcode = np.unique(gis, return_inverse=True)
+    n_obj = len(codes)
+
+    keep = seq.ed <= threshold
+    eg, eh, ed = seq.eg[keep], seq.eh[keep], seq.ed[keep]
+    ef = gfs[eg]
+
+    match = np.full(G, -1, np.int64)  # hyp row (sorted order) matched to each sorted gt row
+    dist = np.full(G, np.nan)
+    bad = _ambiguous_frames(gfs, hfs, eg, eh, G, K, n_frames)
+    forced = ~bad[ef]
+    # Unambiguous frames: every candidate pair is disjoint from the others, so both
+    # motmetrics steps end up matching all of them whatever the history.
+    match[eg[forced]] = eh[forced]
+    dist[eg[forced]] = ed[forced]
+
+    if np.any(bad):
+        _match_ambiguous(
+            np.flatnonzero(bad), n_frames, g_start, h_start, gcode, his, eg, eh, ed, ef, forced,
+            match, dist,
+        )
+
+    matched = match >= 0
+    n_matches = int(matched.sum())
+    # Identity switch: the object's previous match (in any earlier frame) had another hyp id.
+    mrows = np.flatnonzero(matched)
+    mrows = mrows[np.lexsort((gfs[mrows], gcode[mrows]))]
+    mh = his[match[mrows]]
+    same_obj = gcode[mrows][1:] == gcode[mrows][:-1]
+    sw_sorted = np.zeros(len(mrows), bool)
+    sw_sorted[1:] = same_obj & (mh[1:] != mh[:-1])
+    switch = np.zeros(G, bool)
+    switch[mrows] = sw_sorted
+
+    # Per object over its frames (rows sorted by object, then frame).
+    orows = np.lexsort((gfs, gcode))
+    ocode = gcode[orows]
+    miss = ~matched[orows]
+    total = np.bincount(gcode, minlength=n_obj)
+    tracked = np.bincount(gcode[matched], minlength=n_obj)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = tracked / total
+    # Fragmentation: a miss right after a tracked row of the same object, followed later by
+    # another tracked row of that object.
+    pos_in_seq = np.arange(G)
+    last_tracked = np.full(n_obj, -1, np.int64)
+    np.maximum.at(last_tracked, ocode[~miss], pos_in_seq[~miss])
+    starts = np.zeros(G, bool)
+    starts[1:] = miss[1:] & ~miss[:-1] & (ocode[1:] == ocode[:-1])
+    frag = int(np.count_nonzero(starts & (pos_in_seq < last_tracked[ocode])))
+
+    fn = G - n_matches
+    fp = K - n_matches
+    idsw = int(switch.sum())
+
+    match_in = np.full(G, -1, np.int64)
+    match_in[go[matched]] = ho[match[matched]]
+    dist_in = np.empty(G)
+    dist_in[go] = dist
+    switch_in = np.empty(G, bool)
+    switch_in[go] = switch
+    return ClearMot(
+        mota=1.0 - _divide(fn + idsw + fp, G),
+        motp=_divide(float(np.sum(dist[matched])), n_matches),
+        gt=G,
+        n_hyp=K,
+        n_matches=n_matches,
+        fp=fp,
+        fn=fn,
+        idsw=idsw,
+        frag=frag,
+        mt=int(np.count_nonzero(ratio >= 0.8)),
+        pt=int(np.count_nonzero((ratio >= 0.2) & (ratio < 0.8))),
+        ml=int(np.count_nonzero(ratio < 0.2)),
+        n_objects=n_obj,
+        match=match_in,
+        dist=dist_in,
+        switch=switch_in,
+    )
+
+
+def _last_before(keys, vals, obj, frame, stride):
+    """For each query (obj, frame): the frame (-1 if none) and value of the last entry of that
+    object strictly before that frame, ``keys`` = sorted obj * stride + frame."""
+    out_f = np.full(len(obj), -1, np.int64)
+    out_v = np.zeros(len(obj), np.int64)
+    if len(keys):
+        k = np.searchsorted(keys, obj * stride + frame, "left") - 1
+        has = (k >= 0) & (keys[np.maximum(k, 0)] // stride == obj)
+        out_f[has] = keys[k[has]] % stride
+        out_v[has] = vals[k[has]]
+    return out_f, out_v
+
+
+def _history(obj, frame, hid, stride):
+    """Matches as sorted keys obj * stride + frame and their hyp ids, for :func:`_last_before`."""
+    key = obj * stride + frame
+    o = np.argsort(key, kind="stable")
+    return key[o], hid[o]
+
+
+def _match_ambiguous(
+    bad_frames, n_frames, g_start, h_start, gcode, his, eg, eh, ed, ef, forced, match, dist
+) -> None:
+    """motmetrics' two-step matching on the ambiguous frames, in frame order (fills match/dist).
+
+    The state an object carries into a frame is its last match; that last match may come from
+    an unambiguous frame, looked up here for every candidate pair in one vectorised search, or
+    from an earlier ambiguous frame, kept in a dict by the loop (plain Python on small lists:
+    at a few pairs per frame that beats any numpy call).
+    """
+    stride = n_frames + 1
+    sel = np.flatnonzero(~forced)  # the pairs of the ambiguous frames, in frame order
+    bounds = np.r_[0, np.cumsum(np.bincount(ef[sel], minlength=n_frames)[bad_frames])].tolist()
+    code = gcode[eg[sel]]
+    fkeys, fhid = _history(gcode[eg[forced]], ef[forced], his[eh[forced]], stride)
+    pf_frame, pf_hid = _last_before(fkeys, fhid, code, ef[sel], stride)
+    pairs = list(zip(eg[sel].tolist(), eh[sel].tolist(), ed[sel].tolist(), his[eh[sel]].tolist(),
+                     code.tolist(), pf_frame.tolist(), pf_hid.tolist()))  # fmt: skip
+    g_lo, h_lo = g_start.tolist(), h_start.tolist()
+    last: dict[int, tuple[int, int]] = {}  # object code -> (frame, hyp id), ambiguous frames
+    for n, f in enumerate(bad_frames.tolist()):
+        chunk = pairs[bounds[n] : bounds[n + 1]]
+        taken_g = set()
+        taken_h = set()
+        # 1. keep previous correspondences still within the threshold (objects in row order).
+        row, want = -1, None
+        for g, h, d, hid, obj, pff, pfh in chunk:
+            if g != row:
+                row = g
+                a = last.get(obj)
+                want = a[1] if a is not None and a[0] > pff else (pfh if pff >= 0 else None)
+            if hid == want and h not in taken_h:
+                taken_g.add(g)
+                taken_h.add(h)
+                match[g] = h
+                dist[g] = d
+                last[obj] = (f, hid)
+        # 2. assignment on the rest.
+        rest = [p for p in chunk if p[0] not in taken_g and p[1] not in taken_h]
+        if not rest:
+            continue
+        if len({p[0] for p in rest}) < len(rest) or len({p[1] for p in rest}) < len(rest):
+            gs, hs = g_lo[f], h_lo[f]
+            mat = np.full((g_lo[f + 1] - gs, h_lo[f + 1] - hs), np.nan)
+            at = {}
+            for p in rest:
+                mat[p[0] - gs, p[1] - hs] = p[2]
+                at[(p[0] - gs, p[1] - hs)] = p
+            rest = [at[ij] for ij in _motmetrics_lsa(mat)]
+        for g, h, d, hid, obj, _, _ in rest:
+            match[g] = h
+            dist[g] = d
+            last[obj] = (f, hid)
+
+
+# ----------------------------------------------------------------------------- IDF1
+def id_scores(
+    gt_frame,
+    gt_ids,
+    gt_pos,
+    hyp_frame,
+    hyp_ids,
+    hyp_pos,
+    n_frames: int,
+    threshold: float = DEFAULT_THRESHOLD,
+) -> IdScores:
+    """IDF1, IDP, IDR with IDTP / IDFP / IDFN as py-motmetrics computes them.
+
+    A (object id, track id) pair earns one true positive for every frame in which both exist
+    within ``threshold`` (m) of each other; the one-to-one id assignment over the whole sequence
+    maximises the total (motmetrics' min-cost formulation: cost = fp + fn of the pairing).
+    """
+    threshold = _check_threshold(threshold)
+    seq = _prepare(gt_frame, gt_ids, gt_pos, hyp_frame, hyp_ids, hyp_pos, n_frames, threshold)
+    return _id_scores(seq, threshold)
+
+
+def _id_scores(seq: _Sequence, threshold: float) -> IdScores:
+    G, K = len(seq.gf), len(seq.hf)
+    keep = seq.ed <= threshold
+    idtp = 0
+    if np.any(keep):
+        ocode = np.unique(seq.gi, return_inverse=True)[1][seq.eg[keep]]
+        hcodes, hcode = np.unique(seq.hi[seq.eh[keep]], return_inverse=True)
+        n_o = int(ocode.max()) + 1
+        tp = np.bincount(ocode * len(hcodes) + hcode, minlength=n_o * len(hcodes))
+        tp = tp.reshape(n_o, len(hcodes))
+        r, c = linear_sum_assignment(tp, maximize=True)
+        idtp = int(tp[r, c].sum())
+    idfn, idfp = G - idtp, K - idtp
+    return IdScores(
+        idf1=_divide(2 * idtp, G + K),
+        idp=_divide(idtp, idtp + idfp),
+        idr=_divide(idtp, idtp + idfn),
+        idtp=idtp,
+        idfp=idfp,
+        idfn=idfn,
+    )
+
+
+# ----------------------------------------------------------------------------- GOSPA
+#: Largest ambiguous GOSPA component solved by enumerating its permutations (5! = 120 each);
+#: larger ones go to scipy's Hungarian one at a time.
+_MAX_ENUMERATED_BLOCK = 5
+
+
+def _components(r_inv, c_inv, n_rows, n_cols):
+    """Connected components of a bipartite graph given as edge lists (row, col).
+
+    Returns the component label of every row and every column: the smallest row index of the
+    component (labels propagate across edges until stable, a few rounds for small clusters).
+    """
+    lab_r = np.arange(n_rows)
+    while True:
+        lab_c = np.full(n_cols, n_rows)
+        np.minimum.at(lab_c, c_inv, lab_r[r_inv])
+        new = lab_r.copy()
+        np.minimum.at(new, r_inv, lab_c[c_inv])
+        if np.array_equal(new, lab_r):
+            return lab_r, lab_c
+        lab_r = new
+
+
+def _rank_in_group(labels):
+    """Position of every element among the elements with the same label (in index order)."""
+    o = np.argsort(labels, kind="stable")
+    srt = labels[o]
+    rank = np.empty(len(labels), np.int64)
+    rank[o] = np.arange(len(labels)) - np.searchsorted(srt, srt)
+    return rank
+
+
+def _gospa_blocks(af, ag, ah, adp, cp, n_frames):
+    """Optimal GOSPA assignment of every ambiguous frame at once.
+
+    ``af, ag, ah, adp``: frame, gt row, hyp row and d^p of the candidate pairs (d < c) of the
+    ambiguous frames. The pairs split into connected clusters (a gt point and the estimates
+    within c of it, and so on), each solved on its own: padded to a square s x s with cost c^p,
+    which adds the same constant to every partial assignment, so the minimiser is GOSPA's.
+    Clusters of equal s are solved together by trying every permutation. Returns per frame
+    (loc = sum of assigned d^p, n_assigned).
+    """
+    rows, r_inv = np.unique(ag, return_inverse=True)
+    cols, c_inv = np.unique(ah, return_inverse=True)
+    lab_r, lab_c = _components(r_inv, c_inv, len(rows), len(cols))
+    comps, comp_of_row = np.unique(lab_r, return_inverse=True)
+    comp_of_col = np.searchsorted(comps, lab_c)
+    r_local, c_local = _rank_in_group(comp_of_row), _rank_in_group(comp_of_col)
+    n_comp = len(comps)
+    size = np.maximum(np.bincount(comp_of_row, minlength=n_comp),
+                      np.bincount(comp_of_col, minlength=n_comp))  # fmt: skip
+    e_comp = comp_of_row[r_inv]
+    comp_frame = np.zeros(n_comp, np.int64)
+    comp_frame[e_comp] = af
+    loc = np.zeros(n_comp)
+    n_assigned = np.zeros(n_comp, np.int64)
+    for s in np.unique(size).tolist():
+        cb = np.flatnonzero(size == s)  # clusters of this size
+        e = np.flatnonzero(size[e_comp] == s)
+        cost = np.full((len(cb), s, s), cp)
+        cost[np.searchsorted(cb, e_comp[e]), r_local[r_inv[e]], c_local[c_inv[e]]] = adp[e]
+        if s <= _MAX_ENUMERATED_BLOCK:
+            perms = np.array(list(itertools.permutations(range(s))))
+            chosen = cost[:, np.arange(s), perms]  # (B, s!, s)
+            chosen = chosen[np.arange(len(cb)), chosen.sum(axis=2).argmin(axis=1)]
+        else:
+            chosen = np.stack([blk[linear_sum_assignment(blk)] for blk in cost])
+        real = chosen < cp
+        loc[cb] = np.where(real, chosen, 0.0).sum(axis=1)
+        n_assigned[cb] = real.sum(axis=1)
+    frame_loc = np.bincount(comp_frame, weights=loc, minlength=n_frames)
+    return frame_loc, np.bincount(comp_frame, weights=n_assigned, minlength=n_frames).astype(
+        np.int64)
+
+
+def gospa(
+    gt_frame,
+    gt_pos,
+    hyp_frame,
+    hyp_pos,
+    n_frames: int,
+    c: float = DEFAULT_THRESHOLD,
+    p: float = 2.0,
+) -> Gospa:
+    """Per-frame GOSPA with alpha = 2 (Rahmathullah, Garcia-Fernandez, Svensson 2017).
+
+    d(X, Y) = (min over partial assignments g of sum_{(i,j) in g} d(x_i, y_j)^p
+    + c^p / 2 (|X| + |Y| - 2 |g|)) ** (1 / p), with pairs at d >= c never worth assigning
+    (they count as one miss plus one false estimate). Ids are irrelevant. ``c`` (m) defaults to
+    the CLEAR match threshold, so a track that is too far to match counts as missed + false in
+    both; ``p`` = 2 makes the localisation part a sum of squared errors.
+    """
+    c, p = _check_gospa(c, p)
+    return _gospa(_prepare(gt_frame, None, gt_pos, hyp_frame, None, hyp_pos, n_frames, c), c, p)
+
+
+def _gospa(seq: _Sequence, c: float, p: float) -> Gospa:
+    n_frames, gfr, hfs = seq.n_frames, seq.gf, seq.hf
+    keep = seq.ed < c
+    eg, eh = seq.eg[keep], seq.eh[keep]
+    ef = gfr[eg]
+    edp = seq.ed[keep] ** p
+
+    n_gt = np.bincount(gfr, minlength=n_frames)
+    n_hyp = np.bincount(hfs, minlength=n_frames)
+    loc = np.zeros(n_frames)
+    n_assigned = np.zeros(n_frames, np.int64)
+    bad = _ambiguous_frames(gfr, hfs, eg, eh, len(gfr), len(hfs), n_frames)
+    forced = ~bad[ef]
+    # Disjoint candidate pairs are all assigned: each costs d^p < c^p, the price of leaving both.
+    np.add.at(loc, ef[forced], edp[forced])
+    n_assigned += np.bincount(ef[forced], minlength=n_frames)
+    amb = ~forced
+    if np.any(amb):
+        a_loc, a_n = _gospa_blocks(ef[amb], eg[amb], eh[amb], edp[amb], c**p, n_frames)
+        loc += a_loc
+        n_assigned += a_n
+    n_missed = n_gt - n_assigned
+    n_false = n_hyp - n_assigned
+    half = float(c) ** p / 2.0
+    missed = half * n_missed
+    false = half * n_false
+    return Gospa(
+        c=float(c),
+        p=float(p),
+        distance=(loc + missed + false) ** (1.0 / p),
+        loc=loc,
+        missed=missed,
+        false=false,
+        n_assigned=n_assigned,
+        n_missed=n_missed,
+        n_false=n_false,
+    )
+
+
+# ----------------------------------------------------------------------------- NEES / NIS
+def nees(err, cov) -> np.ndarray:
+    """Normalised estimation error squared e^T C^-1 e of each row.
+
+    ``err (n, d)`` estimate minus truth, ``cov (n, d, d)`` the estimator's covariance (its
+    symmetric part is used; it must be positive definite, else ValueError naming the row). Each
+    value is chi-square with d degrees of freedom when the estimator is consistent.
+    """
+    err = np.asarray(err, dtype=np.float64)
+    cov = np.asarray(cov, dtype=np.float64)
+    if err.ndim != 2 or cov.shape != err.shape + (err.shape[1],):
+        raise ValueError(f"nees: err (n, d) and cov (n, d, d) expected, got {err.shape}, {cov.shape}")
+    if len(err) == 0:
+        return np.zeros(0)
+    if not (np.all(np.isfinite(err)) and np.all(np.isfinite(cov))):
+        raise ValueError("nees: err and cov must be finite")
+    cov = 0.5 * (cov + cov.transpose(0, 2, 1))
+    if err.shape[1] == 2:  # closed form, the hot case (2-d positions)
+        a, b, c = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+        det = a * c - b * b
+        bad = np.flatnonzero((a <= 0) | (det <= 0))
+        if len(bad):
+            raise ValueError(f"nees: covariance {bad[0]} is not positive definite")
+        e0, e1 = err[:, 0], err[:, 1]
+        return (c * e0 * e0 - 2.0 * b * e0 * e1 + a * e1 * e1) / det
+    try:
+        L = np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        bad = [i for i in range(len(cov)) if np.any(np.linalg.eigvalsh(cov[i]) <= 0)]
+        raise ValueError(
+            f"nees: covariance {bad[0] if bad else '?'} is not positive definite"
+        ) from None
+    w = np.linalg.solve(L, err[:, :, None])[:, :, 0]
+    return np.einsum("ij,ij->i", w, w)
+
+
+def nis(innovation, S) -> np.ndarray:
+    """Normalised innovation squared nu^T S^-1 nu of each row (``innovation (n, k)``, ``S (n, k, k)``
+    the innovation covariance H P H^T + R); chi-square with k dof for a consistent filter."""
+    return nees(innovation, S)
+
+
+def chi2_bounds(dof: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided ``confidence`` interval of the mean of ``n`` independent chi-square(dof) values.
+
+    n times that mean is chi-square(n dof), so the bounds are chi2.ppf((1 -+ confidence) / 2,
+    n dof) / n (Bar-Shalom, Li, Kirubarajan 2001, sec. 5.4). Returns (nan, nan) for n == 0.
+    """
+    if int(dof) != dof or dof < 1:
+        raise ValueError(f"chi2_bounds: dof must be a positive integer, got {dof!r}")
+    if int(n) != n or n < 0:
+        raise ValueError(f"chi2_bounds: n must be a non-negative integer, got {n!r}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"chi2_bounds: confidence must lie in (0, 1), got {confidence!r}")
+    if n == 0:
+        return float("nan"), float("nan")
+    a = (1.0 - confidence) / 2.0
+    lo, hi = chi2.ppf([a, 1.0 - a], int(n) * int(dof)) / n
+    return float(lo), float(hi)
+
+
+# ----------------------------------------------------------------------------- one sequence
+@dataclass(frozen=True)
+class ScoreOptions:
+    """How :func:`score` scores a recording.
+
+    Attributes:
+        threshold: CLEAR / IDF1 match distance (m); see :data:`DEFAULT_THRESHOLD`.
+        gt_set: which objects count as ground truth each frame: "all" (default) every object in
+            the arena, so local and global views and all variants face the same truth and an
+            object a robot never saw is a miss that cooperation can recover, as in the paper's
+            MOTA; "robot" only those visible to the scored robot at that frame; "team" those
+            visible to any robot.
+        gospa_c: GOSPA cut-off (m), default the match threshold.
+        gospa_p: GOSPA exponent (2: squared errors).
+        confidence: two-sided level of the NEES chi-square bounds.
+        views: the track views scored for every robot.
+        robot_ignore_radius: teammate robots are distractors, as MOTChallenge treats objects
+            outside the evaluated class: each robot's lidar sees the other robots, which are
+            real moving objects but not among the ground-truth objects, so a track within this
+            distance (m) of another robot's true position (and not within ``threshold`` of a
+            ground-truth object) is removed before scoring instead of counting as a false
+            positive. Default 0.7 (robot radius plus a localisation margin); 0 disables it.
+    """
+
+    threshold: float = DEFAULT_THRESHOLD
+    gt_set: str = "all"
+    gospa_c: float = DEFAULT_THRESHOLD
+    gospa_p: float = 2.0
+    confidence: float = 0.95
+    views: tuple[str, ...] = ("local", "global")
+    robot_ignore_radius: float = 0.7
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.robot_ignore_radius) and self.robot_ignore_radius >= 0):
+            raise ValueError(
+                f"ScoreOptions.robot_ignore_radius must be >= 0 m, got {self.robot_ignore_radius!r}"
+            )
+        if not (np.isfinite(self.threshold) and self.threshold >= 0):
+            raise ValueError(f"ScoreOptions.threshold must be >= 0 m, got {self.threshold!r}")
+        if self.gt_set not in GT_SETS:
+            raise ValueError(f"ScoreOptions.gt_set must be one of {GT_SETS}, got {self.gt_set!r}")
+        if not (np.isfinite(self.gospa_c) and self.gospa_c > 0):
+            raise ValueError(f"ScoreOptions.gospa_c must be > 0 m, got {self.gospa_c!r}")
+        if not (np.isfinite(self.gospa_p) and self.gospa_p >= 1):
+            raise ValueError(f"ScoreOptions.gospa_p must be >= 1, got {self.gospa_p!r}")
+        if not 0 < self.confidence < 1:
+            raise ValueError(f"ScoreOptions.confidence must lie in (0, 1), got {self.confidence!r}")
+        object.__setattr__(self, "views", tuple(self.views))
+
+
+def score_sequence(
+    gt_frame,
+    gt_ids,
+    gt_pos,
+    hyp_frame,
+    hyp_ids,
+    hyp_pos,
+    n_frames: int,
+    hyp_cov=None,
+    options: ScoreOptions | None = None,
+) -> dict[str, float | int]:
+    """All metrics of one sequence as a flat dict of Python numbers.
+
+    Keys: mota, motp, idf1, idp, idr, idsw, fp, fn, gt, n_hyp, n_matches, frag, mt, pt, ml,
+    n_objects, idtp, idfp, idfn, gospa (mean per-frame GOSPA, m), gospa_loc / gospa_missed /
+    gospa_false (mean per-frame parts, m^p; they sum to the mean of gospa^p), nees (mean 2-dof
+    position NEES of the CLEAR matches, nan without ``hyp_cov`` or matches), nees_lo / nees_hi
+    (its chi-square bounds for n_matches samples; matches of one track are correlated in time,
+    so read them as a yardstick, not a test).
+    """
+    o = options or ScoreOptions()
+    seq = _prepare(gt_frame, gt_ids, gt_pos, hyp_frame, hyp_ids, hyp_pos, n_frames,
+                   max(o.threshold, o.gospa_c))
+    cm = _clear_mot(seq, o.threshold)
+    ids = _id_scores(seq, o.threshold)
+    gs = _gospa(seq, o.gospa_c, o.gospa_p)
+    nees_mean, lo, hi = float("nan"), float("nan"), float("nan")
+    if hyp_cov is not None:
+        hyp_cov = np.asarray(hyp_cov, dtype=np.float64)
+        if hyp_cov.shape != (cm.n_hyp, 2, 2):
+            raise ValueError(f"hyp_cov must have shape ({cm.n_hyp}, 2, 2), got {hyp_cov.shape}")
+        if cm.n_matches:
+            m = cm.match >= 0
+            j = cm.match[m]
+            e = np.asarray(hyp_pos, np.float64)[j] - np.asarray(gt_pos, np.float64)[m]
+            nees_mean = float(nees(e, hyp_cov[j]).mean())
+            lo, hi = chi2_bounds(2, cm.n_matches, o.confidence)
+    T = len(gs.distance)
+    mean = (lambda a: float(a.mean())) if T else (lambda a: float("nan"))
+    return {
+        "mota": cm.mota,
+        "motp": cm.motp,
+        "idf1": ids.idf1,
+        "idp": ids.idp,
+        "idr": ids.idr,
+        "idsw": cm.idsw,
+        "fp": cm.fp,
+        "fn": cm.fn,
+        "gt": cm.gt,
+        "n_hyp": cm.n_hyp,
+        "n_matches": cm.n_matches,
+        "frag": cm.frag,
+        "mt": cm.mt,
+        "pt": cm.pt,
+        "ml": cm.ml,
+        "n_objects": cm.n_objects,
+        "idtp": ids.idtp,
+        "idfp": ids.idfp,
+        "idfn": ids.idfn,
+        "gospa": gs.mean,
+        "gospa_loc": mean(gs.loc),
+        "gospa_missed": mean(gs.missed),
+        "gospa_false": mean(gs.false),
+        "nees": nees_mean,
+        "nees_lo": lo,
+        "nees_hi": hi,
+    }
+
+
+# ----------------------------------------------------------------------------- recordings
+def ground_truth(recording, agent: str, gt_set: str = "all"):
+    """Ground truth of ``recording`` in long format for scoring robot ``agent``.
+
+    Returns ``(frame (G,), ids (G,), pos (G, 2))`` in world coordinates, frame-major, object
+    order within a frame as in ``recording.object_ids``. ``gt_set`` as in :class:`ScoreOptions`.
+    Objects with a non-finite position at a frame are taken as absent there.
+    """
+    pos = np.asarray(recording.object_pos, np.float64)
+    present = np.all(np.isfinite(pos), axis=-1)
+    if gt_set == "robot":
+        present &= np.asarray(recording.visible, bool)[:, recording.agents.index(agent)]
+    elif gt_set == "team":
+        present &= np.asarray(recording.visible, bool).any(axis=1)
+    elif gt_set != "all":
+        raise ValueError(f"gt_set must be one of {GT_SETS}, got {gt_set!r}")
+    f, m = np.nonzero(present)
+    return f, np.asarray(recording.object_ids, np.int64)[m], pos[f, m]
+
+
+def _not_distractor(recording, agent: str, frame, pos, o: ScoreOptions) -> np.ndarray:
+    """(K,) bool: track rows kept for scoring; False for rows on a teammate robot (within
+    ``o.robot_ignore_radius`` of another robot's true position) that are not within
+    ``o.threshold`` of any object (see :class:`ScoreOptions`)."""
+    n = len(frame)
+    if o.robot_ignore_radius <= 0 or n == 0 or len(recording.agents) < 2:
+        return np.ones(n, bool)
+    me = recording.agent_index(agent)
+    others = np.delete(np.asarray(recording.true_pose, np.float64)[:, :, :2], me, axis=1)
+    d_rob = np.linalg.norm(pos[:, None, :] - others[frame], axis=2).min(axis=1)
+    on_robot = d_rob <= o.robot_ignore_radius
+    obj = np.asarray(recording.object_pos, np.float64)
+    if obj.shape[1]:
+        d_obj = np.linalg.norm(pos[:, None, :] - obj[frame], axis=2).min(axis=1)
+        on_robot &= d_obj > o.threshold
+    return ~on_robot
+
+
+def score(recording, options: ScoreOptions | None = None, **overrides) -> list[dict]:
+    """One row of metrics per (robot, view) of a recording, robots in ``recording.agents`` order.
+
+    Tracks are scored as the robot believes them: their map-frame positions are compared with the
+    world-frame truth directly (map and world coincide at t = 0), so localisation drift costs the
+    robot. ``overrides`` replace fields of ``options`` (e.g. ``threshold=0.5, gt_set="robot"``).
+    Tracks on teammate robots are distractors (removed, counted in ``n_ignored``), see
+    :class:`ScoreOptions`. Each row has ``robot``, ``view``, ``threshold``, ``gt_set``,
+    ``n_ignored`` and the keys of :func:`score_sequence`. A (robot, view) absent from ``recording.tracks`` raises ValueError.
+    """
+    base = options or ScoreOptions()
+    unknown = set(overrides) - {f.name for f in fields(ScoreOptions)}
+    if unknown:
+        raise ValueError(f"score: unknown option(s) {sorted(unknown)}")
+    o = replace(base, **overrides)
+    n_frames = len(recording.t)
+    rows = []
+    for agent in recording.agents:
+        gf, gi, gp = ground_truth(recording, agent, o.gt_set)
+        for view in o.views:
+            log = recording.tracks.get((agent, view))
+            if log is None:
+                raise ValueError(f"score: recording has no {view!r} tracks for {agent!r}")
+            frame, ids = log.frame, log.ids
+            x = np.asarray(log.x, np.float64)
+            P = np.asarray(log.P, np.float64)
+            keep = _not_distractor(recording, agent, frame, x[:, [0, 2]], o)
+            n_ignored = int(len(keep) - keep.sum())
+            if n_ignored:
+                frame, ids, x, P = frame[keep], ids[keep], x[keep], P[keep]
+            row = {"robot": agent, "view": view, "threshold": o.threshold, "gt_set": o.gt_set,
+                   "n_ignored": n_ignored}  # fmt: skip
+            try:
+                row.update(
+                    score_sequence(
+                        gf, gi, gp, frame, ids, x[:, [0, 2]], n_frames,
+                        hyp_cov=P[:, [0, 2]][:, :, [0, 2]], options=o,
+                    )
+                )
+            except ValueError as exc:
+                raise ValueError(f"score: {agent} {view} tracks: {exc}") from exc
+            rows.append(row)
+    return rows
