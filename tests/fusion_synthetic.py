@@ -1,6 +1,6 @@
 """Two (or more) synthetic robots observing the same moving targets from different frames.
 
-No MuJoCo. Targets move on straight segments with reversals (``synthetic_streams.make_stream``
+No MuJoCo. Targets move on straight segments with reversals (``trackers.synthetic.make_stream``
 truth). Robot ``i`` stands still at ``position`` in the world and detects the targets within
 ``sensor_range`` with probability ``pd``; each detection is placed in the robot's *map frame*,
 which differs from the world in two ways:
@@ -23,9 +23,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from synthetic_streams import StreamSpec, make_stream
 
 from trackers.alignment import rotation
+from trackers.synthetic import StreamSpec, make_stream
 from trackers.tracks import TrackSet
 
 

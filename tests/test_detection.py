@@ -8,10 +8,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from sklearn.cluster import DBSCAN
-from synthetic_streams import synthetic_scan
 
 from trackers.dbscan import dbscan
 from trackers.detection import DetectorConfig, detect
+from trackers.synthetic import synthetic_scan
 
 CYL = np.array([[2.0, 1.0], [-1.5, 2.0], [1.0, -3.0], [-3.0, -2.5]])
 RADIUS = 0.2

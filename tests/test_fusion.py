@@ -11,7 +11,6 @@ import motmetrics as mm
 import numpy as np
 import pytest
 from fusion_synthetic import RobotSpec, SceneSpec, make_scene, position_rmse
-from synthetic_streams import synthetic_scan
 
 from dkcf_env.network import Network, NetworkSpec
 from trackers.agent import TrackingAgent
@@ -19,6 +18,7 @@ from trackers.alignment import AlignerConfig
 from trackers.cross_association import CrossAssociationConfig, CrossAssociator, track_distance2
 from trackers.fusion import ConsensusConfig, FusionAgent, WeightConfig
 from trackers.messages import MessageLimits
+from trackers.synthetic import synthetic_scan
 from trackers.variants import VARIANTS, make_agent, variant_names
 
 ANGLES = np.linspace(-np.pi, np.pi, 360, endpoint=False)

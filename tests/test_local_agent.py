@@ -4,11 +4,11 @@ import dataclasses
 
 import numpy as np
 import pytest
-from synthetic_streams import StreamSpec, make_stream, mot_summary, synthetic_scan
 
 import trackers
 from trackers.agent import LocalAgent, TrackingAgent
 from trackers.detection import DetectorConfig
+from trackers.synthetic import StreamSpec, make_stream, mot_summary, synthetic_scan
 from trackers.tracker import TrackerConfig
 from trackers.variants import VARIANTS, VariantConfig, configure, make_agent, variant_names
 

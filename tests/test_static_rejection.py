@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from synthetic_streams import synthetic_scan
 
 from trackers.detection import STATIC, DetectorConfig, detect
 from trackers.static_map import StaticMap
+from trackers.synthetic import synthetic_scan
 from trackers.tracker import LocalTracker, TrackerConfig
 
 ROOM = (-4.0, 4.0, -3.0, 3.0)

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 from scipy.stats import chi2
-from synthetic_streams import StreamSpec, make_stream, mot_summary
 
+from trackers.synthetic import StreamSpec, make_stream, mot_summary
 from trackers.tracker import LocalTracker, TrackerConfig
 from trackers.tracks import TrackSet
 

@@ -9,17 +9,14 @@ reference implementation in one run (ratios, not absolute times, are what carry 
   time-steps deleter) on identical detection streams, with MOTA (py-motmetrics) of both.
 
 Both print one line per configuration and return a dict. The synthetic data come from
-``tests/synthetic_streams.py`` of the source checkout (dev tool: needs the ``dev`` extra).
+``trackers.synthetic`` (needs the ``dev`` extra for scikit-learn's and Stone Soup's side).
 Not tests: nothing here asserts.
 """
 
 from __future__ import annotations
 
 import datetime
-import importlib.util
-import sys
 import time
-from pathlib import Path
 from types import ModuleType
 
 import numpy as np
@@ -32,17 +29,10 @@ __all__ = ["dbscan_vs_sklearn", "tracker_vs_stonesoup"]
 
 
 def _synthetic() -> ModuleType:
-    """tests/synthetic_streams.py of this checkout (imported once per process)."""
-    if "synthetic_streams" in sys.modules:
-        return sys.modules["synthetic_streams"]
-    path = Path(__file__).resolve().parent.parent / "tests" / "synthetic_streams.py"
-    if not path.is_file():
-        raise RuntimeError(f"benchmarks need the source checkout's {path.name} (looked at {path})")
-    spec = importlib.util.spec_from_file_location("synthetic_streams", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["synthetic_streams"] = module
-    spec.loader.exec_module(module)
-    return module
+    """The synthetic stream generator (:mod:`trackers.synthetic`)."""
+    from trackers import synthetic
+
+    return synthetic
 
 
 def _time_per_call(fn, repeats: int) -> float:
