@@ -384,12 +384,10 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     def _true_poses(self) -> np.ndarray:
         """(N, 3) true [x, y, yaw] of the robots from the freejoint qpos (yaw of the body's
         x axis projected on the floor)."""
-        qq = self.data.qpos[self._root_idx]  # (N, 7): x y z qw qx qy qz
-        w, x, y, z = qq[:, 3], qq[:, 4], qq[:, 5], qq[:, 6]
-        out = np.empty((len(qq), 3))
-        out[:, :2] = qq[:, :2]
-        out[:, 2] = np.arctan2(w * z + x * y, 0.5 - (y * y + z * z))
-        return out
+        # Python floats: for a handful of robots numpy's per-call overhead would dominate.
+        qq = self.data.qpos[self._root_idx].tolist()  # (N, 7): x y z qw qx qy qz
+        return np.array([(px, py, math.atan2(w * z + x * y, 0.5 - (y * y + z * z)))
+                         for px, py, _, w, x, y, z in qq])
 
     def _sense(self, first: bool) -> tuple[dict, dict, dict]:
         """Scan, localize and assemble obs, infos and rewards of the live agents."""
@@ -413,7 +411,7 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
                 visible = self._object_ids[seen[j, :-1]]
                 # pose, pose_cov, odom: views of one fresh float32 buffer, clipped in one go
                 # (np.clip costs ~5 us of Python overhead per call; the two ufuncs do not).
-                buf = np.concatenate((loc.pose, loc.cov.ravel(), loc.odom)).astype(np.float32)
+                buf = np.array(loc.belief(), dtype=np.float32)
                 np.minimum(np.maximum(buf, self._belief_lo, out=buf), self._belief_hi, out=buf)
                 obs[agent] = {"scan": ranges[j], "pose": buf[:3],
                               "pose_cov": buf[3:12].reshape(3, 3), "odom": buf[12:]}

@@ -183,6 +183,36 @@ def wrap_angle(a: float) -> float:
     return math.pi if w == -math.pi else w
 
 
+STEP_CHUNK = 256
+"""Control periods of encoder/slip noise drawn from the generator at a time."""
+FIX_CHUNK = 64
+"""Map-matching fixes' noise drawn from the generator at a time."""
+
+
+def _mul(a: tuple, b: tuple) -> tuple:
+    """Row-major 3x3 product ``a @ b`` of 9-tuples."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = b
+    return (a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21,
+            a00 * b02 + a01 * b12 + a02 * b22,
+            a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21,
+            a10 * b02 + a11 * b12 + a12 * b22,
+            a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21,
+            a20 * b02 + a21 * b12 + a22 * b22)
+
+
+def _mul_t(a: tuple, b: tuple) -> tuple:
+    """Row-major 3x3 product ``a @ b.T`` of 9-tuples."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = b
+    return (a00 * b00 + a01 * b01 + a02 * b02, a00 * b10 + a01 * b11 + a02 * b12,
+            a00 * b20 + a01 * b21 + a02 * b22,
+            a10 * b00 + a11 * b01 + a12 * b02, a10 * b10 + a11 * b11 + a12 * b12,
+            a10 * b20 + a11 * b21 + a12 * b22,
+            a20 * b00 + a21 * b01 + a22 * b02, a20 * b10 + a21 * b11 + a22 * b12,
+            a20 * b20 + a21 * b21 + a22 * b22)
+
+
 class Localizer:
     """EKF pose estimate [x, y, yaw] of one differential-drive robot from noisy encoders and
     map-matching fixes.
@@ -197,6 +227,15 @@ class Localizer:
     a fix is taken whenever it crosses an integer; it starts at a random phase in [0, 1) so that
     robots are not synchronised. ``n > 1`` fixes due in one period are fused as one fix with the
     mean of ``n`` independent noises (covariance ``R / n``).
+
+    Random stream: at construction 3 normals (initial belief error) and 1 uniform (fix phase);
+    then per-period noise ``STEP_CHUNK`` periods at a time (that many rows of 2 uniforms, then
+    of 4 normals) and fix noise ``FIX_CHUNK`` fixes at a time (rows of 3 normals), each chunk
+    drawn when the previous one is used up. The estimate is thus a deterministic function of
+    the generator's state at construction and of the inputs.
+
+    The state is held as Python floats (pose, the 6 distinct covariance entries, odometry):
+    one step is ~100 float operations, for which numpy's per-call overhead would dominate.
 
     Args:
         spec: noise and fix model.
@@ -226,18 +265,31 @@ class Localizer:
         self._r = float(wheel_radius)
         self._b = float(wheel_base)
         self._rng = rng
-        self._regions = spec.fix_regions
-        self._fix_std = np.array(spec.fix_std, dtype=float)
+        # Region bounds as plain tuples: the lookup runs every period.
+        self._regions = tuple((r.xmin, r.xmax, r.ymin, r.ymax, float(r.rate_scale),
+                               float(r.std_scale)) for r in spec.fix_regions)
+        self._fix_std = spec.fix_std
+        # Constants of the noise model (per-period ones depend on dt and are cached by dt).
+        self._en2 = spec.encoder_noise ** 2
+        self._fl2 = spec.encoder_floor ** 2
+        self._slip_std = float(spec.slip_std)
+        self._dt_cache: tuple[float, float, float] = (math.nan, 0.0, 0.0)  # dt, p_slip, k2
         init_std = np.array(spec.initial_std, dtype=float)
         e0 = init_std * rng.standard_normal(3)
         self._x = float(p0[0] + e0[0])
         self._y = float(p0[1] + e0[1])
         self._th = wrap_angle(float(p0[2] + e0[2]))
-        self._P = np.diag(init_std**2)
-        self._odom = np.zeros(2)
+        v0, v1, v2 = (init_std**2).tolist()
+        self._P = (v0, 0.0, 0.0, v1, 0.0, v2)  # P00 P01 P02 P11 P12 P22
+        self._v = self._w = 0.0
         self._phase = float(rng.random())
         self._t: float | None = None
-        self._stats = {"steps": 0, "fixes": 0, "slip_events": 0}
+        self._n_steps = self._n_fixes = self._n_slips = 0
+        self._u: list = []  # per-period uniforms (rows of 2), drawn STEP_CHUNK at a time
+        self._g: list = []  # per-period normals (rows of 4)
+        self._k = 0  # next row of _u/_g
+        self._gf: list = []  # fix normals (rows of 3), drawn FIX_CHUNK at a time
+        self._kf = 0
 
     @staticmethod
     def _vector(name: str, value: np.ndarray, n: int) -> np.ndarray:
@@ -247,6 +299,18 @@ class Localizer:
         if not np.isfinite(a).all():
             raise ValueError(f"{name} must be finite, got {a.tolist()}")
         return a
+
+    @staticmethod
+    def _floats(name: str, value: np.ndarray, n: int) -> list[float]:
+        """``value`` (n,) as a list of finite Python floats, else ValueError naming ``name``.
+        A float ndarray of the right shape (what the env passes) takes the cheap path."""
+        if type(value) is np.ndarray and value.shape == (n,) and value.dtype.kind == "f":
+            out = value.tolist()
+            for v in out:
+                if not math.isfinite(v):
+                    raise ValueError(f"{name} must be finite, got {out}")
+            return out
+        return Localizer._vector(name, value, n).tolist()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -261,12 +325,21 @@ class Localizer:
     @property
     def cov(self) -> np.ndarray:
         """Covariance (3, 3) of the believed pose, symmetric PSD (a copy)."""
-        return self._P.copy()
+        p00, p01, p02, p11, p12, p22 = self._P
+        return np.array(((p00, p01, p02), (p01, p11, p12), (p02, p12, p22)))
 
     @property
     def odom(self) -> np.ndarray:
         """Measured [v m/s, omega rad/s] over the last period (from the noisy encoders)."""
-        return self._odom.copy()
+        return np.array((self._v, self._w))
+
+    def belief(self) -> tuple[float, ...]:
+        """Everything the observation needs as 14 floats: pose [x, y, yaw], the covariance
+        row-major (9) and odom [v, omega] (same values as :attr:`pose`, :attr:`cov`,
+        :attr:`odom`, without building three arrays)."""
+        p00, p01, p02, p11, p12, p22 = self._P
+        return (self._x, self._y, self._th, p00, p01, p02, p01, p11, p12, p02, p12, p22,
+                self._v, self._w)
 
     @property
     def t(self) -> float | None:
@@ -276,16 +349,26 @@ class Localizer:
     @property
     def stats(self) -> dict[str, int]:
         """Counters: steps, fixes (fix updates applied), slip_events (injected, both wheels)."""
-        return dict(self._stats)
+        return {"steps": self._n_steps, "fixes": self._n_fixes, "slip_events": self._n_slips}
 
     def fix_conditions(self, x: float, y: float) -> tuple[float, float]:
         """(rate_scale, std_scale) of map matching at the world point (x, y)."""
-        for reg in self._regions:
-            if reg.xmin <= x < reg.xmax and reg.ymin <= y < reg.ymax:
-                return reg.rate_scale, reg.std_scale
+        for xmin, xmax, ymin, ymax, rate_scale, std_scale in self._regions:
+            if xmin <= x < xmax and ymin <= y < ymax:
+                return rate_scale, std_scale
         return 1.0, 1.0
 
     # ------------------------------------------------------------------ update
+    def _noise_row(self) -> tuple[list, list]:
+        """This period's (2 uniforms, 4 normals), refilling the chunk when it is used up."""
+        k = self._k
+        if k >= len(self._u):
+            self._u = self._rng.random((STEP_CHUNK, 2)).tolist()
+            self._g = self._rng.standard_normal((STEP_CHUNK, 4)).tolist()
+            k = 0
+        self._k = k + 1
+        return self._u[k], self._g[k]
+
     def step(self, wheel_dphi: np.ndarray, true_pose: np.ndarray, t: float, dt: float) -> None:
         """Advance the estimate over one period of length ``dt`` ending at time ``t`` (s).
 
@@ -294,33 +377,34 @@ class Localizer:
         map-matching fix and to look up its region). ``t`` must not decrease between calls.
         Bad input raises ValueError before any state changes.
         """
-        w = self._vector("wheel_dphi", wheel_dphi, 2)
-        tp = self._vector("true_pose", true_pose, 3)
-        if not _is_real(t) or not math.isfinite(t):
+        tl, tr = self._floats("wheel_dphi", wheel_dphi, 2)
+        tp = self._floats("true_pose", true_pose, 3)
+        if not (type(t) is float or _is_real(t)) or not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t!r}")
         if self._t is not None and t < self._t:
             raise ValueError(f"t must not decrease, got t={t!r} after {self._t!r}")
-        if not _is_real(dt) or not math.isfinite(dt) or dt <= 0:
+        if not (type(dt) is float or _is_real(dt)) or not math.isfinite(dt) or dt <= 0:
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
         spec = self._spec
-        rng = self._rng
-        tl, tr = float(w[0]), float(w[1])
+        dtc, p_slip, k2 = self._dt_cache
+        if dt != dtc:
+            p_slip = -math.expm1(-spec.slip_rate * dt)
+            # Filter's variance factor of each reading: slip mixture + unmodelled physical slip.
+            k2 = p_slip * spec.slip_std**2 + spec.unmodelled_slip**2
+            self._dt_cache = (dt, p_slip, k2)
 
         # --- encoders: true increment + random-walk noise + slip events
-        u = rng.random(2)
-        g = rng.standard_normal(4)
-        p_slip = -math.expm1(-spec.slip_rate * dt)
-        en2, fl2 = spec.encoder_noise**2, spec.encoder_floor**2
-        ml = tl + math.sqrt(en2 * abs(tl) + fl2) * g[0]
-        mr = tr + math.sqrt(en2 * abs(tr) + fl2) * g[1]
-        if u[0] < p_slip:
-            ml += spec.slip_std * g[2] * tl
-            self._stats["slip_events"] += 1
-        if u[1] < p_slip:
-            mr += spec.slip_std * g[3] * tr
-            self._stats["slip_events"] += 1
+        (u0, u1), (g0, g1, g2, g3) = self._noise_row()
+        en2, fl2 = self._en2, self._fl2
+        ml = tl + math.sqrt(en2 * abs(tl) + fl2) * g0
+        mr = tr + math.sqrt(en2 * abs(tr) + fl2) * g1
+        if u0 < p_slip:
+            ml += self._slip_std * g2 * tl
+            self._n_slips += 1
+        if u1 < p_slip:
+            mr += self._slip_std * g3 * tr
+            self._n_slips += 1
         # Filter's variance of each reading: encoder + slip mixture + unmodelled physical slip.
-        k2 = p_slip * spec.slip_std**2 + spec.unmodelled_slip**2
         vl = en2 * abs(ml) + fl2 + k2 * ml * ml
         vr = en2 * abs(mr) + fl2 + k2 * mr * mr
 
@@ -328,8 +412,8 @@ class Localizer:
         r, b = self._r, self._b
         ds = 0.5 * r * (ml + mr)
         dth = r * (mr - ml) / b
-        self._odom[0] = ds / dt
-        self._odom[1] = dth / dt
+        self._v = ds / dt
+        self._w = dth / dt
         h = 0.5 * dth
         if abs(h) < 1e-4:
             k = 1.0 - h * h / 6.0
@@ -361,40 +445,60 @@ class Localizer:
         q12 = g1l * g2l * vl + g1r * g2r * vr
         q22 = g2l * g2l * vl + g2r * g2r * vr
         # F = I + [(-dy, dx, 0)] in column 2 -> F P F^T = P + u p^T + p u^T + P22 u u^T
-        P = self._P
-        p0, p1, p2 = P[0, 2], P[1, 2], P[2, 2]
-        P00 = P[0, 0] - 2.0 * dy * p0 + dy * dy * p2 + q00
-        P01 = P[0, 1] + dx * p0 - dy * p1 - dx * dy * p2 + q01
-        P02 = p0 - dy * p2 + q02
-        P11 = P[1, 1] + 2.0 * dx * p1 + dx * dx * p2 + q11
-        P12 = p1 + dx * p2 + q12
-        P22 = p2 + q22
-        self._P = np.array(((P00, P01, P02), (P01, P11, P12), (P02, P12, P22)))
+        P00, P01, p0, P11, p1, p2 = self._P
+        self._P = (
+            P00 - 2.0 * dy * p0 + dy * dy * p2 + q00,
+            P01 + dx * p0 - dy * p1 - dx * dy * p2 + q01,
+            p0 - dy * p2 + q02,
+            P11 + 2.0 * dx * p1 + dx * dx * p2 + q11,
+            p1 + dx * p2 + q12,
+            p2 + q22,
+        )
 
         # --- map matching
         if spec.fix_rate > 0.0:
-            rate_scale, std_scale = self.fix_conditions(float(tp[0]), float(tp[1]))
+            rate_scale, std_scale = self.fix_conditions(tp[0], tp[1])
             if rate_scale > 0.0:
                 self._phase += spec.fix_rate * rate_scale * dt
                 if self._phase >= 1.0:
                     n = math.floor(self._phase)
                     self._phase -= n
-                    self._fix(tp, self._fix_std * (std_scale / math.sqrt(n)))
-        self._stats["steps"] += 1
+                    self._fix(tp, std_scale / math.sqrt(n))
+        self._n_steps += 1
         self._t = float(t)
 
-    def _fix(self, true_pose: np.ndarray, std: np.ndarray) -> None:
-        """EKF update with an absolute pose measurement (H = I, innovation yaw wrapped)."""
-        z = true_pose + std * self._rng.standard_normal(3)
-        y = np.array((z[0] - self._x, z[1] - self._y, wrap_angle(z[2] - self._th)))
-        P = self._P
-        R = np.diag(std * std)
-        K = np.linalg.solve(P + R, P).T  # P S^-1 (P, S symmetric)
-        dxv = K @ y
-        self._x += float(dxv[0])
-        self._y += float(dxv[1])
-        self._th = wrap_angle(self._th + float(dxv[2]))
-        A = np.eye(3) - K
-        P = A @ P @ A.T + K @ R @ K.T  # Joseph form: stays symmetric PSD
-        self._P = 0.5 * (P + P.T)
-        self._stats["fixes"] += 1
+    def _fix(self, true_pose: list[float], scale: float) -> None:
+        """EKF update with an absolute pose measurement of std ``scale * fix_std`` (H = I,
+        innovation yaw wrapped), Joseph form."""
+        kf = self._kf
+        if kf >= len(self._gf):
+            self._gf = self._rng.standard_normal((FIX_CHUNK, 3)).tolist()
+            kf = 0
+        self._kf = kf + 1
+        n0, n1, n2 = self._gf[kf]
+        f0, f1, f2 = self._fix_std
+        s0, s1, s2 = f0 * scale, f1 * scale, f2 * scale
+        y0 = true_pose[0] + s0 * n0 - self._x
+        y1 = true_pose[1] + s1 * n1 - self._y
+        y2 = wrap_angle(true_pose[2] + s2 * n2 - self._th)
+        r0, r1, r2 = s0 * s0, s1 * s1, s2 * s2
+        p00, p01, p02, p11, p12, p22 = self._P
+        P = (p00, p01, p02, p01, p11, p12, p02, p12, p22)
+        # S^-1 by cofactors (S = P + R symmetric positive definite)
+        s00, s11, s22 = p00 + r0, p11 + r1, p22 + r2
+        c00, c01, c02 = s11 * s22 - p12 * p12, p02 * p12 - p01 * s22, p01 * p12 - p02 * s11
+        c11, c12, c22 = s00 * s22 - p02 * p02, p01 * p02 - s00 * p12, s00 * s11 - p01 * p01
+        inv = 1.0 / (s00 * c00 + p01 * c01 + p02 * c02)
+        c00, c01, c02, c11, c12, c22 = (c * inv for c in (c00, c01, c02, c11, c12, c22))
+        K = _mul(P, (c00, c01, c02, c01, c11, c12, c02, c12, c22))  # P S^-1
+        k00, k01, k02, k10, k11, k12, k20, k21, k22 = K
+        self._x += k00 * y0 + k01 * y1 + k02 * y2
+        self._y += k10 * y0 + k11 * y1 + k12 * y2
+        self._th = wrap_angle(self._th + k20 * y0 + k21 * y1 + k22 * y2)
+        A = (1.0 - k00, -k01, -k02, -k10, 1.0 - k11, -k12, -k20, -k21, 1.0 - k22)  # I - K
+        KR = (k00 * r0, k01 * r1, k02 * r2, k10 * r0, k11 * r1, k12 * r2,
+              k20 * r0, k21 * r1, k22 * r2)
+        J = [a + b for a, b in zip(_mul_t(_mul(A, P), A), _mul_t(KR, K))]  # Joseph form: PSD
+        self._P = (J[0], 0.5 * (J[1] + J[3]), 0.5 * (J[2] + J[6]), J[4], 0.5 * (J[5] + J[7]),
+                   J[8])
+        self._n_fixes += 1
