@@ -101,16 +101,32 @@ def env_vs_floor(seconds: float = 10.0, scenario: str | Scenario = "paper", roun
     return out
 
 
-def pipeline_vs_floor(seconds: float = 20.0, scenario: str | Scenario = "paper",
+def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper",
                       variant: str = "dkcf-adaptive", rounds: int = 3, seed: int = 0,
                       verbose: bool = True) -> dict[str, float]:
-    """Time one whole episode (env, explorer, one tracking agent per robot, network, fusion,
-    recording and scoring: :func:`dkcf_env.rollout.run_episode`) against the MuJoCo floor of
-    the same number of control periods on the same model; print and return the numbers.
+    """Time whole episodes against the MuJoCo floor of as many control periods, in one run.
+
+    The pipeline is :func:`dkcf_env.rollout.run_episode` with ``record=True``: env (physics,
+    lidar, localization), explorer, one tracking agent per robot (detection, local tracker,
+    messages, alignment, cross-robot association, consensus), network, recording, and the
+    final scoring and env construction, all charged to the episode's control periods (so the
+    per-period cost is an upper bound of the loop's). The floor (:func:`_floor_loop`) runs the
+    same number of periods on the same model after each episode, so machine load affects both
+    alike; each side's cost is its best round, medians are reported too.
+
+    Args:
+        seconds: simulated length of each episode (s; default 120, the sweep's episodes).
+        scenario: preset name or Scenario.
+        variant: tracker variant of every robot.
+        rounds: episodes (seeds ``seed .. seed + rounds - 1``) and floor runs.
+        seed: first episode seed.
+        verbose: print the summary lines.
 
     Returns:
-        dict with ``pipeline_ms_per_step``, ``floor_ms_per_step``, ``ratio``,
-        ``realtime_factor`` (simulated s per wall s of the pipeline) and ``periods``.
+        dict with ``pipeline_ms_per_step`` (best round), ``pipeline_ms_per_step_median``,
+        ``floor_ms_per_step``, ``ratio`` (best pipeline / best floor per period),
+        ``ratio_median``, ``episode_s`` and ``episode_s_median`` (wall s of one episode),
+        ``realtime_factor`` (simulated s per wall s, best round) and ``periods``.
     """
     from dkcf_env.env import parallel_env
     from dkcf_env.rollout import make_scenario, run_episode
@@ -133,18 +149,29 @@ def pipeline_vs_floor(seconds: float = 20.0, scenario: str | Scenario = "paper",
             floor_times.append(_floor_loop(env, floor_data, periods))
     finally:
         env.close()
-    pipe_s, floor_s = min(pipe_times) / periods, min(floor_times) / periods
+    pipe_best, pipe_med = min(pipe_times), float(np.median(pipe_times))
+    floor_best, floor_med = min(floor_times), float(np.median(floor_times))
     out = {
-        "pipeline_ms_per_step": 1e3 * pipe_s,
-        "floor_ms_per_step": 1e3 * floor_s,
-        "ratio": pipe_s / floor_s,
-        "realtime_factor": sc.physics.control_period / pipe_s,
+        "pipeline_ms_per_step": 1e3 * pipe_best / periods,
+        "pipeline_ms_per_step_median": 1e3 * pipe_med / periods,
+        "floor_ms_per_step": 1e3 * floor_best / periods,
+        "ratio": pipe_best / floor_best,
+        "ratio_median": pipe_med / floor_med,
+        "episode_s": pipe_best,
+        "episode_s_median": pipe_med,
+        "realtime_factor": sc.physics.control_period * periods / pipe_best,
         "periods": float(periods),
     }
     if verbose:
-        print(f"pipeline[{sc.name}, {variant}]: {out['pipeline_ms_per_step']:.3f} ms/step "
-              f"({out['realtime_factor']:.0f}x real time, {periods} periods per episode)")
+        print(f"pipeline[{sc.name}, {variant}, {len(env.possible_agents)} robots]: "
+              f"{out['pipeline_ms_per_step']:.3f} ms/step best, "
+              f"{out['pipeline_ms_per_step_median']:.3f} median "
+              f"({out['realtime_factor']:.0f}x real time)")
+        print(f"episode of {sc.physics.control_period * periods:.0f} s ({periods} periods): "
+              f"{out['episode_s']:.2f} s best, {out['episode_s_median']:.2f} s median of "
+              f"{rounds}")
         print(f"floor (mj_step x {env.frame_skip} + {len(env.possible_agents)} mj_multiRay): "
               f"{out['floor_ms_per_step']:.3f} ms/step")
-        print(f"ratio pipeline/floor: {out['ratio']:.2f}")
+        print(f"ratio pipeline/floor: {out['ratio']:.2f} best, {out['ratio_median']:.2f} median "
+              "(target <= 2)")
     return out

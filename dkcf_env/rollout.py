@@ -205,6 +205,11 @@ def _communicate(k: int, t: float, agents: Mapping, network, rec: _Recorder | No
 
 
 def _rejected(agent) -> int:
+    """Messages ``agent`` rejected so far: the sum of its ``messages_rejected*`` counters (read
+    from a cheap ``messages_rejected`` attribute when the agent has one)."""
+    n = getattr(agent, "messages_rejected", None)
+    if n is not None:
+        return int(n)
     return int(sum(v for k, v in agent.stats.items() if k.startswith("messages_rejected")))
 
 

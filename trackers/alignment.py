@@ -81,7 +81,12 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
 def rotation(theta: np.ndarray | float) -> np.ndarray:
     """Rotation matrices ``(..., 2, 2)`` of angles ``theta (...)`` in rad."""
     c, s = np.cos(theta), np.sin(theta)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    out = np.empty(np.shape(c) + (2, 2))
+    out[..., 0, 0] = c
+    out[..., 0, 1] = -s
+    out[..., 1, 0] = s
+    out[..., 1, 1] = c
+    return out
 
 
 def kabsch_2d(p: np.ndarray, q: np.ndarray, w: np.ndarray | None = None
@@ -162,8 +167,8 @@ def transform_states(params: np.ndarray, cov: np.ndarray | None, x: np.ndarray,
     P = np.asarray(P, dtype=np.float64).reshape(-1, 4, 4)
     Rm = rotation(params[2])
     G = np.zeros((4, 4))
-    G[np.ix_([0, 2], [0, 2])] = Rm
-    G[np.ix_([1, 3], [1, 3])] = Rm
+    G[::2, ::2] = Rm
+    G[1::2, 1::2] = Rm
     xo = x @ G.T
     xo[:, 0] += params[0]
     xo[:, 2] += params[1]
@@ -347,6 +352,8 @@ class FrameAligner:
         self._p = np.zeros((0, 2))
         self._q = np.zeros((0, 2))
         self._s = np.zeros(0)
+        self._key_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._triu: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # np.triu_indices(n, 1)
         self._accepted: Alignment | None = None
         self._inconsistent = 0
         self._candidate: Alignment | None = None
@@ -389,6 +396,7 @@ class FrameAligner:
         self._p = np.concatenate([self._p, own_z[ia]])
         self._q = np.concatenate([self._q, nbr_z[ib]])
         self._s = np.concatenate([self._s, np.maximum(s, 1e-12)])
+        self._key_cache = None
 
     def _trim(self, t: float) -> None:
         keep = self._t >= t - self.config.window
@@ -397,6 +405,7 @@ class FrameAligner:
         if not keep.all():
             self._t, self._a, self._b = self._t[keep], self._a[keep], self._b[keep]
             self._p, self._q, self._s = self._p[keep], self._q[keep], self._s[keep]
+            self._key_cache = None
 
     def current(self, t: float) -> Alignment | None:
         """The accepted transform with its covariance aged to ``t`` (s); the prior (aged from
@@ -467,13 +476,21 @@ class FrameAligner:
             pick = np.unique(np.round(np.linspace(0, len(times) - 1,
                                                   c.hypothesis_instants)).astype(int))
             times = times[pick]
-        out = []
-        for tau in times[::-1]:  # newest first: they survive the cap
+        # candidate pairs of every instant, newest instant first (they survive the cap),
+        # then the tests and the minimal-sample transforms on all of them at once
+        ii, jj = [], []
+        for tau in times[::-1]:
             idx = np.flatnonzero(self._t == tau)
             if len(idx) < 2:
                 continue
-            i, j = np.triu_indices(len(idx), 1)
-            i, j = idx[i], idx[j]
+            tri = self._triu.get(len(idx))
+            if tri is None:
+                tri = self._triu[len(idx)] = np.triu_indices(len(idx), 1)
+            ii.append(idx[tri[0]])
+            jj.append(idx[tri[1]])
+        out = []
+        if ii:
+            i, j = np.concatenate(ii), np.concatenate(jj)
             ok = (self._a[i] != self._a[j]) & (self._b[i] != self._b[j])
             dp = np.linalg.norm(self._p[i] - self._p[j], axis=1)
             dq = np.linalg.norm(self._q[i] - self._q[j], axis=1)
@@ -496,15 +513,36 @@ class FrameAligner:
         p, q = (self._p, self._q) if idx is None else (self._p[idx], self._q[idx])
         c = np.cos(params[:, 2:3])
         s = np.sin(params[:, 2:3])
-        ex = p[:, 0] - (c * q[:, 0] - s * q[:, 1] + params[:, 0:1])
-        ey = p[:, 1] - (s * q[:, 0] + c * q[:, 1] + params[:, 1:2])
-        return ex * ex + ey * ey
+        q0, q1 = q[:, 0], q[:, 1]
+        # ex = p_x - (c q_x - s q_y + t_x), ey = p_y - (s q_x + c q_y + t_y), evaluated in
+        # place (same operations in the same order; (K, N) temporaries are large)
+        ex = np.multiply(c, q0)
+        tmp = np.multiply(s, q1)
+        ex -= tmp
+        ex += params[:, 0:1]
+        np.subtract(p[:, 0], ex, out=ex)
+        ey = np.multiply(s, q0, out=tmp)
+        ey += np.multiply(c, q1)
+        ey += params[:, 1:2]
+        np.subtract(p[:, 1], ey, out=ey)
+        ex *= ex
+        ey *= ey
+        ex += ey
+        return ex
+
+    def _keys(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pair keys of (instant, own object), (instant, neighbour object) and (own object,
+        neighbour object) of the window, computed once per window state."""
+        if self._key_cache is None:
+            self._key_cache = (_pair_keys(self._t, self._a), _pair_keys(self._t, self._b),
+                               _pair_keys(self._a, self._b))
+        return self._key_cache
 
     def _one_to_one(self, inl: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Keep, per instant and object (on either side), only the inlier of least residual."""
         idx = np.flatnonzero(inl)
         idx = idx[np.argsort(r[idx], kind="stable")]
-        for key in (_pair_keys(self._t, self._a), _pair_keys(self._t, self._b)):
+        for key in self._keys()[:2]:
             _, first = np.unique(key[idx], return_index=True)
             idx = idx[np.sort(first)]
         out = np.zeros_like(inl)
@@ -518,7 +556,7 @@ class FrameAligner:
         r = self._residuals2(params[None])[0]
         inl = self._one_to_one(r < c.inlier_distance ** 2, r)
         if c.min_pair_support > 0 and inl.any():
-            key = _pair_keys(self._a, self._b)
+            key = self._keys()[2]
             total = np.bincount(key)
             hits = np.bincount(key[inl], minlength=len(total))
             frac = np.divide(hits, total, out=np.zeros(len(total)), where=total > 0)
@@ -536,7 +574,8 @@ class FrameAligner:
         n = len(self._t)
         score = None if n <= c.score_samples else np.unique(
             np.round(np.linspace(0, n - 1, c.score_samples)).astype(np.int64))
-        cost = np.minimum(self._residuals2(hyp, score), d2).sum(axis=1)
+        r2 = self._residuals2(hyp, score)
+        cost = np.minimum(r2, d2, out=r2).sum(axis=1)
         params = hyp[int(np.argmin(cost))]
         for _ in range(3):
             inl = self._inliers(params)

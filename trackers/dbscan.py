@@ -21,8 +21,10 @@ border points with a scatter-minimum. Memory is O(number of pairs within eps).
 scikit-learn's ``NearestNeighbors`` (which ``DBSCAN`` uses, ``n_neighbors`` left at its default
 5) switches to brute force when ``n_neighbors >= n // 2``, i.e. for n <= 11 points, where
 distances come from the BLAS expansion ``|a|^2 - 2 a.b + |b|^2`` whose rounding depends on the
-BLAS build. For such tiny inputs, and where the grid would not fit an int64 key
-(extent / eps beyond 2**30), the fast backend calls scikit-learn itself.
+BLAS build. For such tiny inputs the fast kernel answers only when no pair's squared
+distance is within that rounding error of ``eps**2`` (then both neighbourhood tests agree);
+otherwise, and where the grid would not fit an int64 key (extent / eps beyond 2**30), the
+fast backend calls scikit-learn itself.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ __all__ = ["BACKENDS", "dbscan", "dbscan_fast", "dbscan_sklearn"]
 BACKENDS = ("fast", "sklearn")
 _MAX_CELLS = float(2**30)
 _SKLEARN_BRUTE_MAX_N = 11  # 5 >= n // 2, see the module docstring
+_BRUTE_RTOL = 1e-9  # relative margin of _brute_ambiguous
 
 
 def _check(points, eps, min_samples) -> np.ndarray:
@@ -87,15 +90,28 @@ def _sklearn(p: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
     return DBSCAN(eps=eps, min_samples=min_samples).fit(p).labels_.astype(np.intp)
 
 
+def _brute_ambiguous(x: np.ndarray, y: np.ndarray, eps2: float) -> bool:
+    """Whether scikit-learn's brute-force neighbourhoods (n <= 11) might differ from the exact
+    test ``dx*dx + dy*dy <= eps2``: some pair's squared distance lies within the rounding
+    error of the BLAS expansion ``|a|^2 - 2 a.b + |b|^2`` (a few ulps of ``|a|^2 + |b|^2``;
+    the margin here is ~10^7 ulps) of ``eps2``. Otherwise both give the same neighbourhoods,
+    hence (same expansion order) the same labels, and the fast kernel can answer."""
+    dx = x[:, None] - x[None, :]
+    dy = y[:, None] - y[None, :]
+    sq = x * x + y * y
+    tol = _BRUTE_RTOL * (sq[:, None] + sq[None, :] + eps2)
+    return bool((np.abs(dx * dx + dy * dy - eps2) <= tol).any())
+
+
 def _fast(p: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
     n = len(p)
     if n == 0:
         return np.zeros(0, np.intp)
-    if n <= _SKLEARN_BRUTE_MAX_N:
-        return _sklearn(p, eps, min_samples)
     x = np.ascontiguousarray(p[:, 0])
     y = np.ascontiguousarray(p[:, 1])
     eps2 = eps * eps
+    if n <= _SKLEARN_BRUTE_MAX_N and _brute_ambiguous(x, y, eps2):
+        return _sklearn(p, eps, min_samples)
     # cells a little larger than eps, so pairs within eps are never two cells apart however
     # the division rounds
     inv = 1.0 / (eps * (1.0 + 1e-9))

@@ -36,6 +36,7 @@ __all__ = [
     "measurements_from_information",
     "position_sigma",
     "validate_message",
+    "validate_message_measurements",
 ]
 
 #: Every tag :func:`validate_message` can reject with (the agent counts
@@ -211,23 +212,71 @@ def _array(name: str, value: object, shape_tail: tuple[int, ...], n: int | None,
 def _check_symmetric(name: str, A: np.ndarray, rtol: float) -> np.ndarray:
     if not len(A):
         return A
-    scale = 1.0 + np.abs(A).max(axis=(1, 2))
-    asym = np.abs(A - np.swapaxes(A, 1, 2)).max(axis=(1, 2))
-    bad = np.flatnonzero(asym > rtol * scale)
-    if len(bad):
-        raise MessageRejected("asymmetric", f"{name}[{bad[0]}] is not symmetric "
-                              f"(max |A - A^T| = {asym[bad[0]]:.3g})")
+    D = A - np.swapaxes(A, 1, 2)
+    if not D.any():  # exactly symmetric (the common case): 0.5 (A + A^T) == A
+        return A
+    # every scale is >= 1, so a largest asymmetry below rtol passes every matrix
+    if np.abs(D).max() > rtol:
+        scale = 1.0 + np.abs(A).max(axis=(1, 2))
+        asym = np.abs(D).max(axis=(1, 2))
+        bad = np.flatnonzero(asym > rtol * scale)
+        if len(bad):
+            raise MessageRejected("asymmetric", f"{name}[{bad[0]}] is not symmetric "
+                                  f"(max |A - A^T| = {asym[bad[0]]:.3g})")
     return 0.5 * (A + np.swapaxes(A, 1, 2))
 
 
+#: Safety margin (relative to the largest eigenvalue) of the fast positive-definiteness
+#: acceptance in :func:`_check_pd`: far above the rounding of either computation.
+_PD_FAST_MARGIN = 1e-9
+
+
+def _clearly_pd(A: np.ndarray, rtol: float) -> bool:
+    """True only if every symmetric ``A (n, d, d)`` has smallest eigenvalue above
+    ``(rtol + margin) * trace`` (trace >= largest eigenvalue of a PSD matrix), proven by a
+    Cholesky factorisation of ``A - c I``: then the eigenvalue test of :func:`_check_pd` passes
+    too. False means "not shown", never "not PD"."""
+    tr = np.trace(A, axis1=1, axis2=2)
+    if not (tr > 0).all():
+        return False
+    c = (rtol + _PD_FAST_MARGIN) * tr
+    if A.shape[1] == 2:  # closed form: lam_min >= det / trace, so det > c * trace suffices
+        a, b, d = A[:, 0, 0], A[:, 0, 1], A[:, 1, 1]
+        return bool(((a > 0) & (a * d - b * b > c * tr)).all())
+    shifted = A - c[:, None, None] * np.eye(A.shape[1])
+    try:
+        np.linalg.cholesky(shifted)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
 def _check_pd(name: str, A: np.ndarray, rtol: float) -> None:
-    if not len(A):
+    if not len(A) or _clearly_pd(A, rtol):
         return
     eig = np.linalg.eigvalsh(A)
     bad = np.flatnonzero(eig[:, 0] <= rtol * np.abs(eig).max(axis=1))
     if len(bad):
         raise MessageRejected("not_pd", f"{name}[{bad[0]}] is not positive definite "
                               f"(smallest eigenvalue {eig[bad[0], 0]:.3g})")
+
+
+def _distinct(ids: np.ndarray) -> bool:
+    """No repeated value in ``ids (n,)`` (strictly ascending ids, a tracker's order, are
+    recognised without sorting)."""
+    if len(ids) < 2 or (ids[1:] > ids[:-1]).all():
+        return True
+    return len(np.unique(ids)) == len(ids)
+
+
+def _subset(a: np.ndarray, b: np.ndarray) -> bool:
+    """Every value of ``a`` occurs in ``b``."""
+    if not len(a):
+        return True
+    if len(b) and (len(b) < 2 or (b[1:] > b[:-1]).all()):  # ascending: binary search
+        pos = np.minimum(np.searchsorted(b, a), len(b) - 1)
+        return bool((b[pos] == a).all())
+    return bool(np.isin(a, b).all())
 
 
 def validate_message(payload: object, *, receiver: str, now: float,
@@ -243,6 +292,30 @@ def validate_message(payload: object, *, receiver: str, now: float,
     Returns:
         A new :class:`Message` with float64/int64 arrays owned by the caller, ``P`` and ``U``
         exactly symmetric, ``stamp`` and ``sigma`` plain floats.
+
+    Raises:
+        MessageRejected: with ``reason`` in :data:`REJECTION_REASONS`; checks run in the order
+        of that tuple and the first failure is reported. Nothing is modified.
+    """
+    return validate_message_measurements(payload, receiver=receiver, now=now, limits=limits)[0]
+
+
+def validate_message_measurements(payload: object, *, receiver: str, now: float,
+                                  limits: MessageLimits = MessageLimits()
+                                  ) -> tuple[Message, np.ndarray, np.ndarray]:
+    """:func:`validate_message`, also returning the measurements the validation recovered,
+    ``z (k, 2)``, ``R (k, 2, 2)`` = :func:`measurements_from_information` of the message's
+    ``u``, ``U`` (so a receiver need not compute them again).
+
+    Args:
+        payload: whatever the network delivered.
+        receiver: the receiving agent's name (its own messages are rejected as ``self``).
+        now: the receiver's current time in s.
+        limits: what is accepted.
+
+    Returns:
+        ``(message, z, R)``: the message as :func:`validate_message` returns it and its
+        measurements in the sender's frame (empty arrays when it carries no information).
 
     Raises:
         MessageRejected: with ``reason`` in :data:`REJECTION_REASONS`; checks run in the order
@@ -277,40 +350,48 @@ def validate_message(payload: object, *, receiver: str, now: float,
     u = _array("u", m.u, (4,), k, "f")
     U = _array("U", m.U, (4, 4), k, "f")
 
-    for name, a in (("x", x), ("P", P), ("u", u), ("U", U)):
-        if not np.isfinite(a).all():
+    arrays = (("x", x, limits.max_abs_state), ("P", P, limits.max_abs_cov),
+              ("u", u, limits.max_abs_info), ("U", U, limits.max_abs_cov))
+    # the largest |entry| is NaN or inf exactly when the array holds a NaN or an inf
+    peaks = [float(np.abs(a).max()) if a.size else 0.0 for _, a, _ in arrays]
+    for (name, _, _), peak in zip(arrays, peaks):
+        if not math.isfinite(peak):
             raise MessageRejected("nonfinite", f"{name} from {m.sender!r} has NaN or inf")
-    for name, a, bound in (("x", x, limits.max_abs_state), ("P", P, limits.max_abs_cov),
-                           ("u", u, limits.max_abs_info), ("U", U, limits.max_abs_cov)):
-        if a.size and np.abs(a).max() > bound:
+    for (name, _, bound), peak in zip(arrays, peaks):
+        if peak > bound:
             raise MessageRejected("out_of_range", f"|{name}| from {m.sender!r} exceeds {bound:g}")
 
-    if len(np.unique(ids)) != n:
+    if not _distinct(ids):
         raise MessageRejected("ids", f"duplicate track ids from {m.sender!r}")
-    if len(np.unique(info_ids)) != k or not np.isin(info_ids, ids).all():
+    if not _distinct(info_ids) or not _subset(info_ids, ids):
         raise MessageRejected("ids", f"info_ids from {m.sender!r} are duplicated or not among "
                               "its track ids")
 
     P = _check_symmetric("P", P, limits.symmetry_rtol)
     U = _check_symmetric("U", U, limits.symmetry_rtol)
     _check_pd("P", P, limits.pd_rtol)
-    _check_pd("U[pos]", U[:, _POS][:, :, _POS], limits.pd_rtol)
+    _check_pd("U[pos]", U[:, ::2, ::2], limits.pd_rtol)
 
     if k:
-        scale_u = np.abs(u).max(axis=1)
-        scale_U = np.abs(U).max(axis=(1, 2))
-        off = np.ones((4, 4), dtype=bool)
-        off[np.ix_(_POS, _POS)] = False
-        bad_u = np.abs(u[:, _VEL]).max(axis=1) > limits.structure_atol * scale_u
-        bad_U = np.abs(U[:, off]).max(axis=1) > limits.structure_atol * scale_U
-        if bad_u.any() or bad_U.any():
-            raise MessageRejected("info_structure", f"u/U from {m.sender!r} are not of the form "
-                                  "H^T R^-1 z, H^T R^-1 H (velocity entries must be 0)")
+        # entries that must be 0 usually are exactly 0 (make_message builds them with H)
+        if u[:, _VEL].any() or U[:, 1::2].any() or U[:, :, 1::2].any():
+            scale_u = np.abs(u).max(axis=1)
+            scale_U = np.abs(U).max(axis=(1, 2))
+            off = np.ones((4, 4), dtype=bool)
+            off[np.ix_(_POS, _POS)] = False
+            bad_u = np.abs(u[:, _VEL]).max(axis=1) > limits.structure_atol * scale_u
+            bad_U = np.abs(U[:, off]).max(axis=1) > limits.structure_atol * scale_U
+            if bad_u.any() or bad_U.any():
+                raise MessageRejected("info_structure", f"u/U from {m.sender!r} are not of "
+                                      "the form H^T R^-1 z, H^T R^-1 H (velocity entries must "
+                                      "be 0)")
         z, R = measurements_from_information(u, U)
         if not (np.isfinite(z).all() and np.abs(z).max() <= limits.max_abs_state
                 and np.abs(R).max() <= limits.max_abs_cov):
             raise MessageRejected("out_of_range", f"measurements z = U^-1 u from {m.sender!r} "
                                   f"exceed {limits.max_abs_state:g} (or R = U^-1 exceeds "
                                   f"{limits.max_abs_cov:g})")
+    else:
+        z, R = np.zeros((0, 2)), np.zeros((0, 2, 2))
     return Message(sender=m.sender, stamp=stamp, sigma=float(m.sigma), ids=ids, x=x, P=P,
-                   info_ids=info_ids, u=u, U=U)
+                   info_ids=info_ids, u=u, U=U), z, R

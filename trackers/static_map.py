@@ -64,20 +64,31 @@ class StaticMap:
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """(n,) Euclidean distance (m) of each point (n, 2) to the nearest static structure
-        (segment, or circle outline); +inf for an empty map."""
+        (segment, or circle outline); +inf for an empty map.
+
+        Computed on per-axis (n, S) arrays: this runs on every scan of every robot, and the
+        (n, S, 2) temporaries with reductions over their last axis cost three times as much.
+        """
         p = np.asarray(points, np.float64).reshape(-1, 2)
+        px = p[:, 0][:, None]
+        py = p[:, 1][:, None]
         d = np.full(len(p), np.inf)
-        if len(self.segments):
-            a = self.segments[:, 0]
-            ab = self.segments[:, 1] - a
-            denom = np.maximum((ab * ab).sum(1), 1e-18)
-            ap = p[:, None, :] - a[None]
-            u = np.clip((ap * ab[None]).sum(2) / denom[None], 0.0, 1.0)
-            diff = ap - u[..., None] * ab[None]
-            d = np.minimum(d, np.sqrt((diff * diff).sum(2)).min(1))
-        if len(self.circles):
-            dc = np.linalg.norm(p[:, None, :] - self.circles[None, :, :2], axis=2)
-            d = np.minimum(d, np.abs(dc - self.circles[None, :, 2]).min(1))
+        seg = self.segments
+        if len(seg):
+            ax, ay = seg[:, 0, 0], seg[:, 0, 1]
+            abx, aby = seg[:, 1, 0] - ax, seg[:, 1, 1] - ay
+            denom = np.maximum(abx * abx + aby * aby, 1e-18)
+            apx = px - ax
+            apy = py - ay
+            u = np.clip((apx * abx + apy * aby) / denom, 0.0, 1.0)
+            dx = apx - u * abx
+            dy = apy - u * aby
+            d = np.minimum(d, np.sqrt(dx * dx + dy * dy).min(axis=1))
+        circ = self.circles
+        if len(circ):
+            dx = px - circ[:, 0]
+            dy = py - circ[:, 1]
+            d = np.minimum(d, np.abs(np.sqrt(dx * dx + dy * dy) - circ[:, 2]).min(axis=1))
         return d
 
     def on_structure(self, points: np.ndarray, margin: float) -> np.ndarray:

@@ -384,14 +384,15 @@ class LocalTracker:
             )
         if m == 0:
             return
-        if len(np.unique(ids)) != m:
+        if m > 1 and not (ids[1:] > ids[:-1]).all() and len(np.unique(ids)) != m:
             raise ValueError("set_estimates: ids must be unique")
         pos, present = self._index_of(ids)
         if not present.all():
             raise ValueError(f"set_estimates: unknown track ids {ids[~present].tolist()}")
         if not (np.isfinite(x).all() and np.isfinite(P).all()):
             raise ValueError("set_estimates: x and P must be finite")
-        if not np.allclose(P, P.swapaxes(-1, -2), rtol=1e-9, atol=1e-12):
+        PT = P.swapaxes(-1, -2)
+        if not (P == PT).all() and not np.allclose(P, PT, rtol=1e-9, atol=1e-12):
             raise ValueError("set_estimates: P must be symmetric")
         try:
             np.linalg.cholesky(P)
