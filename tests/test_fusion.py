@@ -364,3 +364,26 @@ def test_same_inputs_give_bit_identical_output():
                       net=NetworkSpec(latency_mean=0.15, latency_jitter=0.05, drop_prob=0.1))
         outs.append(b"".join(g.ids.tobytes() + g.x.tobytes() + g.P.tobytes() for g in glob[0]))
     assert outs[0] == outs[1]
+
+
+def test_adaptive_extension_leaves_out_an_untrusted_neighbour():
+    """The well-localized robot (sigma 0.02 m) takes no field-of-view extension from a
+    drifting one (sigma ~0.3 m, inverse-sigma weight ~0.06 < 0.25); the drifting robot still
+    takes the trusted robot's tracks (weight ~0.94). The standard DKCF takes both."""
+    spec = SceneSpec(robots=(RobotSpec((-4.0, 0.0), sensor_range=3.5, pose_error_std=0.3),
+                             RobotSpec((4.0, 0.0), sensor_range=3.5)),
+                     n_targets=4, duration=20.0, area=(-7.0, 7.0, -3.0, 3.0), speed=(0.6, 1.0))
+    scene = make_scene(spec, np.random.default_rng(3))
+    counts = {}
+    for variant in ("dkcf", "dkcf-adaptive"):
+        agents = _agents(variant, 2, aligner=None)
+        loc, glob = run(scene, agents)
+        extension = [sum(len(g) - len(lo) for g, lo in zip(glob[i], loc[i])) for i in (0, 1)]
+        rejected = [a.stats["extension_tracks_rejected"] for a in agents]
+        counts[variant] = (extension, rejected)
+    (std_ext, std_rej), (ada_ext, ada_rej) = counts["dkcf"], counts["dkcf-adaptive"]
+    assert std_rej == [0, 0] and std_ext[0] > 50 and std_ext[1] > 50
+    assert ada_ext[1] == 0 and ada_rej[1] > 50  # the stable robot: conservative rejection
+    assert ada_ext[0] > 50 and ada_rej[0] == 0  # the drifting robot: anchored to its neighbour
+    with pytest.raises(ValueError, match="extension_min_weight"):
+        ConsensusConfig(extension_min_weight=1.5)

@@ -67,9 +67,8 @@ from trackers.messages import (
     MessageRejected,
     information_from_measurements,
     make_message,
-    measurements_from_information,
     position_sigma,
-    validate_message,
+    validate_message_measurements,
 )
 from trackers.tracker import TrackerConfig
 from trackers.tracks import TrackSet
@@ -101,6 +100,15 @@ class ConsensusConfig:
         weight_information: with ``rule="adaptive"``, let the weights also discount the
             neighbours' information (:func:`trackers.consensus.adaptive_dkcf_weighted_information`,
             an extension; default False: the paper's rule, weights in the consensus term only).
+        extension_min_weight: the field-of-view extension (neighbour-only tracks in the
+            global view) takes a neighbour's tracks only while that neighbour's inverse-sigma
+            weight ``w_j = (1/sigma_j) / (1/sigma_i + sum_k 1/sigma_k)`` over self and the
+            current neighbours is at least this; the tracks of a less trusted neighbour are
+            left out (counted in ``extension_tracks_rejected``). This is the adaptive scheme's
+            "conservative rejection" the paper describes for its well-localized robot: it
+            protects the global view from a drifting neighbour's ghosts at the cost of the
+            neighbour's valid extensions. Default 0.0 (every neighbour-only track is taken,
+            the standard DKCF).
         limits: what a received message must satisfy (max age etc.).
         association: cross-robot association parameters.
     """
@@ -109,6 +117,7 @@ class ConsensusConfig:
     time_compensation: bool = False
     use_information: bool = True
     weight_information: bool = False
+    extension_min_weight: float = 0.0
     limits: MessageLimits = field(default_factory=MessageLimits)
     association: CrossAssociationConfig = field(default_factory=CrossAssociationConfig)
 
@@ -119,6 +128,11 @@ class ConsensusConfig:
             if type(getattr(self, name)) is not bool:
                 raise ValueError(f"ConsensusConfig.{name} must be a bool, got "
                                  f"{getattr(self, name)!r}")
+        w = self.extension_min_weight
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 <= w <= 1.0:
+            raise ValueError(
+                f"ConsensusConfig.extension_min_weight must be in [0, 1], got {w!r}"
+            )
         if type(self.limits) is not MessageLimits:
             raise ValueError(f"ConsensusConfig.limits must be a MessageLimits, got "
                              f"{self.limits!r}")
@@ -217,8 +231,11 @@ class FusionAgent:
         self._counters: dict[str, int] = {
             "messages_received": 0, "messages_accepted": 0, "messages_superseded": 0,
             "messages_unaligned": 0, "tracks_fused": 0, "fusion_rejected": 0,
+            "extension_tracks_rejected": 0,
             **{f"messages_rejected_{r}": 0 for r in (*REJECTION_REASONS, "out_of_order")},
         }
+        self._rejection_keys = tuple(k for k in self._counters
+                                     if k.startswith("messages_rejected"))
 
     @classmethod
     def from_variant(cls, name: str, variant: VariantConfig, *, beam_angles: np.ndarray,
@@ -317,6 +334,12 @@ class FusionAgent:
         out["neighbour_only_tracks"] = int(sum((n.to_own < 0).sum() for n in self._latest.values()))
         return out
 
+    @property
+    def messages_rejected(self) -> int:
+        """Messages rejected so far, all reasons (the sum of the ``messages_rejected_<reason>``
+        counters of :attr:`stats`, without assembling the whole dict)."""
+        return sum(self._counters[k] for k in self._rejection_keys)
+
     def alignment(self, sender: str, t: float) -> Alignment | None:
         """The current transform ``sender`` frame -> own frame at ``t`` (s), None if none."""
         if self.aligner is None:
@@ -348,8 +371,10 @@ class FusionAgent:
         self._global = self._assemble(t)
         return self._global
 
-    def _accept(self, messages: Sequence[Message], t: float) -> dict[str, Message]:
-        newest: dict[str, Message] = {}
+    def _accept(self, messages: Sequence[Message], t: float
+                ) -> dict[str, tuple[Message, np.ndarray, np.ndarray]]:
+        """The newest valid message of each sender, with its measurements ``(z, R)``."""
+        newest: dict[str, tuple[Message, np.ndarray, np.ndarray]] = {}
         try:
             items = list(messages)
         except TypeError:
@@ -357,11 +382,12 @@ class FusionAgent:
         for payload in items:
             self._counters["messages_received"] += 1
             try:
-                m = validate_message(payload, receiver=self.name, now=t,
-                                     limits=self.consensus.limits)
+                valid = validate_message_measurements(payload, receiver=self.name, now=t,
+                                                      limits=self.consensus.limits)
             except MessageRejected as e:
                 self._counters[f"messages_rejected_{e.reason}"] += 1
                 continue
+            m = valid[0]
             last = self._last_stamp.get(m.sender)
             if last is not None and m.stamp <= last:
                 self._counters["messages_rejected_out_of_order"] += 1
@@ -369,10 +395,10 @@ class FusionAgent:
             prev = newest.get(m.sender)
             if prev is not None:
                 self._counters["messages_superseded"] += 1
-                if m.stamp <= prev.stamp:
+                if m.stamp <= prev[0].stamp:
                     continue
-            newest[m.sender] = m
-        for sender, m in newest.items():
+            newest[m.sender] = valid
+        for sender, (m, _, _) in newest.items():
             self._last_stamp[sender] = m.stamp
             self._counters["messages_accepted"] += 1
         return newest
@@ -383,10 +409,12 @@ class FusionAgent:
                 return ids, z, R
         return None
 
-    def _prepare(self, m: Message, own: TrackSet, t: float) -> _Neighbour | None:
-        """Align, time-compensate and associate one validated message."""
+    def _prepare(self, valid: tuple[Message, np.ndarray, np.ndarray], own: TrackSet,
+                 t: float) -> _Neighbour | None:
+        """Align, time-compensate and associate one validated message (with its measurements
+        ``z = U^-1 u``, ``R = U^-1`` from the validation)."""
         cfg = self.consensus
-        nz, nR = measurements_from_information(m.u, m.U)
+        m, nz, nR = valid
         if self.aligner is not None:
             aligner = self._aligners.get(m.sender)
             if aligner is None:
@@ -492,14 +520,20 @@ class FusionAgent:
         gids = self._assoc.own_gids(own.ids)
         sets = [TrackSet(gids, own.x, own.P)]
         taken = set(gids.tolist())
+        for sender in [s for s, nb in self._latest.items()
+                       if t - nb.stamp > self.consensus.limits.max_age]:  # fmt: skip
+            del self._latest[sender]
+        w_min = self.consensus.extension_min_weight
+        inv_total = 1.0 / max(self._sigma, 1e-12) + sum(1.0 / nb.sigma
+                                                        for nb in self._latest.values())
         for sender in sorted(self._latest):
             nb = self._latest[sender]
-            if t - nb.stamp > self.consensus.limits.max_age:
-                del self._latest[sender]
-                continue
             k = np.flatnonzero(nb.to_own < 0)
             k = k[[int(g) not in taken for g in nb.gids[k]]] if len(k) else k
             if not len(k):
+                continue
+            if w_min > 0 and (1.0 / nb.sigma) / inv_total < w_min:
+                self._counters["extension_tracks_rejected"] += len(k)
                 continue
             x, P = nb.x[k], nb.P[k]
             if self.consensus.time_compensation and t > nb.t_x:

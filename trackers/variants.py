@@ -40,6 +40,11 @@ PARTS = ("detector", "tracker", "aligner", "consensus", "weights")
 #: up to ~0.2 m at a map-matching fix) is never confirmed as an object.
 VARIANT_TRACKER = TrackerConfig(min_confirm_displacement=0.4)
 
+#: Adaptive variants leave a neighbour's tracks out of the field-of-view extension while its
+#: inverse-sigma weight is below this (with two robots: while its position sigma is more than
+#: three times one's own), the paper's "conservative rejection" by the well-localized robot.
+ADAPTIVE_EXTENSION_WEIGHT = 0.25
+
 
 @dataclass(frozen=True)
 class VariantConfig:
@@ -80,21 +85,25 @@ VARIANTS: Mapping[str, VariantConfig] = MappingProxyType(
         "dkcf-adaptive": VariantConfig(
             factory=FusionAgent.from_variant,
             aligner=AlignerConfig(),
-            consensus=ConsensusConfig(rule="adaptive"),
+            consensus=ConsensusConfig(rule="adaptive",
+                                      extension_min_weight=ADAPTIVE_EXTENSION_WEIGHT),
             weights=WeightConfig(rule="inverse_sigma"),
-            description="adaptive DKCF (paper): inverse-sigma weights in the consensus term",
+            description="adaptive DKCF (paper): inverse-sigma weights in the consensus term, "
+            "untrusted neighbours left out of the field-of-view extension",
         ),
         "dkcf-adaptive-tc": VariantConfig(
             factory=FusionAgent.from_variant,
             aligner=AlignerConfig(),
-            consensus=ConsensusConfig(rule="adaptive", time_compensation=True),
+            consensus=ConsensusConfig(rule="adaptive", time_compensation=True,
+                                      extension_min_weight=ADAPTIVE_EXTENSION_WEIGHT),
             weights=WeightConfig(rule="inverse_sigma"),
             description="adaptive DKCF with neighbour estimates predicted to the receive time",
         ),
         "dkcf-adaptive-info": VariantConfig(
             factory=FusionAgent.from_variant,
             aligner=AlignerConfig(),
-            consensus=ConsensusConfig(rule="adaptive", weight_information=True),
+            consensus=ConsensusConfig(rule="adaptive", weight_information=True,
+                                      extension_min_weight=ADAPTIVE_EXTENSION_WEIGHT),
             weights=WeightConfig(rule="inverse_sigma"),
             description="extension: adaptive DKCF whose weights also discount the information "
             "of less trusted neighbours",
