@@ -33,6 +33,16 @@ def test_map_subtraction_removes_wall_points_and_keeps_objects():
     assert (d < 0.2).all()  # centroid of the visible arc, within one radius of the centre
 
 
+def test_scan_of_nothing_but_mapped_walls_gives_no_detection():
+    """Regression: every point on the map (labels all STATIC) once crashed the clustering."""
+    pose = np.array([0.5, -0.5, 1.0])
+    angles, ranges = synthetic_scan(pose, np.zeros((0, 2)), 0.2, room=ROOM, range_max=8.0)
+    det = detect(ranges, angles, pose, np.eye(3) * 1e-6,
+                 DetectorConfig(range_max=8.0, static_map=StaticMap(WALLS, np.zeros((0, 3)))))
+    assert len(det.z) == 0 and det.n_static == len(det.points) > 300
+    assert (det.labels == STATIC).all()
+
+
 def test_static_map_config_is_validated():
     with pytest.raises(ValueError, match="static_map"):
         DetectorConfig(static_map="walls")

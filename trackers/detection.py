@@ -208,7 +208,7 @@ def detect(
         n_static = int(static.sum())
         lab = np.full(len(points), STATIC, np.int64)
         lab[~static] = dbscan(points[~static], config.eps, config.min_samples, config.backend)
-    n_clusters = int(lab.max()) + 1 if len(lab) else 0
+    n_clusters = max(int(lab.max()) + 1, 0) if len(lab) else 0  # all-static scans: none
     empty = Detections(
         np.zeros((0, 2)), np.zeros((0, 2, 2)), points, lab, np.zeros(0, np.int64),
         n_invalid, n_no_return, 0, n_static,
