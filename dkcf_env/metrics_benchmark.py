@@ -155,7 +155,10 @@ def scoring_vs_motmetrics(
 
     n_frames = len(recording.t)
     n_rows = len(recording.agents) * 2
-    score_s, rows = _best_of(lambda: metrics.score(recording, threshold=threshold), repeats)
+    # every track scored (teammate-distractor rule off) so both libraries see the same rows
+    score_s, rows = _best_of(
+        lambda: metrics.score(recording, threshold=threshold, robot_ignore_radius=0.0), repeats
+    )
 
     def clear_idf1():
         out = []
