@@ -344,28 +344,19 @@ def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
     """Write ``obj`` as JSON to exactly ``path``: a temporary sibling, fsync, then ``os.replace``.
 
     Readers see either the old file or the complete new one, never a partial file; if
-    serialisation fails the temporary file is removed and ``path`` is untouched.
+    serialisation fails nothing is written and ``path`` is untouched.
     """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=_TMP_PREFIX, suffix=".part")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(obj, fh, indent=1, sort_keys=True)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return _write_text_atomic(Path(path), json.dumps(obj, indent=1, sort_keys=True))
 
 
 def _write_text_atomic(path: Path, text: str) -> Path:
+    """Write ``text`` to exactly ``path`` through a fsynced temporary sibling and os.replace."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=_TMP_PREFIX, suffix=".part")
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
