@@ -142,6 +142,16 @@ def _innovation_step(x: np.ndarray, M: np.ndarray, y: np.ndarray, Y: np.ndarray)
     return x + np.einsum("nij,nj->ni", M, y - np.einsum("nij,nj->ni", Y, x))
 
 
+def _dkcf_inputs(x_plus, P_plus, y, Y, x_nbrs, mask):
+    """Validated float64 ``(x (n,4), P (n,4,4), y (n,4), Y (n,4,4), x_nbrs (n,J,4), mask (n,J))``
+    of the DKCF rules (ValueError naming the argument on a wrong shape or value)."""
+    x = _states("x_plus", x_plus)
+    n = len(x)
+    P = _covs("P_plus", P_plus, n)
+    xn, m = _neighbours(x_nbrs, mask, n)
+    return x, P, _states("y", y, n), _covs("Y", Y, n), xn, m
+
+
 def dkcf(x_plus: np.ndarray, P_plus: np.ndarray, y: np.ndarray, Y: np.ndarray,
          x_nbrs: np.ndarray, mask: np.ndarray) -> Fused:
     """Standard DKCF update of the paper.
@@ -158,12 +168,7 @@ def dkcf(x_plus: np.ndarray, P_plus: np.ndarray, y: np.ndarray, Y: np.ndarray,
     Returns:
         :class:`Fused` with the updated states and M_i.
     """
-    x = _states("x_plus", x_plus)
-    n = len(x)
-    P = _covs("P_plus", P_plus, n)
-    y = _states("y", y, n)
-    Y = _covs("Y", Y, n)
-    xn, m = _neighbours(x_nbrs, mask, n)
+    x, P, y, Y, xn, m = _dkcf_inputs(x_plus, P_plus, y, Y, x_nbrs, mask)
     M = information_gain(P, Y)
     diff = np.einsum("nj,nji->ni", m.astype(np.float64), xn - x[:, None, :])
     gain = M / (1.0 + frobenius_norm(M))[:, None, None]
@@ -185,12 +190,7 @@ def adaptive_dkcf(x_plus: np.ndarray, P_plus: np.ndarray, y: np.ndarray, Y: np.n
     Returns:
         :class:`Fused` with the updated states and M_i.
     """
-    x = _states("x_plus", x_plus)
-    n = len(x)
-    P = _covs("P_plus", P_plus, n)
-    y = _states("y", y, n)
-    Y = _covs("Y", Y, n)
-    xn, m = _neighbours(x_nbrs, mask, n)
+    x, P, y, Y, xn, m = _dkcf_inputs(x_plus, P_plus, y, Y, x_nbrs, mask)
     w = np.asarray(w_nbrs, dtype=np.float64)
     if w.shape != m.shape:
         raise ValueError(f"w_nbrs must have shape {m.shape}, got {w.shape}")
