@@ -96,9 +96,17 @@ class ExplorerPolicy:
         self.dt = sc.physics.control_period
         self._angles = beam_angles(spec.lidar)
         self._heads = np.linspace(-config.max_heading, config.max_heading, config.n_headings)
+        # Only (heading, beam) pairs with the beam in front of the heading (cos > 0) can block
+        # it, so the corridor test runs on those pairs alone: flat arrays grouped by heading.
         rel = self._angles[None, :] - self._heads[:, None]
-        self._sin = np.sin(rel)
-        self._cos = np.cos(rel)
+        front = np.cos(rel) > 0.0
+        self._pair_beam = np.nonzero(front)[1]
+        self._pair_sin = np.sin(rel)[front]
+        self._pair_cos = np.cos(rel)[front]
+        counts = front.sum(axis=1)
+        self._pair_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        self._heading_seen = counts > 0  # False: no beam within 90 degrees (narrow lidar)
+        self._all_seen = bool(self._heading_seen.all())
         self._half_width = spec.radius + config.clearance
         self._stuck_n = max(2, round(config.stuck_after / self.dt))
         self._scans: deque[np.ndarray] = deque(maxlen=self._stuck_n)
@@ -134,17 +142,32 @@ class ExplorerPolicy:
     # ------------------------------------------------------------------ control
     def _free_distance(self, scan: np.ndarray) -> np.ndarray:
         """(n_headings,) distance the robot-wide corridor along each heading is free (m)."""
-        lateral = np.abs(scan[None, :] * self._sin)
-        forward = scan[None, :] * self._cos
-        blocked = (lateral < self._half_width) & (forward > 0.0)
-        return np.where(blocked, forward, self.spec.lidar.range_max).min(axis=1)
+        rmax = self.spec.lidar.range_max
+        r = scan[self._pair_beam]
+        forward = r * self._pair_cos
+        blocked = np.abs(r * self._pair_sin) < self._half_width
+        blocked &= forward > 0.0
+        values = np.where(blocked, forward, rmax)
+        if len(values) == 0:
+            return np.full(len(self._heads), rmax)
+        # a heading no blocked beam limits is free out to range_max (behind-beams never block)
+        free = np.minimum.reduceat(values, np.minimum(self._pair_start, len(values) - 1))
+        return free if self._all_seen else np.where(self._heading_seen, free, rmax)
 
     def _moved(self, scan: np.ndarray) -> bool:
         """False when the scan has hardly changed over the last stuck_after seconds."""
         self._scans.append(scan)
         if len(self._scans) < self._stuck_n:
             return True
-        return float(np.median(np.abs(scan - self._scans[0]))) > 0.01
+        change = np.abs(scan - self._scans[0])
+        # median > 0.01 decided by counting, exactly: with more than half of the values above
+        # 0.01 both middle order statistics are; with fewer than half, neither is.
+        above, n = int(np.count_nonzero(change > 0.01)), len(change)
+        if 2 * above > n + 1:
+            return True
+        if 2 * above < n - 1:
+            return False
+        return float(np.median(change)) > 0.01
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         cfg, spec = self.config, self.spec
