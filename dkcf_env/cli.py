@@ -70,17 +70,19 @@ TABLE_COLUMNS = ("robot", "view", "variant", "mota", "motp", "idf1", "idsw", "fp
 # ------------------------------------------------------------------------------- run
 def cmd_run(args: argparse.Namespace) -> int:
     from dkcf_env import plots
-    from dkcf_env.rollout import run_episode
+    from dkcf_env.rollout import run_variants
 
     out = Path(args.out_dir) / args.name
     out.mkdir(parents=True, exist_ok=True)
     overrides = dict(args.override or [])
+    t0 = time.perf_counter()
+    results = run_variants(args.scenario, args.variants, seed=args.seed, seconds=args.seconds,
+                           overrides=overrides, capture=lambda k, n: k == n - 1)
+    wall = time.perf_counter() - t0
+    print(f"{len(results)} variants on one simulated episode (simulated once per detector, "
+          f"the others replayed on its detections) in {wall:.1f} s", file=sys.stderr)
     rows = []
-    for variant in args.variants:
-        t0 = time.perf_counter()
-        res = run_episode(args.scenario, variant, seed=args.seed, seconds=args.seconds,
-                          overrides=overrides, capture=lambda k, n: k == n - 1)  # fmt: skip
-        wall = time.perf_counter() - t0
+    for variant, res in results.items():
         rec = res.recording
         rec.save(out / f"recording_{variant}.npz")
         plots.tracks_vs_truth(rec, out / f"tracks_{variant}.png")
@@ -89,8 +91,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         plots.scene_frame(res.frames[last], res.world_to_pixel, rec, last,
                           out / f"scene_{variant}.png")  # fmt: skip
         rows += res.metrics
-        print(f"[{variant}] {rec.n_frames} frames simulated and tracked in {wall:.1f} s",
-              file=sys.stderr)  # fmt: skip
     rows.sort(key=lambda r: (r["robot"], r["view"] != "local", args.variants.index(r["variant"])))
     table = format_table(rows, TABLE_COLUMNS)
     print(table)

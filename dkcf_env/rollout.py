@@ -34,7 +34,8 @@ from trackers.variants import make_agent
 
 MESSAGE_COUNTERS = ("sent", "delivered", "rejected")
 
-__all__ = ["EpisodeResult", "Recording", "make_scenario", "replay", "run_episode"]
+__all__ = ["EpisodeResult", "Recording", "make_scenario", "replay", "run_episode",
+           "run_variants"]
 
 
 @dataclass
@@ -322,3 +323,44 @@ def replay(
     rows = _label(score(out, **dict(score_options or {})), variant, recording.seed)
     stats = {a: dict(agents[a].stats) for a in agents}
     return EpisodeResult(sc.name, variant, recording.seed, rows, out, stats)
+
+
+def run_variants(
+    scenario: str | Scenario = "paper",
+    variants: Sequence[str] = ("local", "dkcf", "dkcf-adaptive"),
+    seed: int = 0,
+    seconds: float | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    capture: Callable[[int, int], bool] | None = None,
+) -> dict[str, EpisodeResult]:
+    """One episode per variant on one scenario and seed, simulated once per detector.
+
+    Variants whose detector configurations are equal see bit-identical detections, so the
+    first of them is simulated (:func:`run_episode`, recorded) and the others are
+    :func:`replay` ed on its recording: the same tracks and metrics as their own episodes, for
+    the cost of their trackers alone. The captured ``frames`` (top-down pictures of the world,
+    which do not depend on the trackers) are shared with the replayed results.
+
+    Returns:
+        ``{variant: EpisodeResult}`` in the order of ``variants``; every result has its
+        recording.
+    """
+    from trackers.variants import configure
+
+    variants = list(dict.fromkeys(variants))
+    if not variants:
+        raise ValueError("run_variants: variants is empty")
+    simulated: dict[str, EpisodeResult] = {}  # repr(detector config) -> simulated result
+    out: dict[str, EpisodeResult] = {}
+    for variant in variants:
+        key = repr(configure(variant).detector)
+        base = simulated.get(key)
+        if base is None:
+            out[variant] = simulated[key] = run_episode(scenario, variant, seed=seed,
+                                                        seconds=seconds, overrides=overrides,
+                                                        capture=capture)
+        else:
+            res = replay(base.recording, variant)
+            res.frames, res.world_to_pixel = base.frames, base.world_to_pixel
+            out[variant] = res
+    return out

@@ -6,6 +6,11 @@ A sweep is a list of :class:`Trial` s. Each trial is run by a *trial function*
 The trial function must be an importable top-level callable, because it is sent to other
 processes (or machines) by reference.
 
+With the default trial function, trials that differ only in their tracker variant share one
+simulation (:func:`group_by_simulation`): the first is simulated, the others are replayed on its
+recorded detections (:func:`execute_shared_episodes`), which is exact (the explorer never sees
+tracks) and leaves out the physics, lidar, explorer and detection of every extra variant.
+
 Guarantees:
 
 * **One file per finished trial, written at once and atomically** (a temporary file in the same
@@ -262,6 +267,70 @@ def episode_trial(trial: Trial) -> list[dict]:
         overrides=dict(trial.overrides) or None,
     )
     return list(result.metrics)
+
+
+def simulation_key(trial: Trial) -> tuple:
+    """Trials with equal keys see bit-identical episodes up to their trackers.
+
+    The episode (scans, poses, network realisation) depends on the scenario, seed, length and
+    overrides only (the explorer never sees tracks), and the recorded detections also on the
+    variant's detector configuration; so one simulation serves every trial of a key, the
+    others being exact :func:`dkcf_env.rollout.replay` s of its recording. An unknown variant
+    gets a key of its own (its trial then fails on its own, with the usual error).
+    """
+    from trackers.variants import configure
+
+    try:
+        detector = configure(trial.variant).detector
+    except ValueError:
+        detector = ("unknown variant", trial.variant)
+    return (trial.scenario, trial.seconds, trial.overrides, trial.seed, repr(detector))
+
+
+def group_by_simulation(trials: Sequence[Trial]) -> list[tuple[Trial, ...]]:
+    """``trials`` grouped by :func:`simulation_key`, groups and members in first-seen order."""
+    groups: dict[tuple, list[Trial]] = {}
+    for t in trials:
+        groups.setdefault(simulation_key(t), []).append(t)
+    return [tuple(g) for g in groups.values()]
+
+
+def execute_shared_episodes(trials: Sequence[Trial]) -> list[dict]:
+    """Records of trials sharing one :func:`simulation_key`: the first trial's episode is
+    simulated once (:func:`dkcf_env.rollout.run_episode`) and every other trial's variant is
+    replayed on its recording (:func:`dkcf_env.rollout.replay`), which gives the rows those
+    trials would get from their own simulation, bit for bit, at the cost of their trackers only.
+
+    Never raises for an error of a trial: a failed simulation fails every trial of the group
+    (each record carries the error and traceback); a failed replay fails that trial alone.
+    """
+    from dkcf_env.rollout import replay, run_episode
+
+    trials = list(trials)
+    if not trials:
+        return []
+    if len({simulation_key(t) for t in trials}) != 1:
+        raise ValueError("execute_shared_episodes: the trials do not share one simulation key")
+    first = trials[0]
+    state: dict[str, Any] = {}
+
+    def simulate(trial: Trial) -> list[dict]:
+        result = run_episode(scenario=trial.scenario, variant=trial.variant, seed=trial.seed,
+                             seconds=trial.seconds, record=len(trials) > 1,
+                             overrides=dict(trial.overrides) or None)
+        state["recording"] = result.recording
+        return list(result.metrics)
+
+    def replayed(trial: Trial) -> list[dict]:
+        return list(replay(state["recording"], trial.variant).metrics)
+
+    records = [execute_trial(simulate, first)]
+    if records[0]["status"] != "ok":
+        failed = records[0]
+        return records + [{**failed, "trial_id": t.trial_id, "trial": t.fields(),
+                           "error": f"the shared simulation (trial {first.trial_id}) failed: "
+                                    f"{failed['error']}"} for t in trials[1:]]
+    return records + [execute_trial(replayed, t) for t in trials[1:]]
 
 
 def _check_rows(rows: Any, trial: Trial) -> list[dict]:
@@ -695,44 +764,53 @@ def _check_picklable(trial_fn: Callable) -> None:
         ) from None
 
 
-def _run_serial(trial_fn, pending, on_record) -> None:
-    for trial in pending:
-        on_record(execute_trial(trial_fn, trial))
+def execute_job(trial_fn: Callable[[Trial], list[dict]] | None,
+                job: Sequence[Trial]) -> list[dict]:
+    """Records of one unit of work: ``job``'s trials through ``trial_fn`` one by one, or, with
+    ``trial_fn=None``, one shared simulation (:func:`execute_shared_episodes`)."""
+    if trial_fn is None:
+        return execute_shared_episodes(job)
+    return [execute_trial(trial_fn, t) for t in job]
 
 
-def _pool_pass(trial_fn, trials, on_record, workers, ctx) -> list[Trial]:
-    """Run ``trials`` in one process pool; return those lost to a dying worker (not recorded)."""
-    lost: list[Trial] = []
-    pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(trials)), mp_context=ctx)
+def _run_serial(trial_fn, jobs, on_record) -> None:
+    for job in jobs:
+        for rec in execute_job(trial_fn, job):
+            on_record(rec)
+
+
+def _pool_pass(trial_fn, jobs, on_record, workers, ctx) -> list[tuple[Trial, ...]]:
+    """Run ``jobs`` in one process pool; return those lost to a dying worker (not recorded)."""
+    lost: list[tuple[Trial, ...]] = []
+    pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx)
     try:
-        futures = {pool.submit(execute_trial, trial_fn, t): t for t in trials}
+        futures = {pool.submit(execute_job, trial_fn, job): job for job in jobs}
         for fut in cf.as_completed(futures):
             try:
-                rec = fut.result()
+                recs = fut.result()
             except cf.process.BrokenProcessPool:
                 lost.append(futures[fut])
                 continue
             except Exception as exc:  # noqa: BLE001 (e.g. a result that cannot be unpickled)
-                rec = _failure_record(futures[fut], exc)
-            on_record(rec)
+                recs = [_failure_record(t, exc) for t in futures[fut]]
+            for rec in recs:
+                on_record(rec)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
     return lost
 
 
-def _run_local(trial_fn, pending, on_record, workers, start_method) -> None:
+def _run_local(trial_fn, jobs, on_record, workers, start_method) -> None:
     ctx = multiprocessing.get_context(start_method)
-    lost = _pool_pass(trial_fn, pending, on_record, workers, ctx)
+    lost = _pool_pass(trial_fn, jobs, on_record, workers, ctx)
     # A worker that dies (segfault, os._exit, OOM kill) breaks the whole pool, and every
-    # unfinished trial is lost with it. Rerun those one per fresh single-worker pool, so the
-    # trial that kills its worker is identified and recorded as failed, and the others finish.
-    for trial in sorted(lost, key=pending.index):
-        if _pool_pass(trial_fn, [trial], on_record, 1, ctx):
-            on_record(
-                _failure_record(
-                    trial, RuntimeError("the worker process died while running this trial")
-                )
-            )
+    # unfinished job is lost with it. Rerun those one per fresh single-worker pool, so the
+    # job that kills its worker is identified and recorded as failed, and the others finish.
+    for job in sorted(lost, key=jobs.index):
+        if _pool_pass(trial_fn, [job], on_record, 1, ctx):
+            for trial in job:
+                on_record(_failure_record(
+                    trial, RuntimeError("the worker process died while running this trial")))
 
 
 def _module_root(fn: Callable) -> str | None:
@@ -748,7 +826,7 @@ def _module_root(fn: Callable) -> str | None:
     return str(root)
 
 
-def _run_ray(trial_fn, pending, on_record, workers, address) -> None:
+def _run_ray(trial_fn, jobs, on_record, workers, address) -> None:
     import ray
 
     started = False
@@ -764,7 +842,7 @@ def _run_ray(trial_fn, pending, on_record, workers, address) -> None:
             # A local cluster's workers do not inherit the driver's sys.path: make the trial
             # function's module importable there, as the spawn context does for the pool.
             env = {}
-            root = _module_root(trial_fn)
+            root = _module_root(trial_fn if trial_fn is not None else execute_shared_episodes)
             if root is not None:
                 old = os.environ.get("PYTHONPATH")
                 env["PYTHONPATH"] = root if not old else root + os.pathsep + old
@@ -773,22 +851,23 @@ def _run_ray(trial_fn, pending, on_record, workers, address) -> None:
     try:
         if workers is None:
             workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
-        remote = ray.remote(num_cpus=1, max_retries=0)(execute_trial)
+        remote = ray.remote(num_cpus=1, max_retries=0)(execute_job)
         fn_ref = ray.put(trial_fn)
         # Bounded submission: at most `workers` in flight, so an existing cluster is not flooded.
-        queue = list(pending)
-        in_flight: dict[Any, Trial] = {}
+        queue = list(jobs)
+        in_flight: dict[Any, tuple[Trial, ...]] = {}
         while queue or in_flight:
             while queue and len(in_flight) < workers:
-                trial = queue.pop(0)
-                in_flight[remote.remote(fn_ref, trial)] = trial
+                job = queue.pop(0)
+                in_flight[remote.remote(fn_ref, job)] = job
             done, _ = ray.wait(list(in_flight), num_returns=1)
-            trial = in_flight.pop(done[0])
+            job = in_flight.pop(done[0])
             try:
-                rec = ray.get(done[0])
+                recs = ray.get(done[0])
             except Exception as exc:  # noqa: BLE001 (worker crashed or task undeserialisable)
-                rec = _failure_record(trial, exc)
-            on_record(rec)
+                recs = [_failure_record(t, exc) for t in job]
+            for rec in recs:
+                on_record(rec)
     finally:
         if started:
             ray.shutdown()
@@ -812,6 +891,7 @@ def run_sweep(
     summary_metrics: Sequence[str] = ("mota",),
     plots: bool = True,
     start_method: str = "spawn",
+    share_simulation: bool = True,
 ) -> SweepResult:
     """Run every trial of seeds x variants (x overrides) not yet finished in ``out_dir``.
 
@@ -828,13 +908,18 @@ def run_sweep(
             Ray instance, which is shut down at the end. An already initialised Ray is used as
             is and left running.
         trial_fn: importable top-level ``trial_fn(trial) -> list[dict]``; default
-            :func:`episode_trial`.
+            :func:`episode_trial` (see ``share_simulation``).
         progress: show a tqdm progress bar (on stderr).
         retry_failed: rerun trials whose file records a failure (default True).
         summary_metrics: metrics tabulated in ``summary.md`` and box-plotted.
         plots: write the box-plot PNGs.
         start_method: multiprocessing start method of the local pool ("spawn" by default: no
             state inherited from the parent, same behaviour on every OS).
+        share_simulation: with the default trial function, simulate each (scenario, seed,
+            seconds, overrides, detector) once and replay the other variants on its recording
+            (:func:`execute_shared_episodes`): the same rows as one episode per trial, bit for
+            bit, for the cost of the extra variants' trackers only. Ignored with a custom
+            ``trial_fn``. A shared group is one unit of work (its trials finish together).
 
     Returns:
         :class:`SweepResult`. Raises ValueError for an invalid sweep definition; errors inside
@@ -847,6 +932,7 @@ def run_sweep(
         raise ValueError(f"run_sweep: workers must be a positive int, got {workers!r}")
     if start_method not in multiprocessing.get_all_start_methods():
         raise ValueError(f"run_sweep: start_method {start_method!r} is not available here")
+    shared = trial_fn is None and share_simulation
     trial_fn = episode_trial if trial_fn is None else trial_fn
     if not callable(trial_fn):
         raise ValueError(f"run_sweep: trial_fn must be callable, got {trial_fn!r}")  # noqa: TRY004
@@ -882,14 +968,17 @@ def run_sweep(
         if n_failed:
             bar.set_postfix(failed=n_failed)
 
+    # units of work: one shared simulation per group, or one trial each
+    jobs = group_by_simulation(pending) if shared else [(t,) for t in pending]
+    job_fn = None if shared else trial_fn
     try:
-        if pending:
+        if jobs:
             if backend == "serial":
-                _run_serial(trial_fn, pending, on_record)
+                _run_serial(job_fn, jobs, on_record)
             elif backend == "local":
-                _run_local(trial_fn, pending, on_record, workers or _cpu_count(), start_method)
+                _run_local(job_fn, jobs, on_record, workers or _cpu_count(), start_method)
             else:
-                _run_ray(trial_fn, pending, on_record, workers, address)
+                _run_ray(job_fn, jobs, on_record, workers, address)
     finally:
         bar.close()
 

@@ -7,7 +7,7 @@ import pytest
 
 from dkcf_env.metrics import score
 from dkcf_env.recording import FORMAT_VERSION, Recording
-from dkcf_env.rollout import replay, run_episode
+from dkcf_env.rollout import replay, run_episode, run_variants
 from trackers.variants import variant_names
 
 SECONDS = 4.0
@@ -95,6 +95,23 @@ def test_replay_other_variant_matches_its_simulated_episode(episodes):
     """Replaying dkcf on the local episode's recording equals simulating dkcf."""
     again = replay(episodes["local"].recording, "dkcf")
     assert again.metrics == episodes["dkcf"].metrics
+
+
+def test_run_variants_simulates_once_and_equals_each_variants_own_episode(episodes):
+    """run_variants replays the variants after the first on its recording: same tracks and
+    metrics as each variant's own simulated episode, and the shared world frames."""
+    names = list(episodes)
+    seed, seconds = episodes[names[0]].seed, episodes[names[0]].recording.n_frames * 0.1
+    results = run_variants("paper", names, seed=seed, seconds=seconds,
+                           capture=lambda k, n: k == n - 1)
+    assert list(results) == names
+    for v in names:
+        assert results[v].metrics == episodes[v].metrics, v
+        for key, log in episodes[v].recording.tracks.items():
+            again = results[v].recording.tracks[key]
+            assert np.array_equal(again.ids, log.ids) and np.array_equal(again.x, log.x), (v, key)
+        assert results[v].frames.keys() == {results[v].recording.n_frames - 1}
+        assert results[v].frames is results[names[0]].frames
 
 
 def test_episode_is_deterministic_and_seed_dependent():

@@ -421,18 +421,21 @@ def test_default_trial_fn_runs_real_episodes_end_to_end(tmp_path):
     res = run_sweep(seeds, variants, tmp_path / "ok", seconds=3, workers=2, progress=False)
     assert res.n_ok == 4 and not res.failed, res.describe()
     rows = read_csv(res.csv_path)
-    direct = run_episode("paper", "dkcf", seed=1, seconds=3, record=False).metrics
-    assert len(rows) == 4 * len(direct) and len({r["trial_id"] for r in rows}) == 4
-    mine = [r for r in rows if r["variant"] == "dkcf" and r["seed"] == "1"]
-    assert [(r["robot"], r["view"]) for r in mine] == [(d["robot"], d["view"]) for d in direct]
-    for r, d in zip(mine, direct):  # the sweep's numbers are the episode's numbers, exactly
-        for key in ("mota", "motp", "idf1", "gospa", "nees"):
-            if isinstance(d[key], float) and np.isnan(d[key]):
-                assert r[key] == "nan"
-            else:
-                assert float(r[key]) == d[key]
-        for key in ("idsw", "fp", "fn", "gt"):
-            assert int(r[key]) == d[key]
+    assert len({r["trial_id"] for r in rows}) == 4
+    # dkcf is simulated; dkcf-adaptive is replayed on its recording (shared simulation): both
+    # must be the numbers of the variant's own episode, exactly
+    for variant in variants:
+        direct = run_episode("paper", variant, seed=1, seconds=3, record=False).metrics
+        mine = [r for r in rows if r["variant"] == variant and r["seed"] == "1"]
+        assert [(r["robot"], r["view"]) for r in mine] == [(d["robot"], d["view"]) for d in direct]
+        for r, d in zip(mine, direct):
+            for key in ("mota", "motp", "idf1", "gospa", "nees"):
+                if isinstance(d[key], float) and np.isnan(d[key]):
+                    assert r[key] == "nan"
+                else:
+                    assert float(r[key]) == d[key], (variant, key)
+            for key in ("idsw", "fp", "fn", "gt"):
+                assert int(r[key]) == d[key]
     assert "### MOTA" in res.summary_path.read_text()
 
     bad = run_sweep(
@@ -447,3 +450,50 @@ def test_default_trial_fn_runs_real_episodes_end_to_end(tmp_path):
     assert bad.n_ok == 0 and len(bad.failed) == 1
     assert "ValueError" in bad.failed[0]["error"] and "latency_mean" in bad.failed[0]["error"]
     assert "with_overrides" in bad.failed[0]["traceback"]
+
+
+def test_shared_simulation_equals_one_episode_per_trial(tmp_path):
+    """Grouping by simulation changes the work, not the numbers: byte-identical outputs."""
+    kw = {"seeds": [2], "variants": ["local", "dkcf", "dkcf-adaptive"], "seconds": 4,
+          "progress": False, "backend": "serial", "plots": False}
+    shared = run_sweep(out_dir=tmp_path / "shared", **kw)
+    single = run_sweep(out_dir=tmp_path / "single", share_simulation=False, **kw)
+    assert shared.n_ok == single.n_ok == 3
+    assert shared.csv_path.read_bytes() == single.csv_path.read_bytes()
+    assert shared.summary_path.read_bytes() == single.summary_path.read_bytes()
+
+
+def test_simulation_groups_split_on_seed_overrides_and_detector():
+    from dkcf_env.sweep import group_by_simulation, simulation_key
+
+    trials = make_trials([0, 1], ["dkcf", "dkcf-adaptive", "local"], seconds=5)
+    groups = group_by_simulation(trials)
+    assert [[(t.variant, t.seed) for t in g] for g in groups] == [
+        [("dkcf", 0), ("dkcf-adaptive", 0), ("local", 0)],
+        [("dkcf", 1), ("dkcf-adaptive", 1), ("local", 1)],
+    ]
+    a = Trial(variant="dkcf", seed=0, seconds=5)
+    assert simulation_key(a) != simulation_key(Trial(variant="dkcf", seed=0, seconds=6))
+    assert simulation_key(a) != simulation_key(
+        Trial(variant="dkcf", seed=0, seconds=5, overrides={"network.latency_mean": 0.2}))
+    unknown = Trial(variant="no-such-variant", seed=0, seconds=5)
+    assert simulation_key(unknown) != simulation_key(a)
+
+
+def test_a_failed_shared_simulation_fails_each_trial_of_its_group(tmp_path):
+    res = run_sweep([0], ["dkcf", "dkcf-adaptive", "no-such-variant"], tmp_path, seconds=2,
+                    overrides_grid=[{"network.latency_mean": -1.0}], backend="serial",
+                    progress=False, plots=False)
+    assert res.n_ok == 0 and len(res.failed) == 3
+    by_variant = {r["trial"]["variant"]: r for r in res.failed}
+    for variant in ("dkcf", "dkcf-adaptive"):
+        assert "latency_mean" in by_variant[variant]["error"]
+        assert "with_overrides" in by_variant[variant]["traceback"]
+    assert "shared simulation" in by_variant["dkcf-adaptive"]["error"]
+    assert "latency_mean" in by_variant["no-such-variant"]["error"]  # its own simulation
+
+    # an unknown variant fails on its own; its seed's known variants still run
+    res = run_sweep([0], ["no-such-variant", "local"], tmp_path / "unknown", seconds=2,
+                    backend="serial", progress=False, plots=False)
+    assert res.n_ok == 1 and len(res.failed) == 1
+    assert "unknown variant 'no-such-variant'" in res.failed[0]["error"]
