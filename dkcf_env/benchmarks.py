@@ -18,7 +18,7 @@ import numpy as np
 
 from dkcf_env.scenario import Scenario
 
-__all__ = ["env_vs_floor", "pipeline_vs_floor"]
+__all__ = ["env_vs_floor", "pipeline_vs_floor", "sweep_shared_vs_per_trial"]
 
 
 def _floor_loop(env, data: mujoco.MjData, periods: int) -> float:
@@ -126,21 +126,26 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
         dict with ``pipeline_ms_per_step`` (best round), ``pipeline_ms_per_step_median``,
         ``floor_ms_per_step``, ``ratio`` (best pipeline / best floor per period),
         ``ratio_median``, ``episode_s`` and ``episode_s_median`` (wall s of one episode),
+        ``replay_s`` (best wall s of :func:`~dkcf_env.rollout.replay` of the episode with the
+        same variant: the agents, network, recording and scoring without the simulation),
         ``realtime_factor`` (simulated s per wall s, best round) and ``periods``.
     """
     from dkcf_env.env import parallel_env
-    from dkcf_env.rollout import make_scenario, run_episode
+    from dkcf_env.rollout import make_scenario, replay, run_episode
 
     sc = make_scenario(scenario, seconds)
     env = parallel_env(scenario=sc)
     periods = sc.max_cycles
     actions = {a: np.array([0.2, 0.15], dtype=np.float32) for a in env.possible_agents}
-    pipe_times, floor_times = [], []
+    pipe_times, floor_times, replay_times = [], [], []
     try:
         for k in range(rounds):
             t0 = time.perf_counter()
-            run_episode(sc, variant, seed=seed + k, record=True)
+            res = run_episode(sc, variant, seed=seed + k, record=True)
             pipe_times.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            replay(res.recording, variant)
+            replay_times.append(time.perf_counter() - t0)
             env.reset(seed=seed + k)
             env.step(actions)
             floor_data = mujoco.MjData(env.model)
@@ -159,6 +164,7 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
         "ratio_median": pipe_med / floor_med,
         "episode_s": pipe_best,
         "episode_s_median": pipe_med,
+        "replay_s": min(replay_times),
         "realtime_factor": sc.physics.control_period * periods / pipe_best,
         "periods": float(periods),
     }
@@ -170,8 +176,49 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
         print(f"episode of {sc.physics.control_period * periods:.0f} s ({periods} periods): "
               f"{out['episode_s']:.2f} s best, {out['episode_s_median']:.2f} s median of "
               f"{rounds}")
+        print(f"replay of that episode (agents + network + recording + scoring, no "
+              f"simulation): {out['replay_s']:.2f} s best")
         print(f"floor (mj_step x {env.frame_skip} + {len(env.possible_agents)} mj_multiRay): "
               f"{out['floor_ms_per_step']:.3f} ms/step")
         print(f"ratio pipeline/floor: {out['ratio']:.2f} best, {out['ratio_median']:.2f} median "
               "(target <= 2)")
+    return out
+
+
+def sweep_shared_vs_per_trial(seeds: int = 4, seconds: float = 120.0,
+                              variants: tuple[str, ...] = ("dkcf", "dkcf-adaptive"),
+                              workers: int | None = None, full_seeds: int = 100,
+                              verbose: bool = True) -> dict[str, float]:
+    """Wall time of a real sweep (``seeds`` x ``variants`` of ``seconds`` paper episodes on the
+    local backend) with shared simulations and with one simulation per trial, back to back,
+    and the time of a ``full_seeds`` sweep extrapolated from the shared one (trials are
+    independent, so the cost is linear in seeds).
+
+    Returns:
+        dict with ``shared_s``, ``per_trial_s``, ``speedup`` (per-trial / shared) and
+        ``full_sweep_min`` (extrapolated minutes of the ``full_seeds`` sweep, shared).
+    """
+    import tempfile
+
+    from dkcf_env.sweep import _cpu_count, run_sweep
+
+    workers = workers or _cpu_count()
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, share in (("shared_s", True), ("per_trial_s", False)):
+            t0 = time.perf_counter()
+            res = run_sweep(range(seeds), list(variants), f"{tmp}/{label}", seconds=seconds,
+                            workers=workers, progress=False, plots=False,
+                            share_simulation=share)
+            out[label] = time.perf_counter() - t0
+            if res.failed:
+                raise RuntimeError(f"benchmark sweep failed: {res.failed[0]['error']}")
+    out["speedup"] = out["per_trial_s"] / out["shared_s"]
+    out["full_sweep_min"] = out["shared_s"] * full_seeds / seeds / 60.0
+    if verbose:
+        print(f"sweep {seeds} seeds x {len(variants)} variants x {seconds:.0f} s on {workers} "
+              f"workers: shared simulation {out['shared_s']:.1f} s, one per trial "
+              f"{out['per_trial_s']:.1f} s, ratio {out['speedup']:.2f}x")
+        print(f"sweep {full_seeds} seeds x {len(variants)} variants x {seconds:.0f} s "
+              f"(extrapolated, shared): {out['full_sweep_min']:.1f} min (target: a few minutes)")
     return out

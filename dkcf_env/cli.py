@@ -24,6 +24,7 @@ BENCH_SECTIONS = {
     "tracker": "trackers.benchmarks:tracker_vs_stonesoup",
     "scoring": "dkcf_env.metrics_benchmark:scoring_vs_motmetrics",
     "pipeline": "dkcf_env.benchmarks:pipeline_vs_floor",
+    "sweep": "dkcf_env.benchmarks:sweep_shared_vs_per_trial",
 }
 
 

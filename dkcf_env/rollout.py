@@ -96,6 +96,7 @@ class _Recorder:
         self.det_R = {a: [] for a in agents}
         self.tracks = {(a, v): [] for a in agents for v in VIEWS}
         self.messages = {c: np.zeros((n_frames, n), np.int64) for c in MESSAGE_COUNTERS}
+        self._column: dict[int, int] | None = None  # object id -> column of object_ids
 
     def truth(self, k: int, t: float, obs: Mapping, infos: Mapping) -> None:
         self.t[k] = t
@@ -106,7 +107,11 @@ class _Recorder:
                 self.object_ids[:] = objects["ids"]
                 self.object_pos[k] = objects["pos"]
                 self.object_vel[k] = objects["vel"]
-            self.visible[k, i] = np.isin(self.object_ids, info["visible"])
+                if self._column is None:
+                    self._column = {int(o): j for j, o in enumerate(self.object_ids)}
+            visible = info["visible"]
+            if len(visible):
+                self.visible[k, i, [self._column[int(o)] for o in visible]] = True
             self.true_pose[k, i] = info["true_pose"]
             self.pose[k, i] = obs[a]["pose"]
             self.pose_cov[k, i] = obs[a]["pose_cov"]

@@ -7,6 +7,8 @@ Sections (run all, or name some: ``python scripts/bench_speed.py env tracker``):
 * ``tracker``   the local tracker vs Stone Soup's standard GNN pipeline, 4 and 20 targets
 * ``scoring``   our CLEAR MOT / IDF1 scoring vs py-motmetrics on a 120 s episode
 * ``pipeline``  env + two agents + fusion + recording vs the raw MuJoCo floor
+* ``sweep``     a real 4-seed x 2-variant sweep of 120 s episodes, shared simulation vs one
+                simulation per trial, and the 100-seed time extrapolated from it
 
 Each section prints its own lines; nothing here asserts a speed (tests never time anything).
 """
