@@ -263,3 +263,140 @@ def test_config_validation():
         AlignerConfig(min_objects=1)
     with pytest.raises(ValueError, match="prior"):
         AlignerConfig(prior=(0.0, np.nan, 0.0))
+
+
+# ---------------------------------------------------------------- internals against brute force
+
+def _random_window(rng, n_inst=12, times=None, frame=(0.7, -0.4, 0.3)):
+    """An aligner fed with ``n_inst`` instants of objects seen by both robots (ids 0.., and
+    100.. in the neighbour) plus clutter; ``times`` overrides the instants' stamps (any
+    order, repeats allowed)."""
+    al = FrameAligner(AlignerConfig())
+    times = np.arange(n_inst) * 0.1 if times is None else np.asarray(times, dtype=float)
+    objs = rng.uniform(-6, 6, size=(6, 2))
+    for tau in times:
+        seen_a = np.flatnonzero(rng.random(6) < 0.7)
+        seen_b = np.flatnonzero(rng.random(6) < 0.7)
+        za = objs[seen_a] + rng.normal(0, 0.15, (len(seen_a), 2))
+        zb = se2_apply(frame, objs[seen_b]) + rng.normal(0, 0.15, (len(seen_b), 2))
+        ia, ib = seen_a.astype(np.int64), seen_b + 100
+        if rng.random() < 0.5:  # clutter
+            za, ia = np.vstack([za, rng.uniform(-6, 6, (1, 2))]), np.append(ia, 50)
+        Ra = np.broadcast_to(rng.uniform(0.01, 0.05) * np.eye(2), (len(za), 2, 2))
+        Rb = np.broadcast_to(rng.uniform(0.01, 0.05) * np.eye(2), (len(zb), 2, 2))
+        al.add_pairs(float(tau), ia, za, Ra, ib, zb, Rb)
+    return al, _inverse(frame)
+
+
+def _reference_inliers(al, params):
+    """The documented inlier rule, written out pair by pair."""
+    c = al.config
+    lo, hi = al._lo, al._hi
+    t, a, b = al._bt[lo:hi], al._ba[lo:hi], al._bb[lo:hi]
+    p, q = al._bp[lo:hi], al._bq[lo:hi]
+    r = p - q @ rotation(params[2]).T - params[:2]
+    r2 = (r ** 2).sum(axis=1)
+    order = sorted((i for i in range(len(t)) if r2[i] < c.inlier_distance ** 2),
+                   key=lambda i: (r2[i], i))
+    seen, kept = set(), []
+    for i in order:  # one partner per own object and instant, least residual first
+        if (t[i], a[i]) not in seen:
+            seen.add((t[i], a[i]))
+            kept.append(i)
+    seen, kept2 = set(), []
+    for i in kept:  # then per neighbour object and instant
+        if (t[i], b[i]) not in seen:
+            seen.add((t[i], b[i]))
+            kept2.append(i)
+    total = {}
+    for i in range(len(t)):
+        total[(a[i], b[i])] = total.get((a[i], b[i]), 0) + 1
+    hits = {}
+    for i in kept2:
+        hits[(a[i], b[i])] = hits.get((a[i], b[i]), 0) + 1
+    return sorted(i for i in kept2
+                  if hits[(a[i], b[i])] / total[(a[i], b[i])] >= c.min_pair_support)
+
+
+@pytest.mark.parametrize("order", ["increasing", "shuffled", "repeated"])
+def test_inliers_match_the_rule_written_out(order):
+    rng = np.random.default_rng({"increasing": 0, "shuffled": 1, "repeated": 2}[order])
+    times = np.arange(14) * 0.1
+    if order == "shuffled":
+        times = rng.permutation(times)
+    elif order == "repeated":
+        times = np.concatenate([times, times[::3]])  # a second call at some instants
+    al, true = _random_window(rng, times=times)
+    w = al._window()
+    assert w is not None
+    assert (w.times is None) == (order == "increasing")
+    for params in (true, true + [0.05, -0.05, 0.01], true + [1.0, 0.5, 0.2]):
+        np.testing.assert_array_equal(al._inliers(params, w), _reference_inliers(al, params))
+
+
+def test_best_hypothesis_is_the_first_least_exact_cost():
+    """The bounded pre-selection returns the argmin of the exact MSAC costs, also with
+    duplicated hypotheses (ties go to the first) and when no pair is an inlier (all tie)."""
+    rng = np.random.default_rng(3)
+    al, true = _random_window(rng, n_inst=20)
+    w = al._window()
+    d2 = al.config.inlier_distance ** 2
+    hyp = al._hypotheses(w)
+    cases = [hyp, np.vstack([hyp[5:], hyp]), np.vstack([true, true, hyp]),
+             np.array([[50.0, 50.0, 0.0], [60.0, 0.0, 1.0], [-70.0, 0.0, 2.0]])]
+    for h in cases:
+        exact = al._msac_costs(h, np.cos(h[:, 2:3]), np.sin(h[:, 2:3]), w.p0, w.p1, w.q0,
+                               w.q1, d2)
+        # the exact costs themselves: truncated squared residuals summed directly
+        for k in range(0, len(h), 7):
+            r = w.p - w.q @ rotation(h[k, 2]).T - h[k, :2]
+            np.testing.assert_allclose(exact[k], np.minimum((r ** 2).sum(1), d2).sum(),
+                                       rtol=1e-12)
+        assert al._best_hypothesis(h, w.p0, w.p1, w.q0, w.q1, d2) == int(np.argmin(exact))
+
+
+def test_window_keeps_the_newest_pairs_within_the_window():
+    """Trimming against a list model: pairs no older than ``window`` before the update
+    time and, when more than ``max_samples`` are, only those among the ``max_samples``
+    newest insertions; in insertion order, also when stamps arrive out of order."""
+    rng = np.random.default_rng(4)
+    cfg = AlignerConfig(window=1.0, max_samples=40, update_interval=0.0)
+    al = FrameAligner(cfg)
+    model = []
+    t_now = 0.0
+    for k in range(200):
+        t_now += 0.05
+        tau = t_now - (rng.uniform(0, 1.5) if k % 7 == 3 else 0.0)  # some late stamps
+        m, n = rng.integers(1, 4), rng.integers(1, 4)
+        za, zb = rng.normal(size=(m, 2)), rng.normal(size=(n, 2))
+        ia, ib = rng.integers(0, 5, m), rng.integers(0, 5, n)
+        al.add_pairs(tau, ia, za, np.broadcast_to(np.eye(2), (m, 2, 2)), ib, zb,
+                     np.broadcast_to(np.eye(2), (n, 2, 2)))
+        model += [(tau, ia[i], ib[j]) for i in range(m) for j in range(n)]
+        if k % 5 == 4:
+            al.update(t_now)
+            fresh = [x[0] >= t_now - cfg.window for x in model]
+            if sum(fresh) > cfg.max_samples:  # the cap counts positions, newest last
+                fresh[:len(model) - cfg.max_samples] = [False] * (len(model) - cfg.max_samples)
+            model = [x for x, f in zip(model, fresh) if f]
+            lo, hi = al._lo, al._hi
+            got = list(zip(al._bt[lo:hi], al._ba[lo:hi], al._bb[lo:hi]))
+            assert got == model
+            assert al.n_samples == len(model)
+
+
+def test_dense_ranks_and_even_positions_match_numpy():
+    from trackers.alignment import _dense_ranks, _even_positions
+    rng = np.random.default_rng(5)
+    for ids in (rng.integers(0, 30, 500), rng.integers(-10, 10, 7),
+                rng.integers(-2 ** 62, 2 ** 62, 50), np.array([3, 3, 3])):
+        u, inv = np.unique(ids, return_inverse=True)
+        n, ranks = _dense_ranks(ids.astype(np.int64))
+        assert n == len(u)
+        np.testing.assert_array_equal(ranks, inv)
+    for n in range(2, 400, 7):
+        for num in (1, 2, 8, 150, 1000):
+            if n > num:
+                np.testing.assert_array_equal(
+                    _even_positions(n, num),
+                    np.unique(np.round(np.linspace(0, n - 1, num)).astype(np.int64)))

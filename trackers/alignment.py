@@ -110,18 +110,31 @@ def kabsch_2d(p: np.ndarray, q: np.ndarray, w: np.ndarray | None = None
     w = np.ones(len(p)) if w is None else np.asarray(w, dtype=np.float64)
     if w.shape != (len(p),) or (w < 0).any() or not w.sum() > 0:
         raise ValueError("w must be (N,) non-negative with a positive sum")
+    params = _kabsch_params(p, q, w)
+    Rm = rotation(params[2])
+    r = p - q @ Rm.T - params[:2]
+    return params, float(w @ np.einsum("ni,ni->n", r, r))
+
+
+_DIAG = (np.diag([1.0, -1.0]), np.eye(2))  # diag(1, d) for d = -1, +1 (read only)
+
+
+def _kabsch_params(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """:func:`kabsch_2d`'s params without validation: ``p, q (N, 2)`` float64, ``w (N,)``
+    valid (the aligner's own arrays)."""
     wn = w / w.sum()
     pc = wn @ p
     qc = wn @ q
     C = (q - qc).T @ ((p - pc) * wn[:, None])  # sum w q' p'^T
     U, _, Vt = np.linalg.svd(C)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    Rm = Vt.T @ np.diag([1.0, d]) @ U.T
+    # det of the orthogonal V U^T is +-1, so the closed form has the sign of LAPACK's det
+    M = Vt.T @ U.T
+    d = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    Rm = Vt.T @ _DIAG[bool(d >= 0)] @ U.T
     theta = math.atan2(Rm[1, 0], Rm[0, 0])
     Rm = rotation(theta)
     t = pc - Rm @ qc
-    r = p - q @ Rm.T - t
-    return np.array([t[0], t[1], theta]), float(w @ np.einsum("ni,ni->n", r, r))
+    return np.array([t[0], t[1], theta])
 
 
 def transform_from_two_pairs(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -198,13 +211,6 @@ def transform_measurements(params: np.ndarray, cov: np.ndarray | None, z: np.nda
         J = _jacobian_rows(params, z)
         Ro = Ro + J @ np.asarray(cov, dtype=np.float64) @ np.swapaxes(J, 1, 2)
     return zo, 0.5 * (Ro + np.swapaxes(Ro, 1, 2))
-
-
-def _pair_keys(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Dense int64 keys, equal exactly where both ``a`` and ``b`` are equal."""
-    _, ia = np.unique(a, return_inverse=True)
-    _, ib = np.unique(b, return_inverse=True)
-    return ia.reshape(-1) * (int(ib.max(initial=0)) + 1) + ib.reshape(-1)
 
 
 @dataclass(frozen=True)
@@ -336,6 +342,47 @@ class Alignment:
                          self.n_pairs, self.n_objects)
 
 
+def _even_positions(n: int, num: int) -> np.ndarray:
+    """``np.round(np.linspace(0, n - 1, num)).astype(np.int64)`` (the same operations,
+    without the generic overhead); for ``n > num`` the positions are distinct (spacing
+    > 1), so ``np.unique`` of them would be a no-op."""
+    if num == 1:
+        return np.zeros(1, np.int64)
+    y = np.arange(num, dtype=np.float64)
+    y *= np.float64(n - 1) / (num - 1)
+    y[-1] = n - 1
+    return np.rint(y).astype(np.int64)
+
+
+def _dense_ranks(ids: np.ndarray) -> tuple[int, np.ndarray]:
+    """Number of distinct values of the int64 ``ids (n,)`` and each one's rank among them
+    (``np.unique``'s inverse), through a table when their span is small."""
+    if len(ids) == 0:
+        return 0, np.zeros(0, np.int64)
+    lo, hi = int(ids.min()), int(ids.max())
+    if hi - lo > 4 * len(ids) + 4096:
+        u, inv = np.unique(ids, return_inverse=True)
+        return len(u), inv.reshape(-1)
+    rel = ids - lo
+    present = np.zeros(hi - lo + 1, np.int64)
+    present[rel] = 1
+    rank = np.cumsum(present)
+    return int(rank[-1]), rank[rel] - 1
+
+
+class _Window:
+    """Arrays of one window state that the estimation derives once and reuses: the pairs,
+    contiguous coordinate columns, dense object indices, instants and grouping keys."""
+
+    __slots__ = ("a", "b", "inv_a", "inv_b", "k_ab", "k_ta", "k_tb", "p", "p0", "p1", "q",
+                 "q0", "q1", "s", "starts", "stops", "t", "times", "total_ab")
+
+
+#: Elements per (hypotheses x pairs) block of the MSAC scoring: small enough that the block's
+#: temporaries stay in cache (the rows are independent, so blocking does not change results).
+_SCORE_BLOCK = 32768
+
+
 class FrameAligner:
     """Sliding-window robust estimator of one neighbour's frame relative to the own frame.
 
@@ -346,24 +393,36 @@ class FrameAligner:
 
     def __init__(self, config: AlignerConfig = AlignerConfig()):
         self.config = config
-        self._t = np.zeros(0)
-        self._a = np.zeros(0, np.int64)
-        self._b = np.zeros(0, np.int64)
-        self._p = np.zeros((0, 2))
-        self._q = np.zeros((0, 2))
-        self._s = np.zeros(0)
-        self._key_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        # window rows [lo, hi) of preallocated buffers, in insertion order (oldest first)
+        self._lo = self._hi = 0
+        self._alloc(256)
         self._triu: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # np.triu_indices(n, 1)
+        self._gate_m2 = float(chi2.ppf(config.consistency_probability, 3))
         self._accepted: Alignment | None = None
         self._inconsistent = 0
         self._candidate: Alignment | None = None
         self._last_update: float | None = None
         self.stats: dict[str, int] = {f"alignment_{s}": 0 for s in ALIGNMENT_STATUSES}
 
+    def _alloc(self, cap: int) -> None:
+        """Move the window rows to the front of fresh buffers of ``cap`` rows."""
+        lo, hi = self._lo, self._hi
+        bufs = []
+        for name, shape, dtype in (("_bt", (), np.float64), ("_ba", (), np.int64),
+                                   ("_bb", (), np.int64), ("_bp", (2,), np.float64),
+                                   ("_bq", (2,), np.float64), ("_bs", (), np.float64)):
+            new = np.empty((cap, *shape), dtype)
+            if hi > lo:
+                new[:hi - lo] = getattr(self, name)[lo:hi]
+            bufs.append((name, new))
+        for name, new in bufs:
+            setattr(self, name, new)
+        self._lo, self._hi = 0, hi - lo
+
     @property
     def n_samples(self) -> int:
         """Candidate pairs currently in the window."""
-        return len(self._t)
+        return self._hi - self._lo
 
     def add_pairs(self, t: float, own_ids: np.ndarray, own_z: np.ndarray, own_R: np.ndarray,
                   nbr_ids: np.ndarray, nbr_z: np.ndarray, nbr_R: np.ndarray) -> None:
@@ -388,24 +447,42 @@ class FrameAligner:
         m, k = len(own_ids), len(nbr_ids)
         if m == 0 or k == 0:
             return
-        ia, ib = np.repeat(np.arange(m), k), np.tile(np.arange(k), m)
-        s = 0.5 * (np.trace(own_R, axis1=1, axis2=2)[ia] + np.trace(nbr_R, axis1=1, axis2=2)[ib])
-        self._t = np.concatenate([self._t, np.full(m * k, float(t))])
-        self._a = np.concatenate([self._a, own_ids[ia]])
-        self._b = np.concatenate([self._b, nbr_ids[ib]])
-        self._p = np.concatenate([self._p, own_z[ia]])
-        self._q = np.concatenate([self._q, nbr_z[ib]])
-        self._s = np.concatenate([self._s, np.maximum(s, 1e-12)])
-        self._key_cache = None
+        mk = m * k
+        if self._hi + mk > len(self._bt):
+            n = self._hi - self._lo
+            self._alloc(max(256, 2 * (n + mk)))
+        h0, h1 = self._hi, self._hi + mk
+        # own-major order: row i * k + j pairs own detection i with neighbour detection j
+        self._bt[h0:h1] = float(t)
+        self._ba[h0:h1].reshape(m, k)[:] = own_ids[:, None]
+        self._bb[h0:h1].reshape(m, k)[:] = nbr_ids[None, :]
+        self._bp[h0:h1].reshape(m, k, 2)[:] = own_z[:, None, :]
+        self._bq[h0:h1].reshape(m, k, 2)[:] = nbr_z[None, :, :]
+        # mean of the two traces (R_00 + R_11: np.trace's sum of two terms)
+        s = 0.5 * ((own_R[:, 0, 0] + own_R[:, 1, 1])[:, None]
+                   + (nbr_R[:, 0, 0] + nbr_R[:, 1, 1])[None, :])
+        np.maximum(s, 1e-12, out=self._bs[h0:h1].reshape(m, k))
+        self._hi = h1
 
     def _trim(self, t: float) -> None:
-        keep = self._t >= t - self.config.window
-        if keep.sum() > self.config.max_samples:
-            keep &= np.arange(len(keep)) >= len(keep) - self.config.max_samples
-        if not keep.all():
-            self._t, self._a, self._b = self._t[keep], self._a[keep], self._b[keep]
-            self._p, self._q, self._s = self._p[keep], self._q[keep], self._s[keep]
-            self._key_cache = None
+        lo, hi = self._lo, self._hi
+        n = hi - lo
+        if n == 0:
+            return
+        keep = self._bt[lo:hi] >= t - self.config.window
+        cnt = int(np.count_nonzero(keep))
+        if cnt > self.config.max_samples:
+            keep[:n - self.config.max_samples] = False
+            cnt = int(np.count_nonzero(keep))
+        if cnt == n:
+            return
+        if keep[n - cnt:].all():  # the oldest rows go (always so when t never decreases)
+            self._lo = hi - cnt
+            return
+        for name in ("_bt", "_ba", "_bb", "_bp", "_bq", "_bs"):
+            buf = getattr(self, name)
+            buf[lo:lo + cnt] = buf[lo:hi][keep]
+        self._hi = lo + cnt
 
     def current(self, t: float) -> Alignment | None:
         """The accepted transform with its covariance aged to ``t`` (s); the prior (aged from
@@ -447,7 +524,7 @@ class FrameAligner:
         d = b.params - a.params
         d[2] = wrap_angle(d[2])
         m2 = float(d @ np.linalg.solve(a.cov + b.cov, d))
-        return m2 <= chi2.ppf(self.config.consistency_probability, 3)
+        return m2 <= self._gate_m2
 
     def _gate(self, t: float, est: Alignment) -> str:
         c = self.config
@@ -468,137 +545,295 @@ class FrameAligner:
             return "reset"
         return "inconsistent"
 
-    def _hypotheses(self) -> np.ndarray:
+    def _window(self) -> _Window | None:
+        """The current window's arrays, or None when it holds fewer than ``min_objects``
+        distinct objects on either side."""
+        lo, hi = self._lo, self._hi
+        w = _Window()
+        w.a, w.b = self._ba[lo:hi], self._bb[lo:hi]
+        na, w.inv_a = _dense_ranks(w.a)
+        nb, w.inv_b = _dense_ranks(w.b)
+        if min(na, nb) < self.config.min_objects:
+            return None
+        t = w.t = self._bt[lo:hi]
+        w.p, w.q, w.s = self._bp[lo:hi], self._bq[lo:hi], self._bs[lo:hi]
+        w.p0, w.p1 = w.p[:, 0].copy(), w.p[:, 1].copy()
+        w.q0, w.q1 = w.q[:, 0].copy(), w.q[:, 1].copy()
+        if (t[1:] >= t[:-1]).all():
+            # instants are runs of equal t, already in increasing order
+            new = np.flatnonzero(t[1:] != t[:-1]) + 1
+            w.starts = np.concatenate(([0], new))
+            w.stops = np.concatenate((new, [len(t)]))
+            w.times = None
+            inst = np.zeros(len(t), np.int64)
+            inst[new] = 1
+            np.cumsum(inst, out=inst)
+        else:
+            w.starts = w.stops = None
+            w.times, inst = np.unique(t, return_inverse=True)
+        w.k_ta = inst * na + w.inv_a  # (instant, own object)
+        w.k_tb = inst * nb + w.inv_b  # (instant, neighbour object)
+        w.k_ab = w.inv_a * nb + w.inv_b  # (own object, neighbour object)
+        w.total_ab = np.bincount(w.k_ab, minlength=na * nb)
+        return w
+
+    def _hypotheses(self, w: _Window) -> np.ndarray:
         """Candidate transforms (K, 3) from distance-consistent minimal samples."""
         c = self.config
-        times = np.unique(self._t)
-        if len(times) > c.hypothesis_instants:
-            pick = np.unique(np.round(np.linspace(0, len(times) - 1,
-                                                  c.hypothesis_instants)).astype(int))
-            times = times[pick]
+        n_inst = len(w.starts) if w.times is None else len(w.times)
+        pick = np.arange(n_inst)
+        if n_inst > c.hypothesis_instants:
+            pick = _even_positions(n_inst, c.hypothesis_instants)
         # candidate pairs of every instant, newest instant first (they survive the cap),
         # then the tests and the minimal-sample transforms on all of them at once
         ii, jj = [], []
-        for tau in times[::-1]:
-            idx = np.flatnonzero(self._t == tau)
-            if len(idx) < 2:
-                continue
-            tri = self._triu.get(len(idx))
-            if tri is None:
-                tri = self._triu[len(idx)] = np.triu_indices(len(idx), 1)
-            ii.append(idx[tri[0]])
-            jj.append(idx[tri[1]])
-        out = []
-        if ii:
+        if w.times is None:
+            starts = w.starts[pick[::-1]]
+            offsets, counts = [], []
+            for s0, m in zip(starts.tolist(), (w.stops[pick[::-1]] - starts).tolist()):
+                if m >= 2:
+                    tri = self._triu_indices(m)
+                    ii.append(tri[0])
+                    jj.append(tri[1])
+                    offsets.append(s0)
+                    counts.append(len(tri[0]))
+            if ii:
+                off = np.repeat(offsets, counts)
+                ii, jj = [np.concatenate(ii) + off], [np.concatenate(jj) + off]
+        else:
+            for tau in w.times[pick[::-1]]:
+                idx = np.flatnonzero(w.t == tau)
+                if len(idx) >= 2:
+                    tri = self._triu_indices(len(idx))
+                    ii.append(idx[tri[0]])
+                    jj.append(idx[tri[1]])
+        if not ii:
+            hyp = np.zeros((0, 3))
+        else:
             i, j = np.concatenate(ii), np.concatenate(jj)
-            ok = (self._a[i] != self._a[j]) & (self._b[i] != self._b[j])
-            dp = np.linalg.norm(self._p[i] - self._p[j], axis=1)
-            dq = np.linalg.norm(self._q[i] - self._q[j], axis=1)
+            ok = (w.a[i] != w.a[j]) & (w.b[i] != w.b[j])
+            pi0, pi1, pj0, pj1 = w.p0[i], w.p1[i], w.p0[j], w.p1[j]
+            qi0, qi1, qj0, qj1 = w.q0[i], w.q1[i], w.q0[j], w.q1[j]
+            # segment vectors j - i and their lengths (np.linalg.norm's sqrt of the sum of
+            # squares, same operations)
+            dpx, dpy, dqx, dqy = pj0 - pi0, pj1 - pi1, qj0 - qi0, qj1 - qi1
+            dp = np.sqrt(dpx * dpx + dpy * dpy)
+            dq = np.sqrt(dqx * dqx + dqy * dqy)
             ok &= (np.abs(dp - dq) < c.distance_tolerance) & (dp >= c.min_baseline)
-            i, j = i[ok], j[ok]
-            if len(i):
-                out.append(transform_from_two_pairs(np.stack([self._p[i], self._p[j]], 1),
-                                                    np.stack([self._q[i], self._q[j]], 1)))
-        hyp = np.concatenate(out) if out else np.zeros((0, 3))
-        if len(hyp) > c.max_hypotheses:
-            hyp = hyp[np.unique(np.round(np.linspace(0, len(hyp) - 1,
-                                                     c.max_hypotheses)).astype(int))]
+            # transform_from_two_pairs on the passing samples, the same operations per row
+            pi0, pi1, pj0, pj1 = pi0[ok], pi1[ok], pj0[ok], pj1[ok]
+            qi0, qi1, qj0, qj1 = qi0[ok], qi1[ok], qj0[ok], qj1[ok]
+            theta = np.arctan2(dpy[ok], dpx[ok]) - np.arctan2(dqy[ok], dqx[ok])
+            theta = np.pi - np.mod(np.pi - theta, 2.0 * np.pi)
+            cs, sn = np.cos(theta), np.sin(theta)
+            mpx, mpy = (pi0 + pj0) / 2, (pi1 + pj1) / 2
+            mqx, mqy = (qi0 + qj0) / 2, (qi1 + qj1) / 2
+            hyp = np.empty((len(theta), 3))
+            np.subtract(mpx, cs * mqx - sn * mqy, out=hyp[:, 0])
+            np.subtract(mpy, sn * mqx + cs * mqy, out=hyp[:, 1])
+            hyp[:, 2] = theta
+            if len(hyp) > c.max_hypotheses:
+                hyp = hyp[_even_positions(len(hyp), c.max_hypotheses)]
         if self._accepted is not None:
-            hyp = np.vstack([self._accepted.params[None], hyp])
+            out = np.empty((len(hyp) + 1, 3))
+            out[0] = self._accepted.params
+            out[1:] = hyp
+            hyp = out
         return hyp
 
-    def _residuals2(self, params: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
-        """(K, N) squared residual distances of the pairs ``idx`` (default all) under every
-        transform of ``params (K, 3)``."""
-        p, q = (self._p, self._q) if idx is None else (self._p[idx], self._q[idx])
-        c = np.cos(params[:, 2:3])
-        s = np.sin(params[:, 2:3])
-        q0, q1 = q[:, 0], q[:, 1]
-        # ex = p_x - (c q_x - s q_y + t_x), ey = p_y - (s q_x + c q_y + t_y), evaluated in
-        # place (same operations in the same order; (K, N) temporaries are large)
-        ex = np.multiply(c, q0)
-        tmp = np.multiply(s, q1)
+    def _triu_indices(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """``np.triu_indices(m, 1)``, cached."""
+        tri = self._triu.get(m)
+        if tri is None:
+            tri = self._triu[m] = np.triu_indices(m, 1)
+        return tri
+
+    @staticmethod
+    def _msac_costs(params: np.ndarray, cs: np.ndarray, sn: np.ndarray, p0: np.ndarray,
+                    p1: np.ndarray, q0: np.ndarray, q1: np.ndarray, d2: float) -> np.ndarray:
+        """``(K,)`` sums over the pairs (coordinate columns ``p0, p1, q0, q1 (N,)``) of the
+        squared residual distance truncated at ``d2`` (m^2), for every transform of
+        ``params (K, 3)`` with ``cs, sn (K, 1)`` the cos and sin of its angle; computed in
+        blocks of hypotheses (rows are independent: blocking does not change them)."""
+        K, N = len(params), len(p0)
+        cost = np.empty(K)
+        rows = max(1, min(K, _SCORE_BLOCK // max(N, 1)))
+        bx, by, bt = np.empty((rows, N)), np.empty((rows, N)), np.empty((rows, N))
+        for k0 in range(0, K, rows):
+            k1 = min(K, k0 + rows)
+            c, s = cs[k0:k1], sn[k0:k1]
+            ex, ey, tmp = bx[:k1 - k0], by[:k1 - k0], bt[:k1 - k0]
+            # ex = p_x - (c q_x - s q_y + t_x), ey = p_y - (s q_x + c q_y + t_y): the
+            # operations and their order of _residuals2
+            np.multiply(c, q0, out=ex)
+            np.multiply(s, q1, out=tmp)
+            ex -= tmp
+            ex += params[k0:k1, 0:1]
+            np.subtract(p0, ex, out=ex)
+            np.multiply(s, q0, out=ey)
+            np.multiply(c, q1, out=tmp)
+            ey += tmp
+            ey += params[k0:k1, 1:2]
+            np.subtract(p1, ey, out=ey)
+            ex *= ex
+            ey *= ey
+            ex += ey
+            np.minimum(ex, d2, out=ex)
+            ex.sum(axis=1, out=cost[k0:k1])
+        return cost
+
+    @classmethod
+    def _best_hypothesis(cls, params: np.ndarray, p0: np.ndarray, p1: np.ndarray,
+                         q0: np.ndarray, q1: np.ndarray, d2: float) -> int:
+        """Index of the first hypothesis of least MSAC cost (:meth:`_msac_costs`), exactly.
+
+        The costs of all hypotheses are first bounded cheaply: the squared residual is a
+        bilinear form ``F_k . G_i`` of 8 hypothesis and 8 pair features (one matrix
+        product). Its error against the exact-arithmetic value is at most ``a u S^2`` per
+        pair (``u`` the unit round-off, ``S`` a bound on |p| + |q| + |t|, ``a`` = 64 covers
+        the product and the features), that of the reference evaluation is smaller where
+        either is below ``d2`` and 0 where both are clipped, and each sum adds at most
+        ``N u N d2``. With ``B`` the sum of those, only hypotheses within ``2 B`` of the
+        least bounded cost can have the least exact cost (or tie with it); only they are
+        evaluated exactly, in their original order, so the result is the argmin of
+        :meth:`_msac_costs` over all of them.
+        """
+        cs = np.cos(params[:, 2:3])
+        sn = np.sin(params[:, 2:3])
+        K, N = len(params), len(p0)
+        if K <= 2:
+            return int(np.argmin(cls._msac_costs(params, cs, sn, p0, p1, q0, q1, d2)))
+        tx, ty, c, s = params[:, 0], params[:, 1], cs[:, 0], sn[:, 0]
+        # |p - R q - t|^2 = |p|^2 + |q|^2 + |t|^2 - 2 p.(R q) - 2 p.t + 2 t.(R q)
+        F = np.empty((K, 8))
+        F[:, 0] = 1.0
+        F[:, 1] = tx * tx + ty * ty
+        F[:, 2] = -2.0 * c
+        F[:, 3] = -2.0 * s
+        F[:, 4] = -2.0 * tx
+        F[:, 5] = -2.0 * ty
+        F[:, 6] = 2.0 * (c * tx + s * ty)
+        F[:, 7] = 2.0 * (c * ty - s * tx)
+        G = np.empty((8, N))
+        G[0] = p0 * p0 + p1 * p1 + q0 * q0 + q1 * q1
+        G[1] = 1.0
+        G[2] = p0 * q0 + p1 * q1
+        G[3] = p1 * q0 - p0 * q1
+        G[4], G[5], G[6], G[7] = p0, p1, q0, q1
+        approx = np.empty(K)
+        rows = max(1, min(K, _SCORE_BLOCK // max(N, 1)))
+        buf = np.empty((rows, N))
+        for k0 in range(0, K, rows):
+            k1 = min(K, k0 + rows)
+            r2 = np.matmul(F[k0:k1], G, out=buf[:k1 - k0])
+            np.minimum(r2, d2, out=r2).sum(axis=1, out=approx[k0:k1])
+        S = (float(np.max(np.abs(p0) + np.abs(p1))) + float(np.max(np.abs(q0) + np.abs(q1)))
+             + float(np.max(np.abs(tx) + np.abs(ty))) + 1.0)
+        u = 2.0 ** -53
+        bound = N * (64.0 * u * S * S) + 2.0 * N * N * u * d2
+        if not math.isfinite(bound + float(approx.min())):
+            return int(np.argmin(cls._msac_costs(params, cs, sn, p0, p1, q0, q1, d2)))
+        cand = np.flatnonzero(approx <= float(approx.min()) + 4.0 * bound)
+        exact = cls._msac_costs(params[cand], cs[cand], sn[cand], p0, p1, q0, q1, d2)
+        return int(cand[int(np.argmin(exact))])
+
+    @staticmethod
+    def _residuals2(params: np.ndarray, w: _Window) -> np.ndarray:
+        """``(N,)`` squared residual distances of the window's pairs under ``params (3,)``."""
+        c = np.cos(params[2:3])
+        s = np.sin(params[2:3])
+        ex = np.multiply(c, w.q0)
+        tmp = np.multiply(s, w.q1)
         ex -= tmp
-        ex += params[:, 0:1]
-        np.subtract(p[:, 0], ex, out=ex)
-        ey = np.multiply(s, q0, out=tmp)
-        ey += np.multiply(c, q1)
-        ey += params[:, 1:2]
-        np.subtract(p[:, 1], ey, out=ey)
+        ex += params[0:1]
+        np.subtract(w.p0, ex, out=ex)
+        ey = np.multiply(s, w.q0, out=tmp)
+        ey += np.multiply(c, w.q1)
+        ey += params[1:2]
+        np.subtract(w.p1, ey, out=ey)
         ex *= ex
         ey *= ey
         ex += ey
         return ex
 
-    def _keys(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pair keys of (instant, own object), (instant, neighbour object) and (own object,
-        neighbour object) of the window, computed once per window state."""
-        if self._key_cache is None:
-            self._key_cache = (_pair_keys(self._t, self._a), _pair_keys(self._t, self._b),
-                               _pair_keys(self._a, self._b))
-        return self._key_cache
+    @staticmethod
+    def _first_per_key(idx: np.ndarray, key: np.ndarray) -> np.ndarray:
+        """The entries of ``idx`` whose ``key`` value occurs first in ``idx``, in order."""
+        kk = key[idx]
+        o = np.argsort(kk, kind="stable")
+        ks = kk[o]
+        head = np.empty(len(ks), dtype=bool)
+        head[:1] = True
+        np.not_equal(ks[1:], ks[:-1], out=head[1:])
+        return idx[np.sort(o[head])]
 
-    def _one_to_one(self, inl: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """Keep, per instant and object (on either side), only the inlier of least residual."""
-        idx = np.flatnonzero(inl)
-        idx = idx[np.argsort(r[idx], kind="stable")]
-        for key in self._keys()[:2]:
-            _, first = np.unique(key[idx], return_index=True)
-            idx = idx[np.sort(first)]
-        out = np.zeros_like(inl)
-        out[idx] = True
-        return out
-
-    def _inliers(self, params: np.ndarray) -> np.ndarray:
-        """Inlier mask under ``params``: residual below ``inlier_distance``, one partner per
-        object and instant, and temporal support of the correspondence."""
+    def _inliers(self, params: np.ndarray, w: _Window) -> np.ndarray:
+        """Sorted window indices of the inliers under ``params (3,)``: residual below
+        ``inlier_distance``; per instant and object (own side first, then neighbour side)
+        only the one of least residual (ties: the older pair); and a correspondence (own
+        object, neighbour object) only if it is an inlier at no less than
+        ``min_pair_support`` of the pairs it forms in the window."""
         c = self.config
-        r = self._residuals2(params[None])[0]
-        inl = self._one_to_one(r < c.inlier_distance ** 2, r)
-        if c.min_pair_support > 0 and inl.any():
-            key = self._keys()[2]
-            total = np.bincount(key)
-            hits = np.bincount(key[inl], minlength=len(total))
-            frac = np.divide(hits, total, out=np.zeros(len(total)), where=total > 0)
-            inl &= frac[key] >= c.min_pair_support
-        return inl
+        r = self._residuals2(params, w)
+        idx = np.flatnonzero(r < c.inlier_distance ** 2)
+        idx = idx[np.argsort(r[idx], kind="stable")]
+        idx = self._first_per_key(idx, w.k_ta)
+        idx = self._first_per_key(idx, w.k_tb)
+        if c.min_pair_support > 0 and len(idx):
+            key = w.k_ab[idx]
+            hits = np.bincount(key, minlength=len(w.total_ab))
+            idx = idx[hits[key] / w.total_ab[key] >= c.min_pair_support]
+        idx.sort()
+        return idx
 
     def _estimate(self, t: float) -> tuple[str, Alignment | None]:
         c = self.config
-        if min(len(np.unique(self._a)), len(np.unique(self._b))) < c.min_objects:
+        w = self._window()
+        if w is None:
             return "few_objects", None
-        hyp = self._hypotheses()
+        hyp = self._hypotheses(w)
         if len(hyp) == 0:
             return "few_objects", None
         d2 = c.inlier_distance ** 2
-        n = len(self._t)
-        score = None if n <= c.score_samples else np.unique(
-            np.round(np.linspace(0, n - 1, c.score_samples)).astype(np.int64))
-        r2 = self._residuals2(hyp, score)
-        cost = np.minimum(r2, d2, out=r2).sum(axis=1)
-        params = hyp[int(np.argmin(cost))]
+        n = len(w.t)
+        if n <= c.score_samples:
+            best = self._best_hypothesis(hyp, w.p0, w.p1, w.q0, w.q1, d2)
+        else:  # evenly spread pairs (spacing > 1: distinct, increasing)
+            score = _even_positions(n, c.score_samples)
+            best = self._best_hypothesis(hyp, w.p0[score], w.p1[score], w.q0[score],
+                                         w.q1[score], d2)
+        params = hyp[best]
+        # three refinements; once the inliers repeat, further ones reproduce them exactly
+        inl = self._inliers(params, w)
         for _ in range(3):
-            inl = self._inliers(params)
-            if inl.sum() < 2:
+            if len(inl) < 2:
                 return "few_pairs", None
-            params, _ = kabsch_2d(self._p[inl], self._q[inl], 1.0 / self._s[inl])
-        inl = self._inliers(params)
-        n = int(inl.sum())
-        n_obj = min(len(np.unique(self._a[inl])), len(np.unique(self._b[inl])))
+            params = _kabsch_params(w.p[inl], w.q[inl], 1.0 / w.s[inl])
+            prev, inl = inl, self._inliers(params, w)
+            if np.array_equal(inl, prev):
+                break
+        n = len(inl)
+        n_obj = min(np.count_nonzero(np.bincount(w.inv_a[inl])),
+                    np.count_nonzero(np.bincount(w.inv_b[inl])))
         if n_obj < c.min_objects:
             return "few_objects", None
         if n < c.min_pairs:
             return "few_pairs", None
-        q, w = self._q[inl], 1.0 / self._s[inl]
-        qc = (w / w.sum()) @ q
-        scatter = ((q - qc) * (w / w.sum())[:, None]).T @ (q - qc)
+        q, wt = w.q[inl], 1.0 / w.s[inl]
+        qc = (wt / wt.sum()) @ q
+        scatter = ((q - qc) * (wt / wt.sum())[:, None]).T @ (q - qc)
         if math.sqrt(max(np.linalg.eigvalsh(scatter)[0], 0.0)) < c.min_spread:
             return "collinear", None
         J = _jacobian_rows(params, q)
-        info = np.einsum("nki,nkj,n->ij", J, J, w)
-        res = self._p[inl] - (q @ rotation(params[2]).T + params[:2])
-        var_factor = float(np.einsum("ni,ni,n->", res, res, w)) / max(1, 2 * n - 3)
-        blocks = np.column_stack([self._a[inl], np.floor(self._t[inl] / c.decorrelation_time)])
-        n_indep = len(np.unique(blocks, axis=0))
+        info = np.einsum("nki,nkj,n->ij", J, J, wt)
+        res = w.p[inl] - (q @ rotation(params[2]).T + params[:2])
+        var_factor = float(np.einsum("ni,ni,n->", res, res, wt)) / max(1, 2 * n - 3)
+        # distinct (own object, decorrelation block) rows, compared as float64 like a
+        # column_stack of the two
+        obj = w.a[inl].astype(np.float64)
+        blk = np.floor(w.t[inl] / c.decorrelation_time)
+        o = np.lexsort((blk, obj))
+        obj, blk = obj[o], blk[o]
+        n_indep = 1 + int(np.count_nonzero((obj[1:] != obj[:-1]) | (blk[1:] != blk[:-1])))
         cov = np.linalg.inv(info) * max(1.0, var_factor) * (n / n_indep)
         return "accepted", Alignment(params, 0.5 * (cov + cov.T), float(t), n, n_obj)
