@@ -168,3 +168,40 @@ def test_bad_observations_raise_naming_agent_and_leave_state():
         assert field in str(e.value)
         assert agent.local_tracks() is before[0] and agent.tracker.t == before[1]
         assert agent.stats == before[2]
+
+
+def _parse_reference(cov):
+    """The contract of parse_observation for pose_cov, by a full eigendecomposition."""
+    scale = max(float(np.abs(cov).max()), 1e-300)
+    if np.abs(cov - cov.T).max() > 1e-6 * scale:
+        return "symmetric"
+    cov = 0.5 * (cov + cov.T)
+    w, v = np.linalg.eigh(cov)
+    if w[0] < -1e-6 * scale:
+        return "semi-definite"
+    return (v * np.maximum(w, 0.0)) @ v.T if w[0] < 0 else cov
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_parse_observation_pose_cov_matches_the_eigen_contract(seed):
+    from trackers.agent import parse_observation
+
+    rng = np.random.default_rng(seed)
+    q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    kind = seed % 4
+    w = rng.uniform(1e-4, 1.0, 3) * 10.0 ** rng.integers(-6, 2)
+    if kind == 1:
+        w[0] = 0.0  # rank-deficient: eigh may find a tiny negative eigenvalue -> clipped
+    elif kind == 2:
+        w[0] = -1e-9 * w.max()  # negative at rounding level: clipped
+    elif kind == 3:
+        w[0] = -1e-3 * w.max()  # indefinite: rejected
+    cov = (q * w) @ q.T
+    obs = {"scan": np.ones(4), "pose": np.zeros(3), "pose_cov": cov}
+    want = _parse_reference(np.asarray(cov, np.float64))
+    if isinstance(want, str):
+        with pytest.raises(ValueError, match=want):
+            parse_observation(obs, 4, "robot_0")
+    else:
+        got = parse_observation(obs, 4, "robot_0")[2]
+        np.testing.assert_array_equal(got, want)

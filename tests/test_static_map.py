@@ -55,3 +55,32 @@ def test_empty_map_and_bad_input():
         StaticMap([[[0, 0], [np.nan, 1]]], np.zeros((0, 3)))
     with pytest.raises(ValueError, match="margin"):
         m.on_structure(np.zeros((1, 2)), -0.1)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    margin=st.sampled_from([0.0, 0.05, 0.12, 0.5]),
+)
+def test_on_structure_equals_the_distance_test(seed, margin):
+    """The grid lookup of on_structure answers exactly `distance <= margin`, also for points
+    placed at the margin (to rounding) from a face and for points far outside the map."""
+    rng = np.random.default_rng(seed)
+    boxes = np.column_stack([rng.uniform(-4, 4, (3, 2)), rng.uniform(0.1, 1.0, (3, 2)),
+                             rng.uniform(-math.pi, math.pi, 3)])  # fmt: skip
+    circles = np.column_stack([rng.uniform(-4, 4, (2, 2)), rng.uniform(0.0, 0.5, 2)])
+    m = StaticMap.from_boxes(boxes=boxes, circles=circles, walls=[[[-5, -5], [5, -5]]])
+    seg = m.segments[rng.integers(0, len(m.segments), 400)]
+    u = rng.uniform(0, 1, (400, 1))
+    foot = seg[:, 0] + u * (seg[:, 1] - seg[:, 0])
+    d = seg[:, 1] - seg[:, 0]
+    normal = np.column_stack([-d[:, 1], d[:, 0]]) / np.hypot(d[:, 0], d[:, 1])[:, None]
+    off = margin * (1.0 + rng.choice([-1e-12, 0.0, 1e-12, -0.3, 0.3], (400, 1)))
+    pts = np.concatenate([
+        foot + rng.choice([-1.0, 1.0], (400, 1)) * off * normal,
+        rng.uniform(-7, 7, (400, 2)),
+        rng.uniform(-1e6, 1e6, (20, 2)),
+    ])  # fmt: skip
+    np.testing.assert_array_equal(m.on_structure(pts, margin), m.distance(pts) <= margin)
+    odd = np.array([[np.nan, 0.0], [0.0, np.inf], [-np.inf, -5.0]])
+    assert not m.on_structure(odd, margin).any()

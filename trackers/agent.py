@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from trackers.detection import DEFAULT_DETECTOR, Detections, DetectorConfig, detect
+from trackers.detection import DEFAULT_DETECTOR, Detections, DetectorConfig, detect_validated
 from trackers.messages import Message  # re-export: the protocol's message type
 from trackers.tracker import DEFAULT_TRACKER, LocalTracker, TrackerConfig
 from trackers.tracks import TrackSet
@@ -105,20 +105,44 @@ def parse_observation(
         )
     if pose.shape != (3,) or not np.isfinite(pose).all():
         raise ValueError(f"agent {agent!r}: obs['pose'] must be 3 finite numbers, got {pose!r}")
-    if cov.shape != (3, 3) or not np.isfinite(cov).all():
+    if cov.shape != (3, 3):
         raise ValueError(f"agent {agent!r}: obs['pose_cov'] must be a finite (3, 3) array")
-    scale = max(float(np.abs(cov).max()), 1e-300)
-    if np.abs(cov - cov.T).max() > 1e-6 * scale:
+    c00, c01, c02, c10, c11, c12, c20, c21, c22 = cov.ravel().tolist()
+    if not all(map(math.isfinite, (c00, c01, c02, c10, c11, c12, c20, c21, c22))):
+        raise ValueError(f"agent {agent!r}: obs['pose_cov'] must be a finite (3, 3) array")
+    scale = max(abs(c00), abs(c01), abs(c02), abs(c10), abs(c11), abs(c12), abs(c20), abs(c21),
+                abs(c22), 1e-300)  # fmt: skip
+    if max(abs(c01 - c10), abs(c02 - c20), abs(c12 - c21)) > 1e-6 * scale:
         raise ValueError(f"agent {agent!r}: obs['pose_cov'] is not symmetric")
     cov = 0.5 * (cov + cov.T)
-    w, v = np.linalg.eigh(cov)
-    if w[0] < -1e-6 * scale:
-        raise ValueError(
-            f"agent {agent!r}: obs['pose_cov'] is not positive semi-definite (eigenvalue {w[0]:g})"
-        )
-    if w[0] < 0:
-        cov = (v * np.maximum(w, 0.0)) @ v.T
+    if not _clearly_positive_definite(cov, scale):
+        w, v = np.linalg.eigh(cov)
+        if w[0] < -1e-6 * scale:
+            raise ValueError(
+                f"agent {agent!r}: obs['pose_cov'] is not positive semi-definite "
+                f"(eigenvalue {w[0]:g})"
+            )
+        if w[0] < 0:
+            cov = (v * np.maximum(w, 0.0)) @ v.T
     return scan, pose, cov
+
+
+def _clearly_positive_definite(cov: np.ndarray, scale: float) -> bool:
+    """Whether symmetric ``cov`` (3, 3) is positive definite with its smallest eigenvalue above
+    ~1e-8 ``scale`` (``scale`` = its largest absolute entry), so far above rounding that an
+    eigendecomposition cannot find a negative one; False means "undecided", not "indefinite".
+
+    Sylvester's criterion with margins far above the rounding of the minors makes it positive
+    definite, and then ``lambda_min = det / (lambda_2 lambda_3) >= 4 det / trace^2``.
+    """
+    a, b, c, _, d, e, _, _, f = cov.ravel().tolist()
+    minor2 = a * d - b * b
+    det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
+    tr = a + d + f
+    s2 = scale * scale
+    return a > 1e-8 * scale and minor2 > 1e-8 * s2 and det > 1e-8 * s2 * scale and (
+        4.0 * det > 1e-8 * scale * tr * tr
+    )
 
 
 class LocalAgent:
@@ -189,8 +213,12 @@ class LocalAgent:
         if not math.isfinite(t) or (last is not None and t < last):
             raise ValueError(f"agent {self.name!r}: t must be finite and not decrease, got {t!r}")
         scan, pose, cov = parse_observation(obs, len(self.beam_angles), self.name)
-        det = detect(scan, self.beam_angles, pose, cov, self.detector_config)
-        self._local = self.tracker.step(t, det.z, det.R)
+        # the inputs are validated (here and in __init__), the detections are ours: skip the
+        # public entry points' checks; z and R are shared with the tracker, so read-only
+        det = detect_validated(scan, self.beam_angles, pose, cov, self.detector_config)
+        det.z.flags.writeable = False
+        det.R.flags.writeable = False
+        self._local = self.tracker.step_validated(t, det.z, det.R)
         self._detections = det
         c = self._counts
         c["scans"] += 1
@@ -243,7 +271,8 @@ class LocalAgent:
         return np.zeros((0, 2)), np.zeros((0, 2, 2))
 
     def last_detection_result(self) -> Detections | None:
-        """Everything the detector produced for the last scan (points, labels, counts)."""
+        """Everything the detector produced for the last scan (points, labels, counts); its
+        ``z`` and ``R`` are read-only (the tracker holds them)."""
         return self._detections
 
     @property

@@ -93,6 +93,10 @@ def assign(
     valid = cost <= gate
     if not valid.any():
         return _NONE, _NONE
+    if valid.sum(axis=0).max() <= 1 and valid.sum(axis=1).max() <= 1:
+        # the admissible pairs are disjoint: every optimum of the weighted problem below
+        # contains all of them (each admissible pair costs less than an inadmissible one)
+        return np.nonzero(valid)
     m = min(cost.shape)
     w = gate * m + 1.0
     if preferred is None:

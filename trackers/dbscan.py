@@ -104,20 +104,26 @@ def _brute_ambiguous(x: np.ndarray, y: np.ndarray, eps2: float) -> bool:
 
 
 def _fast(p: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
-    n = len(p)
+    return fast_labels_xy(np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]), eps,
+                          min_samples)  # fmt: skip
+
+
+def fast_labels_xy(x: np.ndarray, y: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+    """The fast backend's labels of the points ``(x, y)``, for callers that hold validated
+    data: ``x``, ``y`` (n,) finite contiguous float64, ``eps`` > 0 float, ``min_samples`` >= 1
+    int (not checked here; :func:`dbscan` is the checked entry point)."""
+    n = len(x)
     if n == 0:
         return np.zeros(0, np.intp)
-    x = np.ascontiguousarray(p[:, 0])
-    y = np.ascontiguousarray(p[:, 1])
     eps2 = eps * eps
     if n <= _SKLEARN_BRUTE_MAX_N and _brute_ambiguous(x, y, eps2):
-        return _sklearn(p, eps, min_samples)
+        return _sklearn(np.stack((x, y), axis=1), eps, min_samples)
     # cells a little larger than eps, so pairs within eps are never two cells apart however
     # the division rounds
     inv = 1.0 / (eps * (1.0 + 1e-9))
     x0, y0 = x.min(), y.min()
     if (x.max() - x0) * inv >= _MAX_CELLS or (y.max() - y0) * inv >= _MAX_CELLS:
-        return _sklearn(p, eps, min_samples)
+        return _sklearn(np.stack((x, y), axis=1), eps, min_samples)
     cx = ((x - x0) * inv).astype(np.int64)
     cy = ((y - y0) * inv).astype(np.int64)
     ny = int(cy.max()) + 3

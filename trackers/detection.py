@@ -42,10 +42,10 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from trackers.dbscan import BACKENDS, dbscan
+from trackers.dbscan import BACKENDS, dbscan, fast_labels_xy
 from trackers.static_map import StaticMap
 
-__all__ = ["DEFAULT_DETECTOR", "Detections", "DetectorConfig", "dbscan", "detect"]
+__all__ = ["DEFAULT_DETECTOR", "Detections", "DetectorConfig", "dbscan", "detect", "detect_validated"]
 
 #: label of points in a cluster discarded for its size
 OVERSIZE = -2
@@ -188,59 +188,90 @@ def detect(
         raise ValueError("pose_cov must be a finite (3, 3) array")
     if not np.isfinite(th).all():
         raise ValueError("angles must be finite")
+    return detect_validated(r, th, pose, cov, config)
 
-    finite = np.isfinite(r)
-    no_return = finite & (r >= config.range_max)
-    valid = finite & (r > 0.0) & ~no_return
-    n_no_return = int(no_return.sum())
-    n_invalid = len(r) - n_no_return - int(valid.sum())
+
+def detect_validated(
+    r: np.ndarray, th: np.ndarray, pose: np.ndarray, cov: np.ndarray, config: DetectorConfig
+) -> Detections:
+    """:func:`detect` for callers that validated their input (an agent, once per scan):
+    ``r``, ``th`` (n,) float64 with finite ``th``, ``pose`` (3,) finite float64, ``cov``
+    (3, 3) finite float64. Nothing is checked here."""
+    rm = config.range_max
+    valid = (r > 0.0) & (r < rm)  # NaN and +-inf fail one of the two
+    beyond = r >= rm  # no return, and +inf (invalid)
+    n_no_return = int(np.count_nonzero(beyond))
+    if n_no_return:
+        n_no_return -= int(np.count_nonzero(r[beyond] == np.inf))
+    n_valid = int(np.count_nonzero(valid))
+    n_invalid = len(r) - n_no_return - n_valid
     r = r[valid]
-    a = th[valid] + pose[2]
+    a = th[valid]
+    a += pose[2]
     ca = np.cos(a)
     sa = np.sin(a)
-    points = np.stack((pose[0] + r * ca, pose[1] + r * sa), axis=1)
+    px = r * ca
+    px += pose[0]
+    py = r * sa
+    py += pose[1]
+    points = np.empty((n_valid, 2))
+    points[:, 0] = px
+    points[:, 1] = py
 
     n_static = 0
-    if config.static_map is None:
-        lab = dbscan(points, config.eps, config.min_samples, config.backend)
+    smap = config.static_map
+    if smap is None:
+        lab = _cluster(px, py, config)
     else:
-        static = config.static_map.on_structure(points, config.static_margin)
-        n_static = int(static.sum())
-        lab = np.full(len(points), STATIC, np.int64)
-        lab[~static] = dbscan(points[~static], config.eps, config.min_samples, config.backend)
-    n_clusters = max(int(lab.max()) + 1, 0) if len(lab) else 0  # all-static scans: none
-    empty = Detections(
-        np.zeros((0, 2)), np.zeros((0, 2, 2)), points, lab, np.zeros(0, np.int64),
-        n_invalid, n_no_return, 0, n_static,
-    )
-    if n_clusters == 0:
-        return empty
+        static = smap._on_structure_xy(px, py, config.static_margin)
+        free = ~static
+        n_static = n_valid - int(np.count_nonzero(free))
+        lab = np.full(n_valid, STATIC, np.intp)
+        if n_static < n_valid:
+            lab[free] = _cluster(px[free], py[free], config)
+    n_clusters = int(lab.max()) + 1 if n_valid else 0  # all-static scans: none
+    if n_clusters <= 0:
+        return Detections(
+            np.zeros((0, 2)), np.zeros((0, 2, 2)), points, lab, np.zeros(0, np.int64),
+            n_invalid, n_no_return, 0, n_static,
+        )
 
     # per-cluster moments over clustered points
     m = lab >= 0
     c = lab[m]
-    px, py = points[m, 0], points[m, 1]
+    px, py = px[m], py[m]
     cnt = np.bincount(c, minlength=n_clusters).astype(np.float64)
     mx = np.bincount(c, px, n_clusters) / cnt
     my = np.bincount(c, py, n_clusters) / cnt
     dx = px - mx[c]
     dy = py - my[c]
-    far = np.zeros(n_clusters)
-    np.maximum.at(far, c, dx * dx + dy * dy)
-    keep = 2.0 * np.sqrt(far) <= config.max_extent
-    n_rejected = int(n_clusters - keep.sum())
-    new_index = np.where(keep, np.cumsum(keep) - 1, OVERSIZE)
-    labels = lab.copy()
-    labels[m] = new_index[c]
-    if not keep.any():
-        return Detections(
-            empty.z, empty.R, points, labels, empty.sizes, n_invalid, n_no_return, n_rejected,
-            n_static,
-        )
+    dxx = dx * dx
+    dyy = dy * dy
+    # a cluster is kept when 2 sqrt(max d2) <= max_extent, i.e. when no point has
+    # 2 sqrt(d2) > max_extent (sqrt and doubling are monotone)
+    over = np.sqrt(dxx + dyy)
+    over *= 2.0
+    over = over > config.max_extent
+    if over.any():
+        keep = np.bincount(c[over], minlength=n_clusters) == 0
+        n_kept = int(np.count_nonzero(keep))
+        labels = lab.copy()
+        labels[m] = np.where(keep, np.cumsum(keep) - 1, OVERSIZE)[c]
+        if n_kept == 0:
+            return Detections(
+                np.zeros((0, 2)), np.zeros((0, 2, 2)), points, labels, np.zeros(0, np.int64),
+                n_invalid, n_no_return, n_clusters, n_static,
+            )
+        k = np.flatnonzero(keep)
+    else:  # the common case: every cluster kept, labels unchanged
+        n_kept = n_clusters
+        labels = lab
+        k = None
+    n_rejected = n_clusters - n_kept
 
-    cxx = np.bincount(c, dx * dx, n_clusters) / cnt
+    cxx = np.bincount(c, dxx, n_clusters) / cnt
     cxy = np.bincount(c, dx * dy, n_clusters) / cnt
-    cyy = np.bincount(c, dy * dy, n_clusters) / cnt
+    cyy = np.bincount(c, dyy, n_clusters) / cnt
     rr = r[m]
     ca_m, sa_m = ca[m], sa[m]
     vr = config.range_std**2
@@ -254,26 +285,36 @@ def detect(
     if config.cylinder_radius is not None:
         zx, zy = _circle_centres(px, py, c, n_clusters, mx, my, pose, config.cylinder_radius)
 
+    if k is not None:
+        zx, zy, cnt = zx[k], zy[k], cnt[k]
+        sxx, sxy, syy, cxx, cxy, cyy = sxx[k], sxy[k], syy[k], cxx[k], cxy[k], cyy[k]
     # pose term: J = [[1, 0, -(zy - y_r)], [0, 1, zx - x_r]]
-    k = np.flatnonzero(keep)
-    zx, zy = zx[k], zy[k]
-    J = np.zeros((len(k), 2, 3))
+    J = np.zeros((n_kept, 2, 3))
     J[:, 0, 0] = J[:, 1, 1] = 1.0
     J[:, 0, 2] = -(zy - pose[1])
     J[:, 1, 2] = zx - pose[0]
     R = J @ cov @ J.swapaxes(1, 2)
     s = config.spread_scale
     f2 = config.floor_std**2
-    R[:, 0, 0] += sxx[k] + s * cxx[k] + f2
-    R[:, 1, 1] += syy[k] + s * cyy[k] + f2
-    off = sxy[k] + s * cxy[k]
+    R[:, 0, 0] += sxx + s * cxx + f2
+    R[:, 1, 1] += syy + s * cyy + f2
+    off = sxy + s * cxy
     R[:, 0, 1] += off
     R[:, 1, 0] += off
     R = 0.5 * (R + R.swapaxes(1, 2))
+    z = np.empty((n_kept, 2))
+    z[:, 0] = zx
+    z[:, 1] = zy
     return Detections(
-        np.stack((zx, zy), axis=1), R, points, labels, cnt[k].astype(np.int64),
-        n_invalid, n_no_return, n_rejected, n_static,
+        z, R, points, labels, cnt.astype(np.int64), n_invalid, n_no_return, n_rejected, n_static
     )
+
+
+def _cluster(x: np.ndarray, y: np.ndarray, config: DetectorConfig) -> np.ndarray:
+    """DBSCAN labels of the points ``(x, y)`` with the configured backend."""
+    if config.backend == "fast":
+        return fast_labels_xy(x, y, float(config.eps), config.min_samples)
+    return dbscan(np.stack((x, y), axis=1), config.eps, config.min_samples, config.backend)
 
 
 def _circle_centres(px, py, c, n_clusters, mx, my, pose, radius, iterations: int = 10):

@@ -104,7 +104,10 @@ def update(
     # S^-1 = adj(S) / det with adj(S) = [[s11, -s01], [-s10, s00]]: S reversed in both axes
     K = (P[:, :, ::2] @ (S[:, ::-1, ::-1] * _ADJ_SIGN)) / det[:, None, None]  # P H^T S^-1
     xn = x + (K @ y[:, :, None])[:, :, 0]
-    A = _I4 - K @ H  # I - K H
+    # A = I - K H: K H holds K's columns at the position columns (0, 2) and zeros elsewhere
+    A = np.empty((len(K), 4, 4))
+    A[:] = _I4
+    A[:, :, ::2] -= K
     Pn = A @ P @ A.swapaxes(-1, -2) + K @ R @ K.swapaxes(-1, -2)
     Pn += Pn.swapaxes(-1, -2)
     Pn *= 0.5

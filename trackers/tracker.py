@@ -253,6 +253,14 @@ class LocalTracker:
         if self._t is not None and t < self._t:
             raise ValueError(f"t must not decrease: {t!r} < previous {self._t!r}")
         z, R = _check_measurements(z, R)
+        return self.step_validated(t, z, R)
+
+    def step_validated(self, t: float, z: np.ndarray, R: np.ndarray) -> TrackSet:
+        """:meth:`step` for callers that validated their input (an agent with its own
+        detector's output): ``t`` a float not before :attr:`t`, ``z`` (k, 2) finite float64,
+        ``R`` (k, 2, 2) finite float64 symmetric positive definite. Nothing is checked here;
+        ``z`` and ``R`` are kept by reference (for :meth:`measured`) and must not be modified
+        afterwards."""
         cfg = self.config
         meta, x, P, x0 = self._meta, self._x, self._P, self._x0
         n = len(meta)
