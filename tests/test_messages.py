@@ -298,3 +298,60 @@ def test_valid_extreme_messages_never_break_the_agent(msg, variant):
     # the agent keeps running
     _ = a.observe_detections(NOW + 0.1, np.array([[1.0, 1.0]]), 0.01 * np.eye(2)[None], 0.05)
     a.fuse([], NOW + 0.1)
+
+
+def _spd(rng, n, d, log_lo, log_hi):
+    """``n`` symmetric ``d x d`` matrices with eigenvalues spread over [10^lo, 10^hi] and a
+    random sign of the smallest, so some are (nearly) singular or indefinite."""
+    Q, _ = np.linalg.qr(rng.normal(size=(n, d, d)))
+    ev = 10.0 ** rng.uniform(log_lo, log_hi, (n, d))
+    ev[:, 0] *= rng.choice([1.0, 1.0, -1.0], n) * 10.0 ** rng.uniform(-16, 0, n)
+    A = np.einsum("nij,nj,nkj->nik", Q, ev, Q)
+    return 0.5 * (A + np.swapaxes(A, 1, 2))
+
+
+def test_positive_definiteness_agrees_with_the_eigenvalue_definition():
+    """Messages are accepted exactly when every P and every U position block has smallest
+    eigenvalue above pd_rtol times the largest (the definition, by numpy's eigvalsh)."""
+    rng = np.random.default_rng(7)
+    limits = MessageLimits(pd_rtol=1e-12, max_abs_cov=1e300, max_abs_info=1e300,
+                           max_abs_state=1e300)
+    outcomes = set()
+    for _ in range(300):
+        n = int(rng.integers(1, 4))
+        k = int(rng.integers(0, n + 1))
+        P = _spd(rng, n, 4, -3, 3)
+        R_pos = _spd(rng, k, 2, -3, 3)
+        U = np.zeros((k, 4, 4))
+        U[:, ::2, ::2] = R_pos
+        u = np.zeros((k, 4))
+        m = Message("robot_1", NOW, 0.1, np.arange(n), np.zeros((n, 4)), P,
+                    np.arange(k), u, U)
+
+        def pd(A):
+            e = np.linalg.eigvalsh(A)
+            return bool((e[:, 0] > limits.pd_rtol * np.abs(e).max(axis=1)).all())
+
+        want = pd(P) and (k == 0 or pd(R_pos))
+        try:
+            validate_message(m, receiver="robot_0", now=NOW, limits=limits)
+            got = True
+        except MessageRejected as e:
+            assert e.reason in ("not_pd", "out_of_range")  # R = U^-1 may exceed the bound
+            got = e.reason != "not_pd"
+        assert got == want
+        outcomes.add(want)
+    assert outcomes == {True, False}
+
+
+def test_validated_arrays_are_independent_private_copies():
+    m = _message()
+    v = validate_message(m, receiver="robot_0", now=NOW, limits=LIMITS)
+    before = {f: getattr(v, f).copy() for f in ("x", "P", "u", "U")}
+    for f in ("x", "P", "u", "U"):
+        getattr(v, f)[...] = -7.0  # writing one array changes neither the others nor m
+        for g, value in before.items():
+            if g != f:
+                np.testing.assert_array_equal(getattr(v, g), value)
+        np.testing.assert_array_equal(getattr(m, f), before[f])
+        getattr(v, f)[...] = before[f]

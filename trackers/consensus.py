@@ -114,6 +114,11 @@ def aggregate_information(u: np.ndarray, U: np.ndarray,
     m = np.ones(u.shape[:2], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     if m.shape != u.shape[:2]:
         raise ValueError(f"mask must have shape {u.shape[:2]}, got {m.shape}")
+    return _aggregate(u, U, m)
+
+
+def _aggregate(u: np.ndarray, U: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`aggregate_information` of validated float64 ``u``, ``U`` and bool ``m``."""
     w = m.astype(np.float64)
     return np.einsum("nk,nki->ni", w, u), _sym(np.einsum("nk,nkij->nij", w, U))
 
@@ -126,7 +131,12 @@ def information_gain(P_plus: np.ndarray, Y: np.ndarray) -> np.ndarray:
     n = len(P)
     _covs("P_plus", P, n)
     _covs("Y", Y, n)
-    if n == 0:
+    return _gain(P, Y)
+
+
+def _gain(P: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """:func:`information_gain` of validated float64 ``P (n, 4, 4)``, ``Y (n, 4, 4)``."""
+    if len(P) == 0:
         return np.zeros((0, 4, 4))
     return _sym(np.linalg.solve(np.eye(4) + P @ Y, P))
 
@@ -168,8 +178,13 @@ def dkcf(x_plus: np.ndarray, P_plus: np.ndarray, y: np.ndarray, Y: np.ndarray,
     Returns:
         :class:`Fused` with the updated states and M_i.
     """
-    x, P, y, Y, xn, m = _dkcf_inputs(x_plus, P_plus, y, Y, x_nbrs, mask)
-    M = information_gain(P, Y)
+    return _dkcf(*_dkcf_inputs(x_plus, P_plus, y, Y, x_nbrs, mask))
+
+
+def _dkcf(x: np.ndarray, P: np.ndarray, y: np.ndarray, Y: np.ndarray, xn: np.ndarray,
+          m: np.ndarray) -> Fused:
+    """:func:`dkcf` of validated inputs (float64 arrays of the documented shapes, bool mask)."""
+    M = _gain(P, Y)
     diff = np.einsum("nj,nji->ni", m.astype(np.float64), xn - x[:, None, :])
     gain = M / (1.0 + frobenius_norm(M))[:, None, None]
     return Fused(_innovation_step(x, M, y, Y) + np.einsum("nij,nj->ni", gain, diff), M)
@@ -194,7 +209,14 @@ def adaptive_dkcf(x_plus: np.ndarray, P_plus: np.ndarray, y: np.ndarray, Y: np.n
     w = np.asarray(w_nbrs, dtype=np.float64)
     if w.shape != m.shape:
         raise ValueError(f"w_nbrs must have shape {m.shape}, got {w.shape}")
-    M = information_gain(P, Y)
+    return _adaptive_dkcf(x, P, y, Y, xn, m, w)
+
+
+def _adaptive_dkcf(x: np.ndarray, P: np.ndarray, y: np.ndarray, Y: np.ndarray,
+                   xn: np.ndarray, m: np.ndarray, w: np.ndarray) -> Fused:
+    """:func:`adaptive_dkcf` of validated inputs (float64 arrays of the documented shapes,
+    bool mask)."""
+    M = _gain(P, Y)
     diff = np.einsum("nj,nji->ni", np.where(m, w, 0.0), xn - x[:, None, :])
     return Fused(_innovation_step(x, M, y, Y) + np.einsum("nij,nj->ni", M, diff), M)
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trackers.association import gate_threshold, gnn, mahalanobis_cost
+from trackers.association import assign, gate_threshold, mahalanobis_cost
 
 __all__ = ["AssociationResult", "CrossAssociationConfig", "CrossAssociator", "track_distance2"]
 
@@ -107,14 +107,16 @@ class CrossAssociator:
     def own_gids(self, own_ids: np.ndarray) -> np.ndarray:
         """Global ids of own tracks ``own_ids (n,)``, assigning fresh ones to new tracks and
         forgetting tracks that are gone (their neighbour links keep the global id)."""
-        ids = [int(i) for i in np.asarray(own_ids, dtype=np.int64).reshape(-1)]
-        live = set(ids)
-        for i in [i for i in self._own_gid if i not in live]:
-            del self._own_gid[i]
-        for i in ids:
-            if i not in self._own_gid:
-                self._own_gid[i] = self._new_gid()
-        return np.array([self._own_gid[i] for i in ids], dtype=np.int64)
+        ids = np.asarray(own_ids, dtype=np.int64).reshape(-1).tolist()
+        gid = self._own_gid
+        if gid.keys() != set(ids):  # some track is new or gone
+            live = set(ids)
+            for i in [i for i in gid if i not in live]:
+                del gid[i]
+            for i in ids:
+                if i not in gid:
+                    gid[i] = self._new_gid()
+        return np.array([gid[i] for i in ids], dtype=np.int64)
 
     def forget_sender(self, sender: str) -> None:
         """Drop every link to ``sender``."""
@@ -135,69 +137,73 @@ class CrossAssociator:
         own_ids = np.asarray(own_ids, dtype=np.int64).reshape(-1)
         nbr_ids = np.asarray(nbr_ids, dtype=np.int64).reshape(-1)
         n, m = len(own_ids), len(nbr_ids)
+        # Small sets: Python lists and dicts are much cheaper than numpy calls here.
+        own_l, nbr_l = own_ids.tolist(), nbr_ids.tolist()
         links = self._links.setdefault(sender, {})
-        live_nbr = {int(b): k for k, b in enumerate(nbr_ids)}
+        live_nbr = {b: k for k, b in enumerate(nbr_l)}
         for b in [b for b in links if b not in live_nbr]:
             del links[b]
         # Own tracks seen for the first time get their global id only after matching, so an
         # object the neighbour reported first keeps its global id.
-        own_gid = np.array([self._own_gid.get(int(i), -1) for i in own_ids], dtype=np.int64)
+        own_gid = [self._own_gid.get(i, -1) for i in own_l]
         d2 = track_distance2(own_x, own_P, nbr_pos, nbr_cov) if n and m else np.zeros((n, m))
+        d2l = d2.tolist()
 
-        nbr_to_own = np.full(m, -1, dtype=np.int64)
-        forbidden: set[tuple[int, int]] = set()
-        gid_to_own = {int(g): k for k, g in enumerate(own_gid) if g >= 0}
+        nbr_to_own = [-1] * m
+        forbidden: list[tuple[int, int]] = []
+        gid_to_own = {g: k for k, g in enumerate(own_gid) if g >= 0}
         for b, link in list(links.items()):
             k = live_nbr[b]
             i = gid_to_own.get(link[0])
             if i is None:
                 continue  # neighbour-only link
-            if d2[i, k] <= self._recheck:
+            if d2l[i][k] <= self._recheck:
                 link[1] = 0
                 nbr_to_own[k] = i
                 continue
             link[1] += 1
             if link[1] >= self.config.mistrack_patience:
                 del links[b]
-                forbidden.add((i, k))
+                forbidden.append((i, k))
                 self.stats["mistracks_removed"] += 1
             else:
                 nbr_to_own[k] = i  # still trusted until patience runs out
 
-        own_taken = np.zeros(n, dtype=bool)
-        own_taken[nbr_to_own[nbr_to_own >= 0]] = True
-        rows = np.flatnonzero(~own_taken)
-        cols = np.flatnonzero(nbr_to_own < 0)
-        if len(rows) and len(cols):
-            cost = d2[np.ix_(rows, cols)].copy()
+        own_taken = set(nbr_to_own)
+        rows = [i for i in range(n) if i not in own_taken]
+        cols = [k for k in range(m) if nbr_to_own[k] < 0]
+        if rows and cols:
+            cost = d2[np.ix_(rows, cols)]
             for i, k in forbidden:
-                cost[rows == i, cols == k] = np.inf
-            for ri, ci in gnn(cost, self._gate).matches:
-                i, k = int(rows[ri]), int(cols[ci])
-                b = int(nbr_ids[k])
+                if i in rows and k in cols:
+                    cost[rows.index(i), cols.index(k)] = np.inf
+            r_match, c_match = assign(cost, self._gate)
+            for ri, ci in zip(r_match.tolist(), c_match.tolist()):
+                i, k = rows[ri], cols[ci]
+                b = nbr_l[k]
                 nbr_to_own[k] = i
                 link = links.get(b)
                 if link is None:
                     g = own_gid[i] if own_gid[i] >= 0 else self._new_gid()
-                    links[b] = [int(g), 0]
+                    links[b] = [g, 0]
                     self.stats["links_created"] += 1
                 elif own_gid[i] >= 0 and link[0] != own_gid[i]:
-                    links[b] = [int(own_gid[i]), 0]
+                    links[b] = [own_gid[i], 0]
                     self.stats["links_merged"] += 1
                 else:
                     link[1] = 0
                 if own_gid[i] < 0:
                     own_gid[i] = links[b][0]
-                    self._own_gid[int(own_ids[i])] = int(own_gid[i])
+                    self._own_gid[own_l[i]] = own_gid[i]
 
-        for k in np.flatnonzero(nbr_to_own < 0):
-            b = int(nbr_ids[k])
-            if b not in links:
-                links[b] = [self._new_gid(), 0]
+        for k in range(m):
+            if nbr_to_own[k] < 0 and nbr_l[k] not in links:
+                links[nbr_l[k]] = [self._new_gid(), 0]
                 self.stats["links_created"] += 1
-        for i in np.flatnonzero(own_gid < 0):
-            own_gid[i] = self._new_gid()
-            self._own_gid[int(own_ids[i])] = int(own_gid[i])
-        nbr_gid = np.array([links[int(b)][0] for b in nbr_ids], dtype=np.int64)
-        return AssociationResult(own_gid, nbr_gid, nbr_to_own)
-
+        for i in range(n):
+            if own_gid[i] < 0:
+                own_gid[i] = self._new_gid()
+                self._own_gid[own_l[i]] = own_gid[i]
+        return AssociationResult(np.array(own_gid, dtype=np.int64),
+                                 np.array([links[b][0] for b in nbr_l], dtype=np.int64),
+                                 np.array(nbr_to_own, dtype=np.int64))

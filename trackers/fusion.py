@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -162,8 +162,7 @@ class WeightConfig:
             raise ValueError(f"WeightConfig.tau must be finite and > 0, got {self.tau!r}")
 
 
-@dataclass(frozen=True)
-class _Neighbour:
+class _Neighbour(NamedTuple):
     """One sender's contribution this period, in the own frame."""
 
     sender: str
@@ -234,8 +233,7 @@ class FusionAgent:
             "extension_tracks_rejected": 0,
             **{f"messages_rejected_{r}": 0 for r in (*REJECTION_REASONS, "out_of_order")},
         }
-        self._rejection_keys = tuple(k for k in self._counters
-                                     if k.startswith("messages_rejected"))
+        self._rejected = 0  # sum of the messages_rejected_<reason> counters
 
     @classmethod
     def from_variant(cls, name: str, variant: VariantConfig, *, beam_angles: np.ndarray,
@@ -262,6 +260,7 @@ class FusionAgent:
                 decreasing ``t`` (nothing is changed then).
         """
         tracks = self._local.observe(obs, t)  # validates obs and t
+        # last_detections() returns fresh copies, which _after_step may keep
         self._after_step(float(t), position_sigma(np.asarray(obs["pose_cov"], np.float64)),
                          *self._local.last_detections())
         return tracks
@@ -278,13 +277,15 @@ class FusionAgent:
             self.tracker.step(t, z, R)
         except ValueError as e:
             raise ValueError(f"agent {self.name!r}: {e}") from None
-        self._after_step(float(t), float(sigma), np.asarray(z, np.float64).reshape(-1, 2),
-                         np.asarray(R, np.float64).reshape(-1, 2, 2))
+        self._after_step(float(t), float(sigma), np.array(z, np.float64).reshape(-1, 2),
+                         np.array(R, np.float64).reshape(-1, 2, 2))
         return self.tracker.confirmed()
 
     def _after_step(self, t: float, sigma: float, z: np.ndarray, R: np.ndarray) -> None:
+        """Keep this period's detections ``z``, ``R`` (private arrays, stored as they are) and
+        build the outgoing message."""
         self._sigma = sigma
-        self._det = (z.copy(), R.copy())
+        self._det = (z, R)
         ids, zm, Rm = self.tracker.measured()
         keep = self.consensus.limits.max_age + 1e-6
         self._history = [h for h in self._history if h[0] >= t - keep] + [(t, ids, zm, Rm)]
@@ -338,7 +339,7 @@ class FusionAgent:
     def messages_rejected(self) -> int:
         """Messages rejected so far, all reasons (the sum of the ``messages_rejected_<reason>``
         counters of :attr:`stats`, without assembling the whole dict)."""
-        return sum(self._counters[k] for k in self._rejection_keys)
+        return self._rejected
 
     def alignment(self, sender: str, t: float) -> Alignment | None:
         """The current transform ``sender`` frame -> own frame at ``t`` (s), None if none."""
@@ -365,10 +366,11 @@ class FusionAgent:
             if nb is not None:
                 nbrs.append(nb)
                 self._latest[sender] = nb
-        self._assoc.own_gids(own.ids)
+        gids = self._assoc.own_gids(own.ids)
         if nbrs and len(own) and self.consensus.rule != "none":
             self._consensus(own, nbrs)
-        self._global = self._assemble(t)
+        # consensus changes states, never ids: gids still belong to the confirmed tracks
+        self._global = self._assemble(t, gids)
         return self._global
 
     def _accept(self, messages: Sequence[Message], t: float
@@ -386,11 +388,13 @@ class FusionAgent:
                                                       limits=self.consensus.limits)
             except MessageRejected as e:
                 self._counters[f"messages_rejected_{e.reason}"] += 1
+                self._rejected += 1
                 continue
             m = valid[0]
             last = self._last_stamp.get(m.sender)
             if last is not None and m.stamp <= last:
                 self._counters["messages_rejected_out_of_order"] += 1
+                self._rejected += 1
                 continue
             prev = newest.get(m.sender)
             if prev is not None:
@@ -430,9 +434,11 @@ class FusionAgent:
         cov = None if self.aligner is None else al.cov
         x, P = m.x, m.P
         dt = t - m.stamp
-        order = np.argsort(m.ids)
-        rows = order[np.searchsorted(m.ids, m.info_ids, sorter=order)] if len(m.info_ids) \
-            else np.zeros(0, np.int64)
+        if len(m.info_ids):  # validated: ids distinct, info_ids among them
+            row_of = {i: r for r, i in enumerate(m.ids.tolist())}
+            rows = np.array([row_of[i] for i in m.info_ids.tolist()], dtype=np.int64)
+        else:
+            rows = np.zeros(0, np.int64)
         if cfg.time_compensation and dt > 0:
             F = transition(dt)
             Q = process_noise(dt, self.tracker.config.accel_var)
@@ -446,8 +452,8 @@ class FusionAgent:
         xo, Po = transform_states(al.params, cov, x, P)
         zo, Ro = transform_measurements(al.params, cov, nz, nR)
         uo, Uo = information_from_measurements(zo, Ro)
-        res = self._assoc.associate(m.sender, own.ids, own.x, own.P, m.ids, xo[:, _POS],
-                                    Po[:, _POS][:, :, _POS])
+        res = self._assoc.associate(m.sender, own.ids, own.x, own.P, m.ids, xo[:, ::2],
+                                    Po[:, ::2, ::2])
         t_x = t if cfg.time_compensation else m.stamp
         return _Neighbour(m.sender, m.stamp, t_x, m.sigma, xo, Po, res.nbr_gids,
                           res.nbr_to_own, rows, uo, Uo)
@@ -455,56 +461,80 @@ class FusionAgent:
     def _consensus(self, own: TrackSet, nbrs: list[_Neighbour]) -> None:
         cfg = self.consensus
         n, J = len(own), len(nbrs)
-        xn = np.zeros((n, J, 4))
-        Pn = np.broadcast_to(np.eye(4), (n, J, 4, 4)).copy()
-        mask = np.zeros((n, J), dtype=bool)
-        u = np.zeros((n, J, 4))
-        U = np.zeros((n, J, 4, 4))
-        umask = np.zeros((n, J), dtype=bool)
-        for j, nb in enumerate(nbrs):
+        # The rows are the own tracks paired with some neighbour (ascending own index); per
+        # row and neighbour: its estimate, information and masks (0 / identity where absent).
+        pairs = []
+        paired = np.zeros(n, dtype=bool)
+        for nb in nbrs:
             k = np.flatnonzero(nb.to_own >= 0)
             i = nb.to_own[k]
-            xn[i, j], Pn[i, j], mask[i, j] = nb.x[k], nb.P[k], True
-            paired = nb.to_own[nb.info_rows] >= 0
-            ii = nb.to_own[nb.info_rows[paired]]
-            u[ii, j], U[ii, j], umask[ii, j] = nb.u[paired], nb.U[paired], True
-        rows = np.flatnonzero(mask.any(axis=1))
+            paired[i] = True
+            pairs.append((k, i))
+        rows = np.flatnonzero(paired)
         if not len(rows):
             return
+        r = len(rows)
+        row_of = np.empty(n, dtype=np.int64)
+        row_of[rows] = np.arange(r)
+        need_P = cfg.rule == "ci" or (cfg.rule == "adaptive"
+                                      and self.weights.rule != "inverse_sigma")
+        xn = np.zeros((r, J, 4))
+        Pn = np.broadcast_to(np.eye(4), (r, J, 4, 4)).copy() if need_P else None
+        mask = np.zeros((r, J), dtype=bool)
+        u = np.zeros((r, J, 4))
+        U = np.zeros((r, J, 4, 4))
+        umask = np.zeros((r, J), dtype=bool)
+        for j, (nb, (k, i)) in enumerate(zip(nbrs, pairs)):
+            i = row_of[i]
+            xn[i, j], mask[i, j] = nb.x[k], True
+            if need_P:
+                Pn[i, j] = nb.P[k]
+            if len(nb.info_rows):
+                to = nb.to_own[nb.info_rows]
+                with_own = to >= 0
+                ii = row_of[to[with_own]]
+                u[ii, j], U[ii, j] = nb.u[with_own], nb.U[with_own]
+                umask[ii, j] = cfg.use_information
         x0, P0 = own.x[rows], own.P[rows]
-        xn, Pn, mask, u, U, umask = xn[rows], Pn[rows], mask[rows], u[rows], U[rows], umask[rows]
-        if not cfg.use_information:
-            umask[:] = False
         if cfg.rule == "ci":
             out = consensus.covariance_intersection(x0, P0, xn, Pn, mask)
+        elif cfg.rule == "dkcf":
+            out = consensus._dkcf(x0, P0, *consensus._aggregate(u, U, umask), xn, mask)
+        elif cfg.weight_information:
+            out = consensus.adaptive_dkcf_weighted_information(
+                x0, P0, u, U, umask, xn, mask, self._weights(P0, Pn, mask, nbrs))
         else:
-            y, Y = consensus.aggregate_information(u, U, umask)
-            if cfg.rule == "dkcf":
-                out = consensus.dkcf(x0, P0, y, Y, xn, mask)
-            elif cfg.weight_information:
-                out = consensus.adaptive_dkcf_weighted_information(
-                    x0, P0, u, U, umask, xn, mask, self._weights(P0, Pn, mask, nbrs))
-            else:
-                out = consensus.adaptive_dkcf(x0, P0, y, Y, xn, mask,
-                                              self._weights(P0, Pn, mask, nbrs)[:, 1:])
+            out = consensus._adaptive_dkcf(x0, P0, *consensus._aggregate(u, U, umask), xn, mask,
+                                           self._weights(P0, Pn, mask, nbrs)[:, 1:])
         # A valid but numerically extreme message must not corrupt the tracker: only finite,
         # symmetric positive definite results are written back.
-        ok = np.isfinite(out.x).all(axis=1) & np.isfinite(out.M).all(axis=(1, 2))
-        if ok.any():
-            ok[ok] = np.linalg.eigvalsh(out.M[ok])[:, 0] > 0
-        self._counters["fusion_rejected"] += int((~ok).sum())
-        if ok.any():
+        if np.isfinite(out.x).all() and np.isfinite(out.M).all():
+            ok = np.linalg.eigvalsh(out.M)[:, 0] > 0
+        else:
+            ok = np.isfinite(out.x).all(axis=1) & np.isfinite(out.M).all(axis=(1, 2))
+            if ok.any():
+                ok[ok] = np.linalg.eigvalsh(out.M[ok])[:, 0] > 0
+        n_ok = int(np.count_nonzero(ok))
+        self._counters["fusion_rejected"] += r - n_ok
+        if n_ok == r:
+            self.tracker.set_estimates(own.ids[rows], out.x, out.M)
+        elif n_ok:
             self.tracker.set_estimates(own.ids[rows[ok]], out.x[ok], out.M[ok])
-        self._counters["tracks_fused"] += int(ok.sum())
+        self._counters["tracks_fused"] += n_ok
 
-    def _weights(self, P0: np.ndarray, Pn: np.ndarray, mask: np.ndarray,
+    def _weights(self, P0: np.ndarray, Pn: np.ndarray | None, mask: np.ndarray,
                  nbrs: list[_Neighbour]) -> np.ndarray:
-        """Weights ``(n, J + 1)`` over self (column 0) and the neighbours, per track."""
-        full = np.concatenate([np.ones((len(P0), 1), dtype=bool), mask], axis=1)
+        """Weights ``(n, J + 1)`` over self (column 0) and the neighbours, per track (``Pn``
+        may be None for the inverse-sigma rule, which does not use it)."""
+        full = np.ones((len(mask), mask.shape[1] + 1), dtype=bool)
+        full[:, 1:] = mask
         rule = self.weights.rule
         if rule == "inverse_sigma":
-            sig = np.array([self._sigma] + [nb.sigma for nb in nbrs])
-            w = weight_rules.inverse_sigma_weights(np.broadcast_to(sig, full.shape), full)
+            sig = [self._sigma] + [nb.sigma for nb in nbrs]
+            if all(math.isfinite(v) and v > 0 for v in sig):
+                w = weight_rules._inverse_sigma(np.array(sig), full)
+            else:  # raises, naming the bad sigma
+                w = weight_rules.inverse_sigma_weights(np.broadcast_to(sig, full.shape), full)
         else:
             allP = np.concatenate([P0[:, None], Pn], axis=1)
             if rule == "inverse_trace":
@@ -514,32 +544,42 @@ class FusionAgent:
         self._gauges["neighbour_weight_mean"] = float(w[:, 1:][mask].mean()) if mask.any() else 0.0
         return w
 
-    def _assemble(self, t: float) -> TrackSet:
-        """Own confirmed tracks (global ids) + neighbour-only tracks of recent messages."""
+    def _assemble(self, t: float, gids: np.ndarray) -> TrackSet:
+        """Own confirmed tracks (global ids ``gids``) + neighbour-only tracks of recent
+        messages."""
         own = self.tracker.confirmed()
-        gids = self._assoc.own_gids(own.ids)
-        sets = [TrackSet(gids, own.x, own.P)]
-        taken = set(gids.tolist())
-        for sender in [s for s, nb in self._latest.items()
-                       if t - nb.stamp > self.consensus.limits.max_age]:  # fmt: skip
+        max_age = self.consensus.limits.max_age
+        for sender in [s for s, nb in self._latest.items() if t - nb.stamp > max_age]:
             del self._latest[sender]
-        w_min = self.consensus.extension_min_weight
-        inv_total = 1.0 / max(self._sigma, 1e-12) + sum(1.0 / nb.sigma
-                                                        for nb in self._latest.values())
-        for sender in sorted(self._latest):
-            nb = self._latest[sender]
-            k = np.flatnonzero(nb.to_own < 0)
-            k = k[[int(g) not in taken for g in nb.gids[k]]] if len(k) else k
-            if not len(k):
-                continue
-            if w_min > 0 and (1.0 / nb.sigma) / inv_total < w_min:
-                self._counters["extension_tracks_rejected"] += len(k)
-                continue
-            x, P = nb.x[k], nb.P[k]
-            if self.consensus.time_compensation and t > nb.t_x:
-                dt = t - nb.t_x
-                x, P = predict(x, P, transition(dt),
-                               process_noise(dt, self.tracker.config.accel_var))
-            sets.append(TrackSet(nb.gids[k], x, P))
-            taken.update(nb.gids[k].tolist())
-        return TrackSet.concatenate(sets)
+        extra = []
+        if self._latest:
+            taken = set(gids.tolist())
+            w_min = self.consensus.extension_min_weight
+            inv_total = 1.0 / max(self._sigma, 1e-12) + sum(1.0 / nb.sigma
+                                                            for nb in self._latest.values())
+            for sender in sorted(self._latest):
+                nb = self._latest[sender]
+                k = np.flatnonzero(nb.to_own < 0)
+                if not len(k):
+                    continue
+                new = [g not in taken for g in nb.gids[k].tolist()]
+                if not all(new):
+                    k = k[new]
+                    if not len(k):
+                        continue
+                if w_min > 0 and (1.0 / nb.sigma) / inv_total < w_min:
+                    self._counters["extension_tracks_rejected"] += len(k)
+                    continue
+                x, P = nb.x[k], nb.P[k]
+                if self.consensus.time_compensation and t > nb.t_x:
+                    dt = t - nb.t_x
+                    x, P = predict(x, P, transition(dt),
+                                   process_noise(dt, self.tracker.config.accel_var))
+                g = nb.gids[k]
+                extra.append((g, x, P))
+                taken.update(g.tolist())
+        if not extra:
+            return TrackSet(gids, own.x.copy(), own.P.copy())
+        return TrackSet(np.concatenate([gids, *(e[0] for e in extra)]),
+                        np.concatenate([own.x, *(e[1] for e in extra)]),
+                        np.concatenate([own.P, *(e[2] for e in extra)]))

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trackers.tracks import H, TrackSet
+from trackers.tracks import TrackSet
 
 __all__ = [
     "REJECTION_REASONS",
@@ -156,13 +156,27 @@ def information_from_measurements(z: np.ndarray, R: np.ndarray) -> tuple[np.ndar
     (R symmetric positive definite)."""
     z = np.asarray(z, dtype=np.float64).reshape(-1, 2)
     R = np.asarray(R, dtype=np.float64).reshape(-1, 2, 2)
-    if len(z) != len(R):
-        raise ValueError(f"z and R disagree in length ({len(z)}, {len(R)})")
-    Ri = np.linalg.inv(R) if len(R) else np.zeros((0, 2, 2))
-    Ri = 0.5 * (Ri + np.swapaxes(Ri, 1, 2))
-    u = np.einsum("ji,mjk,mk->mi", H, Ri, z)
-    U = np.einsum("ji,mjk,kl->mil", H, Ri, H)
+    m = len(z)
+    if m != len(R):
+        raise ValueError(f"z and R disagree in length ({m}, {len(R)})")
+    u = np.zeros((m, 4))
+    U = np.zeros((m, 4, 4))
+    if m:
+        Ri = np.linalg.inv(R)
+        Ri = 0.5 * (Ri + np.swapaxes(Ri, 1, 2))
+        # H only selects, so H^T R^-1 z and H^T R^-1 H are R^-1 z and R^-1 placed at the
+        # position entries and exact zeros elsewhere (their other terms are products with 0).
+        u[:, ::2] = np.einsum("mjk,mk->mj", Ri, z)
+        U[:, ::2, ::2] = Ri
     return u, U
+
+
+def _measurements(u: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`measurements_from_information` of float64 ``u (m, 4)``, ``U (m, 4, 4)`` with
+    m >= 1, without converting its inputs."""
+    R = np.linalg.inv(U[:, ::2, ::2])
+    R = 0.5 * (R + np.swapaxes(R, 1, 2))
+    return np.einsum("mij,mj->mi", R, u[:, ::2]), R
 
 
 def measurements_from_information(u: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -172,10 +186,7 @@ def measurements_from_information(u: np.ndarray, U: np.ndarray) -> tuple[np.ndar
     U = np.asarray(U, dtype=np.float64).reshape(-1, 4, 4)
     if len(u) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2, 2))
-    R = np.linalg.inv(U[:, _POS][:, :, _POS])
-    R = 0.5 * (R + np.swapaxes(R, 1, 2))
-    z = np.einsum("mij,mj->mi", R, u[:, _POS])
-    return z, R
+    return _measurements(u, U)
 
 
 def make_message(sender: str, stamp: float, sigma: float, tracks: TrackSet,
@@ -186,27 +197,45 @@ def make_message(sender: str, stamp: float, sigma: float, tracks: TrackSet,
     return Message(
         sender=str(sender), stamp=float(stamp), sigma=float(sigma),
         ids=tracks.ids.copy(), x=tracks.x.copy(), P=tracks.P.copy(),
-        info_ids=np.asarray(info_ids, dtype=np.int64).reshape(-1).copy(), u=u, U=U,
+        info_ids=np.array(info_ids, dtype=np.int64).reshape(-1), u=u, U=U,
     )
+
+
+_INT64_MAX = np.iinfo(np.int64).max
+
+
+def _check_array(name: str, value: object, shape_tail: tuple[int, ...], n: int | None,
+                 kind: str) -> np.ndarray:
+    """``value`` itself if it is a numeric ndarray of shape ``(n, *shape_tail)`` (integer for
+    ``kind == "i"``), else MessageRejected("shape") (``n`` None: any leading length)."""
+    if not isinstance(value, np.ndarray):
+        raise MessageRejected("shape", f"{name} is a {type(value).__name__}, not an ndarray")
+    dk = value.dtype.kind
+    if dk not in ("f", "i", "u") or (kind == "i" and dk == "f"):
+        raise MessageRejected("shape", f"{name} has dtype {value.dtype}")
+    shape = value.shape
+    if len(shape) != 1 + len(shape_tail) or shape[1:] != shape_tail or (
+            n is not None and shape[0] != n):
+        want = ("n" if n is None else str(n),) + tuple(str(s) for s in shape_tail)
+        raise MessageRejected("shape", f"{name} has shape {shape}, want ({', '.join(want)})")
+    return value
+
+
+def _int_array(name: str, value: object) -> np.ndarray:
+    """``value (n,)`` as a new int64 array (see :func:`_check_array`)."""
+    v = _check_array(name, value, (), None, "i")
+    if v.dtype.kind == "u" and v.size and v.max() > _INT64_MAX:
+        raise MessageRejected("out_of_range", f"{name} exceeds int64")
+    return v.astype(np.int64, copy=True)
 
 
 def _array(name: str, value: object, shape_tail: tuple[int, ...], n: int | None,
            kind: str) -> np.ndarray:
     """``value`` as a float64/int64 array of shape ``(n, *shape_tail)``; MessageRejected("shape")
     if it is not a numeric array of that shape (``n`` None: any leading length)."""
-    if not isinstance(value, np.ndarray):
-        raise MessageRejected("shape", f"{name} is a {type(value).__name__}, not an ndarray")
-    if value.dtype.kind not in ("f", "i", "u") or (kind == "i" and value.dtype.kind == "f"):
-        raise MessageRejected("shape", f"{name} has dtype {value.dtype}")
-    if value.ndim != 1 + len(shape_tail) or value.shape[1:] != shape_tail or (
-            n is not None and value.shape[0] != n):
-        want = ("n" if n is None else str(n),) + tuple(str(s) for s in shape_tail)
-        raise MessageRejected("shape", f"{name} has shape {value.shape}, want ({', '.join(want)})")
     if kind == "i":
-        if value.dtype.kind == "u" and value.size and value.max() > np.iinfo(np.int64).max:
-            raise MessageRejected("out_of_range", f"{name} exceeds int64")
-        return value.astype(np.int64, copy=True)
-    return value.astype(np.float64, copy=True)
+        return _int_array(name, value)
+    return _check_array(name, value, shape_tail, n, kind).astype(np.float64, copy=True)
 
 
 def _check_symmetric(name: str, A: np.ndarray, rtol: float) -> np.ndarray:
@@ -229,6 +258,7 @@ def _check_symmetric(name: str, A: np.ndarray, rtol: float) -> np.ndarray:
 #: Safety margin (relative to the largest eigenvalue) of the fast positive-definiteness
 #: acceptance in :func:`_check_pd`: far above the rounding of either computation.
 _PD_FAST_MARGIN = 1e-9
+_DIAG4 = np.arange(4)
 
 
 def _clearly_pd(A: np.ndarray, rtol: float) -> bool:
@@ -251,8 +281,38 @@ def _clearly_pd(A: np.ndarray, rtol: float) -> bool:
     return True
 
 
+def _clearly_pd_pair(PU: np.ndarray, n: int, rtol: float) -> bool:
+    """:func:`_clearly_pd` of the symmetric ``P = PU[:n]`` and of the position blocks
+    ``U[:, ::2, ::2]`` of ``U = PU[n:]`` together (``PU (n + k, 4, 4)``, n + k >= 1), with one
+    Cholesky factorisation: each position block is embedded as ``U_pos - c I`` on the position
+    entries and the identity on the velocity ones, which has a Cholesky factorisation exactly
+    when ``U_pos - c I`` is positive definite."""
+    S = PU.copy()
+    S[n:, 1::2] = 0.0
+    S[n:, :, 1::2] = 0.0
+    tr = np.trace(S, axis1=1, axis2=2)  # the position block's trace for the U rows
+    if not tr.min() > 0:
+        return False
+    S[:, _DIAG4, _DIAG4] -= ((rtol + _PD_FAST_MARGIN) * tr)[:, None]
+    S[n:, 1, 1] = 1.0
+    S[n:, 3, 3] = 1.0
+    try:
+        np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
 def _check_pd(name: str, A: np.ndarray, rtol: float) -> None:
     if not len(A) or _clearly_pd(A, rtol):
+        return
+    _check_pd_exact(name, A, rtol)
+
+
+def _check_pd_exact(name: str, A: np.ndarray, rtol: float) -> None:
+    """The definition: every smallest eigenvalue above ``rtol`` times the largest |eigenvalue|
+    (MessageRejected("not_pd") naming the first matrix that fails)."""
+    if not len(A):
         return
     eig = np.linalg.eigvalsh(A)
     bad = np.flatnonzero(eig[:, 0] <= rtol * np.abs(eig).max(axis=1))
@@ -261,22 +321,14 @@ def _check_pd(name: str, A: np.ndarray, rtol: float) -> None:
                               f"(smallest eigenvalue {eig[bad[0], 0]:.3g})")
 
 
-def _distinct(ids: np.ndarray) -> bool:
-    """No repeated value in ``ids (n,)`` (strictly ascending ids, a tracker's order, are
-    recognised without sorting)."""
-    if len(ids) < 2 or (ids[1:] > ids[:-1]).all():
-        return True
-    return len(np.unique(ids)) == len(ids)
+def _distinct(ids: list[int]) -> bool:
+    """No repeated value in ``ids``."""
+    return len(set(ids)) == len(ids)
 
 
-def _subset(a: np.ndarray, b: np.ndarray) -> bool:
+def _subset(a: list[int], b: list[int]) -> bool:
     """Every value of ``a`` occurs in ``b``."""
-    if not len(a):
-        return True
-    if len(b) and (len(b) < 2 or (b[1:] > b[:-1]).all()):  # ascending: binary search
-        pos = np.minimum(np.searchsorted(b, a), len(b) - 1)
-        return bool((b[pos] == a).all())
-    return bool(np.isin(a, b).all())
+    return set(a).issubset(b)
 
 
 def validate_message(payload: object, *, receiver: str, now: float,
@@ -339,42 +391,63 @@ def validate_message_measurements(payload: object, *, receiver: str, now: float,
     if not _is_real(m.sigma) or not math.isfinite(float(m.sigma)) or not float(m.sigma) > 0:
         raise MessageRejected("sigma", f"sigma {m.sigma!r} from {m.sender!r} is not finite > 0")
 
-    ids = _array("ids", m.ids, (), None, "i")
+    ids = _int_array("ids", m.ids)
     n = len(ids)
     if n > limits.max_tracks:
         raise MessageRejected("shape", f"{n} tracks exceed max_tracks={limits.max_tracks}")
-    x = _array("x", m.x, (4,), n, "f")
-    P = _array("P", m.P, (4, 4), n, "f")
-    info_ids = _array("info_ids", m.info_ids, (), None, "i")
+    x = _check_array("x", m.x, (4,), n, "f")
+    P = _check_array("P", m.P, (4, 4), n, "f")
+    info_ids = _int_array("info_ids", m.info_ids)
     k = len(info_ids)
-    u = _array("u", m.u, (4,), k, "f")
-    U = _array("U", m.U, (4, 4), k, "f")
+    u = _check_array("u", m.u, (4,), k, "f")
+    U = _check_array("U", m.U, (4, 4), k, "f")
+    # One float64 buffer holds private copies of P, U, x, u (in this order, so P and U form
+    # one stack of 4x4 matrices for the checks below).
+    nU, nx = 16 * (n + k), 16 * (n + k) + 4 * n
+    buf = np.concatenate((P.reshape(-1), U.reshape(-1), x.reshape(-1), u.reshape(-1)),
+                         dtype=np.float64)
+    PU = buf[:nU].reshape(n + k, 4, 4)
+    P, U = PU[:n], PU[n:]
+    x, u = buf[nU:nx].reshape(n, 4), buf[nx:].reshape(k, 4)
 
-    arrays = (("x", x, limits.max_abs_state), ("P", P, limits.max_abs_cov),
-              ("u", u, limits.max_abs_info), ("U", U, limits.max_abs_cov))
-    # the largest |entry| is NaN or inf exactly when the array holds a NaN or an inf
-    peaks = [float(np.abs(a).max()) if a.size else 0.0 for _, a, _ in arrays]
-    for (name, _, _), peak in zip(arrays, peaks):
-        if not math.isfinite(peak):
-            raise MessageRejected("nonfinite", f"{name} from {m.sender!r} has NaN or inf")
-    for (name, _, bound), peak in zip(arrays, peaks):
-        if peak > bound:
-            raise MessageRejected("out_of_range", f"|{name}| from {m.sender!r} exceeds {bound:g}")
+    # The largest |entry| is NaN or inf exactly when an array holds a NaN or an inf; one
+    # maximum over every entry decides the common case, each array is checked on its own
+    # (in the documented order) only when that maximum exceeds the smallest bound.
+    peak = float(np.abs(buf).max()) if len(buf) else 0.0
+    if not peak <= min(limits.max_abs_state, limits.max_abs_cov, limits.max_abs_info) or (
+            peak == math.inf):
+        arrays = (("x", x, limits.max_abs_state), ("P", P, limits.max_abs_cov),
+                  ("u", u, limits.max_abs_info), ("U", U, limits.max_abs_cov))
+        peaks = [float(np.abs(a).max()) if a.size else 0.0 for _, a, _ in arrays]
+        for (name, _, _), p in zip(arrays, peaks):
+            if not math.isfinite(p):
+                raise MessageRejected("nonfinite", f"{name} from {m.sender!r} has NaN or inf")
+        for (name, _, bound), p in zip(arrays, peaks):
+            if p > bound:
+                raise MessageRejected("out_of_range",
+                                      f"|{name}| from {m.sender!r} exceeds {bound:g}")
 
-    if not _distinct(ids):
+    id_list = ids.tolist()
+    if not _distinct(id_list):
         raise MessageRejected("ids", f"duplicate track ids from {m.sender!r}")
-    if not _distinct(info_ids) or not _subset(info_ids, ids):
+    info_list = info_ids.tolist()
+    if not _distinct(info_list) or not _subset(info_list, id_list):
         raise MessageRejected("ids", f"info_ids from {m.sender!r} are duplicated or not among "
                               "its track ids")
 
-    P = _check_symmetric("P", P, limits.symmetry_rtol)
-    U = _check_symmetric("U", U, limits.symmetry_rtol)
-    _check_pd("P", P, limits.pd_rtol)
-    _check_pd("U[pos]", U[:, ::2, ::2], limits.pd_rtol)
+    if n + k and np.count_nonzero(PU - np.swapaxes(PU, 1, 2)):  # not exactly symmetric
+        P = _check_symmetric("P", P, limits.symmetry_rtol)
+        U = _check_symmetric("U", U, limits.symmetry_rtol)
+        PU[:n], PU[n:] = P, U
+        P, U = PU[:n], PU[n:]
+    if n + k and not _clearly_pd_pair(PU, n, limits.pd_rtol):
+        _check_pd_exact("P", P, limits.pd_rtol)
+        _check_pd_exact("U[pos]", U[:, ::2, ::2], limits.pd_rtol)
 
     if k:
         # entries that must be 0 usually are exactly 0 (make_message builds them with H)
-        if u[:, _VEL].any() or U[:, 1::2].any() or U[:, :, 1::2].any():
+        if (np.count_nonzero(u[:, 1::2]) or np.count_nonzero(U[:, 1::2])
+                or np.count_nonzero(U[:, ::2, 1::2])):
             scale_u = np.abs(u).max(axis=1)
             scale_U = np.abs(U).max(axis=(1, 2))
             off = np.ones((4, 4), dtype=bool)
@@ -385,8 +458,9 @@ def validate_message_measurements(payload: object, *, receiver: str, now: float,
                 raise MessageRejected("info_structure", f"u/U from {m.sender!r} are not of "
                                       "the form H^T R^-1 z, H^T R^-1 H (velocity entries must "
                                       "be 0)")
-        z, R = measurements_from_information(u, U)
-        if not (np.isfinite(z).all() and np.abs(z).max() <= limits.max_abs_state
+        z, R = _measurements(u, U)
+        zmax = float(np.abs(z).max())
+        if not (zmax <= limits.max_abs_state and math.isfinite(zmax)
                 and np.abs(R).max() <= limits.max_abs_cov):
             raise MessageRejected("out_of_range", f"measurements z = U^-1 u from {m.sender!r} "
                                   f"exceed {limits.max_abs_state:g} (or R = U^-1 exceeds "

@@ -73,6 +73,12 @@ def inverse_sigma_weights(sigma: np.ndarray, mask: np.ndarray | None = None) -> 
     return _normalise(1.0 / s, m)
 
 
+def _inverse_sigma(sigma: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """:func:`inverse_sigma_weights` of a validated float64 ``sigma (..., K)`` (finite, > 0)
+    and a bool ``mask`` of the same shape with ``mask[..., 0]`` True."""
+    return _normalise(1.0 / np.where(mask, sigma, 1.0), mask)
+
+
 def inverse_trace_weights(P: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """Trace-based weights ``w_j = (1/tr P_j) / sum_k (1/tr P_k)`` over position blocks.
 
