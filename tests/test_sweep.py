@@ -411,6 +411,14 @@ def test_ray_backend_gives_identical_trials_csv(tmp_path):
 
     assert not ray.is_initialized()  # the sweep shut down the Ray instance it started
 
+    # the default trial function's shared simulations (a job of several trials) on Ray
+    kw = {"seeds": [1], "variants": ["dkcf", "local"], "seconds": 2, "progress": False,
+          "workers": 1, "plots": False}
+    local = run_sweep(out_dir=tmp_path / "local-real", backend="local", **kw)
+    ray_res = run_sweep(out_dir=tmp_path / "ray-real", backend="ray", **kw)
+    assert ray_res.n_run == 2 and not ray_res.failed, ray_res.describe()
+    assert ray_res.csv_path.read_bytes() == local.csv_path.read_bytes()
+
 
 # ----------------------------------------------------------------------------- real episodes
 def test_default_trial_fn_runs_real_episodes_end_to_end(tmp_path):
