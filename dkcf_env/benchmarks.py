@@ -42,6 +42,24 @@ def _floor_loop(env, data: mujoco.MjData, periods: int) -> float:
     return time.perf_counter() - t0
 
 
+def _explorer_loop(sc: Scenario, seed: int) -> float:
+    """Seconds for one episode of env + explorers alone (no agents, no recording): what every
+    episode costs before any tracking."""
+    from dkcf_env.env import parallel_env
+    from dkcf_env.policies import make_explorers
+
+    env = parallel_env(scenario=sc)
+    try:
+        t0 = time.perf_counter()
+        obs, _ = env.reset(seed=seed)
+        policies = make_explorers(env)
+        while env.agents:
+            obs, *_ = env.step({a: policies[a](obs[a]) for a in env.agents})
+        return time.perf_counter() - t0
+    finally:
+        env.close()
+
+
 def env_vs_floor(seconds: float = 10.0, scenario: str | Scenario = "paper", rounds: int = 7,
                  seed: int = 0, verbose: bool = True) -> dict[str, float]:
     """Time ``env.step`` against the MuJoCo floor; print and return the numbers.
@@ -128,6 +146,8 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
         ``ratio_median``, ``episode_s`` and ``episode_s_median`` (wall s of one episode),
         ``replay_s`` (best wall s of :func:`~dkcf_env.rollout.replay` of the episode with the
         same variant: the agents, network, recording and scoring without the simulation),
+        ``explorer_ratio`` (env + explorers alone, no agents, per period / floor: the ratio
+        the pipeline would have with agents that cost nothing),
         ``realtime_factor`` (simulated s per wall s, best round) and ``periods``.
     """
     from dkcf_env.env import parallel_env
@@ -137,7 +157,7 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
     env = parallel_env(scenario=sc)
     periods = sc.max_cycles
     actions = {a: np.array([0.2, 0.15], dtype=np.float32) for a in env.possible_agents}
-    pipe_times, floor_times, replay_times = [], [], []
+    pipe_times, floor_times, replay_times, explore_times = [], [], [], []
     try:
         for k in range(rounds):
             t0 = time.perf_counter()
@@ -146,6 +166,7 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
             t0 = time.perf_counter()
             replay(res.recording, variant)
             replay_times.append(time.perf_counter() - t0)
+            explore_times.append(_explorer_loop(sc, seed + k))
             env.reset(seed=seed + k)
             env.step(actions)
             floor_data = mujoco.MjData(env.model)
@@ -165,6 +186,7 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
         "episode_s": pipe_best,
         "episode_s_median": pipe_med,
         "replay_s": min(replay_times),
+        "explorer_ratio": min(explore_times) / floor_best,
         "realtime_factor": sc.physics.control_period * periods / pipe_best,
         "periods": float(periods),
     }
@@ -182,6 +204,8 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
               f"{out['floor_ms_per_step']:.3f} ms/step")
         print(f"ratio pipeline/floor: {out['ratio']:.2f} best, {out['ratio_median']:.2f} median "
               "(target <= 2)")
+        print(f"ratio (env + explorers, no agents)/floor: {out['explorer_ratio']:.2f} "
+              "(the pipeline's ratio if tracking cost nothing)")
     return out
 
 
