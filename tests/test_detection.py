@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from sklearn.cluster import DBSCAN
 
+from trackers import dbscan as dbscan_module
 from trackers.dbscan import dbscan
 from trackers.detection import DetectorConfig, detect
 from trackers.synthetic import synthetic_scan
@@ -90,6 +91,37 @@ def test_dbscan_equals_sklearn_on_scans(seed, eps, ms, n_beams):
     ang, r = synthetic_scan(pose, circles, 0.25, n_beams=n_beams, noise=0.01, rng=rng)
     valid = r < 8.0
     p = np.stack([r * np.cos(ang + pose[2]), r * np.sin(ang + pose[2])], axis=1)[valid]
+    assert_same_as_sklearn(p, eps, ms)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    extra=st.integers(-12, 12),
+    eps=st.sampled_from([0.125, 0.25, 0.3]),
+    ms=st.integers(1, 5),
+    shape=st.sampled_from(["uniform", "dyadic", "arcs"]),
+)
+def test_dense_and_grid_kernels_equal_sklearn_around_the_switch(seed, extra, eps, ms, shape):
+    # both kernels directly, at sizes on either side of the switch between them: uniform
+    # clouds, dyadic grids (ties at exactly eps) and interleaved noisy arcs (clusters whose
+    # index ranges overlap, so the labels are not monotone in the index)
+    rng = np.random.default_rng(seed)
+    n = dbscan_module._DENSE_MAX_N + extra
+    if shape == "uniform":
+        p = rng.uniform(-2, 2, (n, 2))
+    elif shape == "dyadic":
+        p = rng.integers(-12, 12, (n, 2)) * 0.125
+    else:
+        t = rng.uniform(0, 2 * math.pi, n)
+        rad = rng.choice([1.0, 1.6, 2.2], n)
+        p = np.stack([rad * np.cos(t), rad * np.sin(t)], axis=1) + rng.normal(0, 0.03, (n, 2))
+    x, y = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+    ref = sk_labels(p, eps, ms)
+    dense = dbscan_module._dense_labels(x, y, eps, eps * eps, ms)
+    grid = dbscan_module._grid_labels(x, y, eps, eps * eps, ms)
+    np.testing.assert_array_equal(dense, ref)
+    np.testing.assert_array_equal(grid, ref)
     assert_same_as_sklearn(p, eps, ms)
 
 

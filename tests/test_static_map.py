@@ -84,3 +84,41 @@ def test_on_structure_equals_the_distance_test(seed, margin):
     np.testing.assert_array_equal(m.on_structure(pts, margin), m.distance(pts) <= margin)
     odd = np.array([[np.nan, 0.0], [0.0, np.inf], [-np.inf, -5.0]])
     assert not m.on_structure(odd, margin).any()
+
+
+def _brute_distance(m: StaticMap, pts: np.ndarray) -> np.ndarray:
+    """Distance by an independent per-element loop (segment projection, circle outline)."""
+    best = np.full(len(pts), np.inf)
+    for a, b in m.segments:
+        ab = b - a
+        u = np.clip(((pts - a) @ ab) / max(ab @ ab, 1e-18), 0.0, 1.0)
+        best = np.minimum(best, np.hypot(*(pts - a - u[:, None] * ab).T))
+    for cx, cy, r in m.circles:
+        best = np.minimum(best, np.abs(np.hypot(pts[:, 0] - cx, pts[:, 1] - cy) - r))
+    return best
+
+
+@pytest.mark.parametrize(
+    ("walls", "circles", "margin"),
+    [
+        ([[[-40.0, 0.0], [40.0, 0.3]]], np.zeros((0, 3)), 0.01),  # long, thin: many levels
+        ([[[1e4, 1e4], [1e4 + 3.0, 1e4 - 2.0]]], [[1e4, 1e4 + 1.0, 0.2]], 0.12),  # far away
+        (np.zeros((0, 2, 2)), [[0.5, -0.5, 0.0]], 0.0),  # a point and no margin: zero extent
+        ([[[0.0, 0.0], [0.0, 0.0]]], np.zeros((0, 3)), 0.3),  # a degenerate segment
+    ],
+)
+def test_on_structure_grid_levels_and_degenerate_maps(walls, circles, margin):
+    """Coarse-to-fine grids over maps of very different extents answer exactly
+    `distance <= margin`, and distance matches an independent per-element computation."""
+    m = StaticMap.from_boxes(circles=circles, walls=walls)
+    rng = np.random.default_rng(5)
+    lo = np.concatenate([m.segments.reshape(-1, 2), m.circles[:, :2]]).min(axis=0) - 1.0
+    hi = np.concatenate([m.segments.reshape(-1, 2), m.circles[:, :2]]).max(axis=0) + 1.0
+    pts = rng.uniform(lo, hi, (3000, 2))
+    if len(m.segments):  # points at the margin (to rounding) off the first segment
+        a, b = m.segments[0]
+        foot = a + rng.uniform(0, 1, (500, 1)) * (b - a)
+        pts = np.concatenate([pts, foot + [0.0, margin], foot - [0.0, margin]])
+    d = m.distance(pts)
+    np.testing.assert_allclose(d, _brute_distance(m, pts), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(m.on_structure(pts, margin), d <= margin)

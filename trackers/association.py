@@ -91,11 +91,14 @@ def assign(
     ``cost``). Inadmissible pairs in the solver's answer are dropped.
     """
     valid = cost <= gate
-    if not valid.any():
+    n_adm = np.count_nonzero(valid)
+    if n_adm == 0:
         return _NONE, _NONE
-    if valid.sum(axis=0).max() <= 1 and valid.sum(axis=1).max() <= 1:
-        # the admissible pairs are disjoint: every optimum of the weighted problem below
-        # contains all of them (each admissible pair costs less than an inadmissible one)
+    if (np.count_nonzero(np.logical_or.reduce(valid, axis=0)) == n_adm
+            and np.count_nonzero(np.logical_or.reduce(valid, axis=1)) == n_adm):  # fmt: skip
+        # as many admissible pairs as rows and as columns holding one: the pairs are
+        # disjoint, and every optimum of the weighted problem below contains all of them
+        # (each admissible pair costs less than an inadmissible one)
         return np.nonzero(valid)
     m = min(cost.shape)
     w = gate * m + 1.0

@@ -37,6 +37,7 @@ BACKENDS = ("fast", "sklearn")
 _MAX_CELLS = float(2**30)
 _SKLEARN_BRUTE_MAX_N = 11  # 5 >= n // 2, see the module docstring
 _BRUTE_RTOL = 1e-9  # relative margin of _brute_ambiguous
+_DENSE_MAX_N = 96  # up to here the (n, n) kernel is the cheaper one
 
 
 def _check(points, eps, min_samples) -> np.ndarray:
@@ -116,6 +117,66 @@ def fast_labels_xy(x: np.ndarray, y: np.ndarray, eps: float, min_samples: int) -
     if n == 0:
         return np.zeros(0, np.intp)
     eps2 = eps * eps
+    if n <= _DENSE_MAX_N:
+        return _dense_labels(x, y, eps, eps2, min_samples)
+    return _grid_labels(x, y, eps, eps2, min_samples)
+
+
+def _dense_labels(x: np.ndarray, y: np.ndarray, eps: float, eps2: float, min_samples: int):
+    """Labels from the full (n, n) neighbourhood matrix: fewer, larger numpy operations than
+    the grid kernel, cheaper for a few dozen points. Components of the core points by min-label
+    propagation with pointer jumping: ``lab[v]`` is always a core point of ``v``'s component
+    with index <= ``v``, so at the fixed point it is the component's lowest core index."""
+    n = len(x)
+    dx = x[:, None] - x
+    dy = y[:, None] - y
+    d2 = dx * dx
+    d2 += dy * dy
+    if n <= _SKLEARN_BRUTE_MAX_N:  # _brute_ambiguous on the same squared distances
+        sq = x * x + y * y
+        if (np.abs(d2 - eps2) <= _BRUTE_RTOL * (sq[:, None] + sq + eps2)).any():
+            return _sklearn(np.stack((x, y), axis=1), eps, min_samples)
+    adj = d2 <= eps2  # symmetric (the squares of dx and -dx are equal), diagonal True
+    ci = np.flatnonzero(np.add.reduce(adj, axis=1) >= min_samples)
+    nc = len(ci)
+    if nc == 0:
+        return np.full(n, -1, np.intp)
+    to_core = adj[:, ci]  # (n, nc)
+    cadj = to_core[ci]  # (nc, nc) core-core links
+    # start from runs of consecutive linked core points (a scan's order)
+    arc = np.arange(nc)
+    run_start = np.ones(nc, bool)
+    run_start[1:] = ~np.diagonal(cadj, 1)
+    lab = np.maximum.accumulate(np.where(run_start, arc, 0))
+    # lab is non-decreasing, so the least label among a point's core neighbours is that of
+    # its first core neighbour (argmax of a boolean row): a cheap fixed-point test
+    monotone = np.array_equal(lab[cadj.argmax(axis=1)], lab)
+    if not monotone:
+        while True:
+            m = np.where(cadj, lab, nc).min(axis=1)  # <= lab: the diagonal is set
+            m = m[m]
+            if np.array_equal(m, lab):  # then the propagation itself changed nothing
+                break
+            lab = m
+    rank = np.cumsum(lab == arc)
+    rank -= 1
+    clab = rank[lab]  # cluster number of each core point, numbered by lowest core index
+    # every point takes the lowest cluster number among its core neighbours: a core point
+    # its own cluster's (all its core neighbours share it), a border point the first cluster
+    # that reaches it, the rest none (noise)
+    if monotone:  # clab is non-decreasing too: the first core neighbour has the lowest
+        first = to_core.argmax(axis=1)
+        labels = clab[first]
+        labels[~to_core[np.arange(n), first]] = -1
+    else:
+        labels = np.where(to_core, clab, nc).min(axis=1)
+        labels[labels == nc] = -1
+    return labels
+
+
+def _grid_labels(x: np.ndarray, y: np.ndarray, eps: float, eps2: float, min_samples: int):
+    """Labels from candidate pairs of a grid of cell size ~eps (memory O(pairs within eps))."""
+    n = len(x)
     if n <= _SKLEARN_BRUTE_MAX_N and _brute_ambiguous(x, y, eps2):
         return _sklearn(np.stack((x, y), axis=1), eps, min_samples)
     # cells a little larger than eps, so pairs within eps are never two cells apart however

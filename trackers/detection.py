@@ -223,7 +223,7 @@ def detect_validated(
     if smap is None:
         lab = _cluster(px, py, config)
     else:
-        static = smap._on_structure_xy(px, py, config.static_margin)
+        static = smap._on_structure_points(points, config.static_margin)
         free = ~static
         n_static = n_valid - int(np.count_nonzero(free))
         lab = np.full(n_valid, STATIC, np.intp)

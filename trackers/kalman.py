@@ -99,16 +99,17 @@ def update(
         New arrays ``(x+, P+)``; the inputs are not modified. ``S`` is inverted in closed
         form (2x2), so a singular ``S`` gives non-finite output: callers pass PD ``R``.
     """
-    y, S = innovation(x, P, z, R)
+    PHt = P[:, :, ::2]  # P H^T: the position columns
+    S = PHt[:, ::2] + R  # H P H^T + R
     det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
     # S^-1 = adj(S) / det with adj(S) = [[s11, -s01], [-s10, s00]]: S reversed in both axes
-    K = (P[:, :, ::2] @ (S[:, ::-1, ::-1] * _ADJ_SIGN)) / det[:, None, None]  # P H^T S^-1
-    xn = x + (K @ y[:, :, None])[:, :, 0]
-    # A = I - K H: K H holds K's columns at the position columns (0, 2) and zeros elsewhere
-    A = np.empty((len(K), 4, 4))
-    A[:] = _I4
-    A[:, :, ::2] -= K
-    Pn = A @ P @ A.swapaxes(-1, -2) + K @ R @ K.swapaxes(-1, -2)
+    K = (PHt @ (S[:, ::-1, ::-1] * _ADJ_SIGN)) / det[:, None, None]  # P H^T S^-1
+    xn = x + (K @ (z - x[:, ::2])[:, :, None])[:, :, 0]
+    # A = I - K H: K H holds K's columns at the position columns (0, 2) and zeros elsewhere,
+    # exactly (the products with H's zeros and ones are exact)
+    A = _I4 - K @ H
+    Pn = A @ P @ A.swapaxes(-1, -2)
+    Pn += (K @ R) @ K.swapaxes(-1, -2)
     Pn += Pn.swapaxes(-1, -2)
     Pn *= 0.5
     return xn, Pn

@@ -11,8 +11,9 @@ the test bench is meant to expose.
 A :class:`StaticMap` is plain arrays: line segments (walls, box faces) and circles (pillars).
 :meth:`StaticMap.on_structure` runs on every scan, so it first looks each point up in a grid
 built once per map and margin (cells wholly within the margin, wholly beyond it, or straddling
-it) and computes exact distances only for the points in straddling cells; the answer is the
-same as ``distance(points) <= margin``.
+it; about margin / 8 wide, built coarse to fine so that only cells near the margin's boundary
+are ever refined) and computes exact distances only for the points in straddling cells; the
+answer is the same as ``distance(points) <= margin``.
 """
 
 from __future__ import annotations
@@ -22,8 +23,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: grid cells per axis of the on_structure lookup are about extent / cell <= this
-_GRID_CELLS_PER_AXIS = 256
+#: the lookup grid's cells are about margin / _CELLS_PER_MARGIN wide (a thin band of undecided
+#: cells), but at least extent / _MAX_CELLS_PER_AXIS (the grid is a dense int8 array)
+_CELLS_PER_MARGIN = 8
+_MAX_CELLS_PER_AXIS = 2048
+#: the grid is built coarse to fine from about this many cells per axis, halving the cells
+_COARSE_CELLS_PER_AXIS = 32
+#: maps with more (coarse cell, element) pairs than this get no grid (exact distances only)
+_MAX_PAIRS = 16e6
+_CHUNK = 1 << 20
 #: most grids (margins) kept per map
 _GRID_CACHE = 4
 _FAR, _ON, _STRADDLE = 0, 1, 2
@@ -50,6 +58,18 @@ class StaticMap:
             raise ValueError(f"StaticMap.circles: negative radius {circ[circ[:, 2] < 0, 2]}")
         object.__setattr__(self, "segments", seg)
         object.__setattr__(self, "circles", circ)
+        # every element as a segment a -> a + ab with a radius: a circle is the degenerate
+        # segment at its centre (u = 0 below), a segment has radius 0 (|d - 0| = d exactly)
+        ax = np.concatenate((seg[:, 0, 0], circ[:, 0]))
+        ay = np.concatenate((seg[:, 0, 1], circ[:, 1]))
+        abx = np.concatenate((seg[:, 1, 0] - seg[:, 0, 0], np.zeros(len(circ))))
+        aby = np.concatenate((seg[:, 1, 1] - seg[:, 0, 1], np.zeros(len(circ))))
+        denom = np.maximum(abx * abx + aby * aby, 1e-18)
+        rad = np.concatenate((np.zeros(len(seg)), circ[:, 2]))
+        parts = (ax, ay, abx, aby, denom, rad)
+        for a in parts:
+            a.flags.writeable = False
+        object.__setattr__(self, "_parts", parts)
         # per-margin lookup grids of on_structure (derived data, not a field)
         object.__setattr__(self, "_grids", {})
 
@@ -77,9 +97,10 @@ class StaticMap:
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """(n,) Euclidean distance (m) of each point (n, 2) to the nearest static structure
-        (segment, or circle outline); +inf for an empty map.
+        (segment, or circle outline); +inf for an empty map (NaN or inf for a non-finite
+        point).
 
-        Computed on per-axis (n, S) arrays: this runs on every scan of every robot, and the
+        Computed on per-axis (n, S + C) arrays: this runs on every scan of every robot, and
         (n, S, 2) temporaries with reductions over their last axis cost three times as much.
         """
         p = np.asarray(points, np.float64).reshape(-1, 2)
@@ -87,26 +108,27 @@ class StaticMap:
 
     def _distance_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """:meth:`distance` of the points ``(x, y)`` (two (n,) float64 arrays)."""
-        px = x[:, None]
-        py = y[:, None]
-        d = np.full(len(x), np.inf)
-        seg = self.segments
-        if len(seg):
-            ax, ay = seg[:, 0, 0], seg[:, 0, 1]
-            abx, aby = seg[:, 1, 0] - ax, seg[:, 1, 1] - ay
-            denom = np.maximum(abx * abx + aby * aby, 1e-18)
-            apx = px - ax
-            apy = py - ay
-            u = np.clip((apx * abx + apy * aby) / denom, 0.0, 1.0)
-            dx = apx - u * abx
-            dy = apy - u * aby
-            d = np.minimum(d, np.sqrt(dx * dx + dy * dy).min(axis=1))
-        circ = self.circles
-        if len(circ):
-            dx = px - circ[:, 0]
-            dy = py - circ[:, 1]
-            d = np.minimum(d, np.abs(np.sqrt(dx * dx + dy * dy) - circ[:, 2]).min(axis=1))
-        return d
+        ax, ay, abx, aby, denom, rad = self._parts
+        if len(ax) == 0:
+            return np.full(len(x), np.inf)
+        apx = x[:, None] - ax
+        apy = y[:, None] - ay
+        u = apx * abx
+        u += apy * aby
+        u /= denom
+        np.maximum(u, 0.0, out=u)  # clip to the segment
+        np.minimum(u, 1.0, out=u)
+        dx = u * abx
+        np.subtract(apx, dx, out=dx)
+        dy = u * aby
+        np.subtract(apy, dy, out=dy)
+        dx *= dx
+        dy *= dy
+        dx += dy
+        np.sqrt(dx, out=dx)
+        dx -= rad
+        np.abs(dx, out=dx)
+        return np.minimum.reduce(dx, axis=1)
 
     def on_structure(self, points: np.ndarray, margin: float) -> np.ndarray:
         """(n,) bool: the point lies within ``margin`` (m) of mapped static structure.
@@ -117,26 +139,38 @@ class StaticMap:
         if not (np.isfinite(margin) and margin >= 0):
             raise ValueError(f"StaticMap.on_structure: margin must be finite and >= 0, "
                              f"got {margin!r}")  # fmt: skip
-        p = np.asarray(points, np.float64).reshape(-1, 2)
-        return self._on_structure_xy(p[:, 0], p[:, 1], margin)
+        return self._on_structure_points(np.asarray(points, np.float64).reshape(-1, 2), margin)
 
-    def _on_structure_xy(self, x: np.ndarray, y: np.ndarray, margin: float) -> np.ndarray:
-        """:meth:`on_structure` of the points ``(x, y)`` (two (n,) float64 arrays), ``margin``
-        already validated."""
+    def _on_structure_points(self, p: np.ndarray, margin: float) -> np.ndarray:
+        """:meth:`on_structure` of the points ``p`` ((n, 2) float64), ``margin`` already
+        validated."""
         grid = self._grids.get(margin)
         if grid is None:
             grid = _Grid.build(self, float(margin))
             if len(self._grids) >= _GRID_CACHE:
                 self._grids.pop(next(iter(self._grids)))
             self._grids[margin] = grid
-        if grid.code is None or len(x) == 0:  # empty map, or a grid that would not fit
-            return self._distance_xy(x, y) <= margin
-        code = grid.lookup(x, y)
+        if grid.code is None or len(p) == 0:  # empty map, or a grid that would not fit
+            return self._distance_xy(p[:, 0], p[:, 1]) <= margin
+        code = grid.lookup(p)
         out = code == _ON
         near = np.flatnonzero(code == _STRADDLE)
         if len(near):
-            out[near] = self._distance_xy(x[near], y[near]) <= margin
+            q = p[near]
+            out[near] = self._distance_xy(q[:, 0], q[:, 1]) <= margin
         return out
+
+
+def _element_distance(smap: StaticMap, x: np.ndarray, y: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """Distance of each point ``(x[i], y[i])`` to structure element ``e[i]`` (a segment for
+    ``e < S``, else circle ``e - S``), by the formulas of :meth:`StaticMap._distance_xy`."""
+    ax, ay, abx, aby, denom, rad = (a[e] for a in smap._parts)
+    apx = x - ax
+    apy = y - ay
+    u = np.minimum(np.maximum((apx * abx + apy * aby) / denom, 0.0), 1.0)
+    dx = apx - u * abx
+    dy = apy - u * aby
+    return np.abs(np.sqrt(dx * dx + dy * dy) - rad)
 
 
 class _Grid:
@@ -149,12 +183,19 @@ class _Grid:
     classification holds with a slack ``tol`` far above the rounding of the distances and
     of the cell index (distance is 1-Lipschitz, so it varies by at most the half-diagonal
     within a cell).
+
+    :meth:`build` classifies a grid of about ``_COARSE_CELLS_PER_AXIS`` cells per axis against
+    every element, then repeatedly halves the cells, classifying only the children of
+    straddling cells and only against the elements that can matter to them (the children of
+    a decided cell inherit its code), down to the final cell size.
     """
 
-    __slots__ = ("code", "inv", "nx", "ny", "x0", "y0")
+    __slots__ = ("code", "inv", "ny", "origin", "upper")
 
     def __init__(self, code, x0: float, y0: float, inv: float, nx: int, ny: int) -> None:
-        self.code, self.x0, self.y0, self.inv, self.nx, self.ny = code, x0, y0, inv, nx, ny
+        self.code, self.inv, self.ny = code, inv, ny
+        self.origin = np.array([x0, y0])
+        self.upper = np.array([nx - 1, ny - 1], np.float64)  # last cell index per axis
 
     @classmethod
     def build(cls, smap: StaticMap, margin: float) -> _Grid:
@@ -174,39 +215,63 @@ class _Grid:
         if scale > 1e100:
             return cls(None, 0.0, 0.0, 0.0, 0, 0)
         tol = 1e-9 * scale
-        h = max(0.5 * margin, extent / _GRID_CELLS_PER_AXIS, 1e-6 * scale)
+        h = max(margin / _CELLS_PER_MARGIN, extent / _MAX_CELLS_PER_AXIS, 1e-6 * scale)
+        ratio = extent / (_COARSE_CELLS_PER_AXIS * h)
+        levels = math.ceil(math.log2(ratio)) if ratio > 1.0 else 0
+        h0 = h * 2.0**levels
         # interior cells cover [lo - margin - tol, hi + margin + tol]; one _FAR ring around
-        x0, y0 = lo - (margin + tol + h)
-        nx, ny = (np.ceil((hi - lo + 2.0 * (margin + tol)) / h).astype(np.int64) + 2).tolist()
-        if nx * ny * (len(seg) + len(circ)) > 64e6:
+        x0, y0 = (lo - (margin + tol + h0)).tolist()
+        nx, ny = (np.ceil((hi - lo + 2.0 * (margin + tol)) / h0).astype(np.int64) + 2).tolist()
+        n_el = len(seg) + len(circ)
+        if nx * ny * n_el > _MAX_PAIRS:
             return cls(None, 0.0, 0.0, 0.0, 0, 0)
-        half_diag = h * math.sqrt(0.5)
         code = np.full((nx, ny), _FAR, np.int8)
-        ix = np.arange(1, nx - 1)
-        iy = np.arange(1, ny - 1)
-        cy = y0 + (iy + 0.5) * h
-        rows = max(1, int(2e6 // max(len(iy) * (len(seg) + len(circ)), 1)))
-        for start in range(0, len(ix), rows):  # chunks bound the (cells, S) temporaries
-            cx = x0 + (ix[start : start + rows] + 0.5) * h
-            centres = np.stack(np.broadcast_arrays(cx[:, None], cy[None, :]), axis=-1)
-            d = smap.distance(centres.reshape(-1, 2)).reshape(len(cx), len(iy))
-            block = np.where(d < margin - half_diag - tol, _ON, _FAR).astype(np.int8)
-            block[(d >= margin - half_diag - tol) & (d <= margin + half_diag + tol)] = _STRADDLE
-            code[1 + start : 1 + start + len(cx), 1 : ny - 1] = block
-        return cls(code.reshape(-1), float(x0), float(y0), 1.0 / h, nx, ny)
+        # level 0: every interior cell against every element, as (cell, element) pairs
+        ix, iy = np.meshgrid(np.arange(1, nx - 1), np.arange(1, ny - 1), indexing="ij")
+        ix, iy = ix.reshape(-1), iy.reshape(-1)
+        pc = np.repeat(np.arange(len(ix)), n_el)
+        pe = np.tile(np.arange(n_el), len(ix))
+        hl = h0
+        for level in range(levels + 1):
+            d_pair = np.empty(len(pc))
+            for s in range(0, len(pc), _CHUNK):  # chunks bound the temporaries
+                q = pc[s : s + _CHUNK]
+                d_pair[s : s + _CHUNK] = _element_distance(
+                    smap, x0 + (ix[q] + 0.5) * hl, y0 + (iy[q] + 0.5) * hl, pe[s : s + _CHUNK]
+                )
+            d = np.full(len(ix), np.inf)
+            np.minimum.at(d, pc, d_pair)
+            half_diag = hl * math.sqrt(0.5)
+            c = np.where(d < margin - half_diag - tol, _ON, _FAR).astype(np.int8)
+            c[(d >= margin - half_diag - tol) & (d <= margin + half_diag + tol)] = _STRADDLE
+            code[ix, iy] = c
+            if level == levels:
+                break
+            # halve the cells; only the children of straddling cells are classified again,
+            # against the elements that can come within margin of their parent: an element
+            # farther than margin + half_diag + tol from the parent's centre is farther than
+            # margin + tol from every point of it, so it cannot decide any child
+            code = np.repeat(np.repeat(code, 2, axis=0), 2, axis=1)
+            nx, ny, hl = 2 * nx, 2 * ny, 0.5 * hl
+            strad = c == _STRADDLE
+            rank = np.cumsum(strad) - 1
+            keep = strad[pc] & (d_pair <= margin + half_diag + tol)
+            pc = (4 * rank[pc[keep]])[:, None] + np.arange(4)
+            pe = np.broadcast_to(pe[keep][:, None], pc.shape).reshape(-1)
+            pc = pc.reshape(-1)
+            sx, sy = 2 * ix[strad], 2 * iy[strad]
+            ix = (sx[:, None] + np.array([0, 0, 1, 1])).reshape(-1)
+            iy = (sy[:, None] + np.array([0, 1, 0, 1])).reshape(-1)
+        return cls(code.reshape(-1), float(x0), float(y0), 1.0 / hl, nx, ny)
 
-    def lookup(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """(n,) int8 codes of the cells of the points ``(x, y)``; a non-finite coordinate
-        lands in the outer ring (``_FAR``), as ``distance`` is then NaN or inf."""
-        fx = x - self.x0
-        fx *= self.inv
-        np.fmax(fx, 0.0, out=fx)
-        np.fmin(fx, self.nx - 1, out=fx)
-        fy = y - self.y0
-        fy *= self.inv
-        np.fmax(fy, 0.0, out=fy)
-        np.fmin(fy, self.ny - 1, out=fy)
-        key = fx.astype(np.intp)
-        key *= self.ny
-        key += fy.astype(np.intp)
+    def lookup(self, p: np.ndarray) -> np.ndarray:
+        """(n,) int8 codes of the cells of the points ``p`` ((n, 2) float64); a non-finite
+        coordinate lands in the outer ring (``_FAR``), as ``distance`` is then NaN or inf."""
+        f = p - self.origin
+        f *= self.inv
+        np.fmax(f, 0.0, out=f)
+        np.fmin(f, self.upper, out=f)
+        i = f.astype(np.intp)
+        key = i[:, 0] * self.ny
+        key += i[:, 1]
         return self.code[key]

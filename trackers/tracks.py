@@ -42,6 +42,16 @@ class TrackSet:
         object.__setattr__(self, "P", P)
 
     @classmethod
+    def trusted(cls, ids: np.ndarray, x: np.ndarray, P: np.ndarray) -> TrackSet:
+        """A set of arrays the caller guarantees are already int64 (n,), float64 (n, 4) and
+        float64 (n, 4, 4): taken as they are, without conversion or checks (hot paths)."""
+        out = object.__new__(cls)
+        object.__setattr__(out, "ids", ids)
+        object.__setattr__(out, "x", x)
+        object.__setattr__(out, "P", P)
+        return out
+
+    @classmethod
     def empty(cls) -> TrackSet:
         """A set with no tracks (arrays of shape (0,), (0, 4), (0, 4, 4))."""
         return cls(np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros((0, 4, 4)))
