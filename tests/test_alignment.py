@@ -3,6 +3,8 @@ and the robust sliding-window aligner on two synthetic robots in different frame
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 import pytest
 from fusion_synthetic import RobotSpec, SceneSpec, make_scene, se2_apply
@@ -11,6 +13,7 @@ from scipy.stats import chi2
 from trackers.alignment import (
     AlignerConfig,
     FrameAligner,
+    _transform_states_and_measurements,
     kabsch_2d,
     rotation,
     transform_measurements,
@@ -400,3 +403,60 @@ def test_dense_ranks_and_even_positions_match_numpy():
                 np.testing.assert_array_equal(
                     _even_positions(n, num),
                     np.unique(np.round(np.linspace(0, n - 1, num)).astype(np.int64)))
+
+
+def _numeric_jacobian(f, p, h=1e-6):
+    """Central differences of ``f (3,) -> (d,)`` at ``p``: ``(d, 3)``."""
+    cols = []
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = h
+        cols.append((f(p + e) - f(p - e)) / (2 * h))
+    return np.stack(cols, axis=1)
+
+
+def test_transforms_match_the_first_order_propagation_by_finite_differences():
+    """``P' = G P G^T + J cov J^T`` with J the derivative of the map w.r.t. (tx, ty, theta),
+    here from finite differences of the exact map (independent of the closed form)."""
+    rng = np.random.default_rng(7)
+    params = np.array([0.4, -0.7, 2.3])
+    B = rng.normal(size=(3, 3)) * 0.05
+    cov = B @ B.T + 1e-4 * np.eye(3)  # correlated translation / rotation
+    x = rng.normal(size=(5, 4)) * 3.0
+    A = rng.normal(size=(5, 4, 4)) * 0.2
+    P = A @ A.transpose(0, 2, 1) + 0.01 * np.eye(4)
+    z = rng.normal(size=(4, 2)) * 3.0
+    C = rng.normal(size=(4, 2, 2)) * 0.1
+    R = C @ C.transpose(0, 2, 1) + 0.01 * np.eye(2)
+
+    def state_map(s, p):
+        c, sn = np.cos(p[2]), np.sin(p[2])
+        return np.array([c * s[0] - sn * s[2] + p[0], c * s[1] - sn * s[3],
+                         sn * s[0] + c * s[2] + p[1], sn * s[1] + c * s[3]])
+
+    xo, Po = transform_states(params, cov, x, P)
+    zo, Ro = transform_measurements(params, cov, z, R)
+    c, s = np.cos(params[2]), np.sin(params[2])
+    G = np.array([[c, 0, -s, 0], [0, c, 0, -s], [s, 0, c, 0], [0, s, 0, c]])
+    Rm = G[::2, ::2]
+    for k in range(len(x)):
+        J = _numeric_jacobian(partial(state_map, x[k]), params)
+        np.testing.assert_allclose(xo[k], state_map(x[k], params), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(Po[k], G @ P[k] @ G.T + J @ cov @ J.T, rtol=1e-6, atol=1e-9)
+    for k in range(len(z)):
+        zmap = partial(state_map, np.array([z[k, 0], 0.0, z[k, 1], 0.0]))  # zero velocity
+        J = _numeric_jacobian(zmap, params)[::2]
+        np.testing.assert_allclose(zo[k], zmap(params)[::2], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(Ro[k], Rm @ R[k] @ Rm.T + J @ cov @ J.T, rtol=1e-6,
+                                   atol=1e-9)
+    for M in (Po, Ro):
+        np.testing.assert_array_equal(M, M.transpose(0, 2, 1))
+    # the one-pass helper of the fusion agent gives the same, up to rounding
+    xa, Pa, za, Ra = _transform_states_and_measurements(params, cov, x, P, z, R)
+    for got, want in ((xa, xo), (Pa, Po), (za, zo), (Ra, Ro)):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+    xa, Pa, za, Ra = _transform_states_and_measurements(params, None, x, P, z, R)
+    np.testing.assert_allclose(Pa, transform_states(params, None, x, P)[1], rtol=1e-12,
+                               atol=1e-15)
+    np.testing.assert_allclose(Ra, transform_measurements(params, None, z, R)[1], rtol=1e-12,
+                               atol=1e-15)

@@ -202,3 +202,54 @@ def test_weighted_information_by_hand():
     np.testing.assert_allclose(out.x, ref.x)
     np.testing.assert_allclose(cs.information_scales(np.array([[0.5, 0.25, 0.5, 1.0]])),
                                [[0.5, 1.0, 1.0]])
+
+
+def _folded_case(seed):
+    """Random rows, two neighbours, measurements of 0, 1 or 2 sources per row; returns the
+    folded form and the information form (y, Y summed with np.linalg.inv) of the same data."""
+    rng = np.random.default_rng(seed)
+    n, J = 7, 2  # row 6 gets no measurement
+    A = rng.normal(size=(n, 4, 4)) * 0.3
+    P = A @ A.transpose(0, 2, 1) + 0.05 * np.eye(4)
+    P = 0.5 * (P + P.transpose(0, 2, 1))
+    x = rng.normal(size=(n, 4))
+    xn = x[:, None] + rng.normal(0, 0.2, size=(n, J, 4))
+    mask = rng.random((n, J)) < 0.8
+    folds, y, Y = [], np.zeros((n, 4)), np.zeros((n, 4, 4))
+    for rows in (np.array([0, 2, 3, 5]), np.array([4, 2, 1])):  # rows 2: two sources
+        B = rng.normal(size=(len(rows), 2, 2)) * 0.2
+        R = B @ B.transpose(0, 2, 1) + 0.01 * np.eye(2)
+        z = x[rows][:, ::2] + rng.normal(0, 0.1, size=(len(rows), 2))
+        folds.append((rows, z, R))
+        for q, row in enumerate(rows):
+            Ri = np.linalg.inv(R[q])
+            y[row] += H.T @ Ri @ z[q]
+            Y[row] += H.T @ Ri @ H
+    return x, P, folds, y, Y, xn, mask
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_folded_measurements_equal_the_information_form(seed):
+    """The agent's fast path (sequential Kalman folds with closed-form 2x2 inverses) gives the
+    paper's M = (P^-1 + Y)^-1 and x + M (y - Y x) + consensus term to rounding (rtol 1e-9)."""
+    x, P, folds, y, Y, xn, mask = _folded_case(seed)
+    ref = cs.dkcf(x, P, y, Y, xn, mask)
+    out = cs._dkcf_folded(x, P, folds, xn, mask)
+    np.testing.assert_allclose(out.M, ref.M, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(out.x, ref.x, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(out.M, out.M.transpose(0, 2, 1))  # exactly symmetric
+    w = np.random.default_rng(seed + 10).random(mask.shape) * 0.5
+    ref = cs.adaptive_dkcf(x, P, y, Y, xn, mask, w)
+    out = cs._dkcf_folded(x, P, folds, xn, mask, w)
+    np.testing.assert_allclose(out.M, ref.M, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(out.x, ref.x, rtol=1e-9, atol=1e-12)
+    # rows without information keep M = P exactly
+    np.testing.assert_array_equal(out.M[6], P[6])
+    no_info = cs._dkcf_folded(x, P, [], xn, mask, w)
+    np.testing.assert_array_equal(no_info.M, P)
+
+
+def test_closed_form_2x2_inverse_matches_numpy():
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(50, 2, 2))
+    np.testing.assert_allclose(cs._inv2(A), np.linalg.inv(A), rtol=1e-9, atol=1e-12)

@@ -6,6 +6,7 @@ global ids, cross-robot association, and late / out-of-order delivery through
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import motmetrics as mm
 import numpy as np
@@ -13,6 +14,7 @@ import pytest
 from fusion_synthetic import RobotSpec, SceneSpec, make_scene, position_rmse
 
 from dkcf_env.network import Network, NetworkSpec
+from trackers import consensus as cs
 from trackers.agent import TrackingAgent
 from trackers.alignment import AlignerConfig
 from trackers.cross_association import CrossAssociationConfig, CrossAssociator, track_distance2
@@ -226,6 +228,35 @@ def test_association_is_persistent_and_hungarian():
     np.testing.assert_array_equal(r.own_gids, g)
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_first_association_is_the_optimal_gated_assignment_brute_force(seed):
+    """Fresh links: as many gated pairs as possible, then the least total d^2 (enumerated)."""
+    rng = np.random.default_rng(seed)
+    n, m = 3, 4
+    x, P = _own(rng.uniform(0, 0.6, size=(n, 2)), var=0.02)  # close: pairs compete
+    pb = rng.uniform(0, 0.6, size=(m, 2))
+    pb[-1] += 5.0  # out of every gate
+    Pb = _pos_cov(0.02, m)
+    ca = CrossAssociator()
+    r = ca.associate("n", np.arange(n), x, P, np.arange(m), pb, Pb)
+    d2 = track_distance2(x, P, pb, Pb)
+    gate = ca._gate
+    best = None
+    for cols in itertools.product(range(-1, m), repeat=n):  # own i -> nbr col (-1: none)
+        used = [c for c in cols if c >= 0]
+        if len(set(used)) < len(used) or any(c >= 0 and d2[i, c] > gate
+                                              for i, c in enumerate(cols)):
+            continue
+        key = (-len(used), sum(d2[i, c] for i, c in enumerate(cols) if c >= 0))
+        if best is None or key < best[0]:
+            best = (key, cols)
+    want = [-1] * m
+    for i, c in enumerate(best[1]):
+        if c >= 0:
+            want[c] = i
+    assert r.nbr_to_own.tolist() == want
+
+
 def test_new_own_track_takes_the_global_id_of_a_neighbour_only_track():
     ca = CrossAssociator()
     x, P = _own([[5.0, 5.0]])
@@ -253,6 +284,79 @@ def test_persistently_inconsistent_link_is_removed_as_mistrack():
     r = ca.associate("n", ids, x, P, np.array([9]), np.array([[3.0, 0.0]]), _pos_cov(0.01, 1))
     assert ca.stats["mistracks_removed"] == 1
     assert r.nbr_to_own.tolist() == [1]  # re-associated with the track it now matches
+
+
+@pytest.mark.parametrize("variant", ["dkcf-adaptive", "dkcf", "dkcf-adaptive-info"])
+def test_agent_fusion_is_the_paper_rule_on_its_inputs(variant):
+    """One fuse() of an agent (identity frames) against the public information-form rules
+    applied by hand: paired tracks get dkcf / adaptive_dkcf (/ the weighted-information
+    extension) of the own posterior, the neighbour's estimate and measurement information and
+    the inverse-sigma weight; the own track the neighbour does not see is untouched."""
+    a, b = _agents(variant, 2, aligner=None)
+    objs = np.array([[1.0, 2.0], [4.0, -1.0], [-3.0, 0.5]])
+    R = np.array([[[0.02, 0.004], [0.004, 0.03]]] * 3)
+    rng = np.random.default_rng(3)
+    sa, sb = 0.05, 0.2
+    vel = np.array([[1.0, 0.0], [0.0, -1.0], [-0.7, 0.7]])  # moving: tracks get confirmed
+    for k in range(8):
+        t = 0.1 * k
+        pos = objs + t * vel
+        a.observe_detections(t, pos + rng.normal(0, 0.05, (3, 2)), R, sa)
+        b.observe_detections(t, pos[:2] + rng.normal(0, 0.05, (2, 2)), R[:2], sb)
+    own = a.local_tracks()
+    x0, P0 = own.x.copy(), own.P.copy()
+    msg = b.outbox(t)
+    assert len(own) == 3 and len(msg.ids) == 2 and len(msg.info_ids) == 2
+    a.fuse([msg], t)
+    fused = a.local_tracks()
+    np.testing.assert_array_equal(fused.ids, own.ids)
+    # pair by object: nearest neighbour track
+    d = np.linalg.norm(x0[:, None, ::2] - msg.x[None, :, ::2], axis=2)
+    rows = [i for i in range(3) if d[i].min() < 0.5]
+    assert len(rows) == 2
+    cols = [int(d[i].argmin()) for i in rows]
+    info = {int(g): q for q, g in enumerate(msg.info_ids)}
+    y = np.array([msg.u[info[int(msg.ids[c])]] for c in cols])
+    Y = np.array([msg.U[info[int(msg.ids[c])]] for c in cols])
+    w = (1 / sb) / (1 / sa + 1 / sb)
+    args = (x0[rows], P0[rows], y, Y, msg.x[cols][:, None], np.ones((2, 1), bool))
+    if variant == "dkcf":
+        ref = cs.dkcf(*args)
+    elif variant == "dkcf-adaptive":
+        ref = cs.adaptive_dkcf(*args, np.full((2, 1), w))
+    else:
+        ref = cs.adaptive_dkcf_weighted_information(
+            x0[rows], P0[rows], y[:, None], Y[:, None], np.ones((2, 1), bool),
+            msg.x[cols][:, None], np.ones((2, 1), bool), np.tile([1 - w, w], (2, 1)))
+    np.testing.assert_allclose(fused.x[rows], ref.x, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fused.P[rows], ref.M, rtol=1e-9, atol=1e-12)
+    other = [i for i in range(3) if i not in rows]
+    np.testing.assert_array_equal(fused.x[other], x0[other])
+    np.testing.assert_array_equal(fused.P[other], P0[other])
+    assert a.stats["tracks_fused"] == 2
+    if variant != "dkcf":
+        assert a.stats["neighbour_weight_mean"] == pytest.approx(w, rel=1e-15)
+
+
+def test_trusted_write_back_equals_set_estimates():
+    from trackers.tracker import LocalTracker
+
+    trackers = [LocalTracker(), LocalTracker()]
+    z = np.array([[0.0, 0.0], [2.0, 1.0], [5.0, 5.0]])
+    R = np.array([np.eye(2) * 0.01] * 3)
+    for tr in trackers:
+        for k in range(4):
+            tr.step(0.1 * k, z + 0.01 * k, R)
+    ids = trackers[0].confirmed().ids[[2, 0]]  # any order
+    x = np.arange(8.0).reshape(2, 4)
+    A = np.random.default_rng(0).normal(size=(2, 4, 4))
+    P = A @ A.transpose(0, 2, 1) + np.eye(4)
+    P = 0.5 * (P + P.transpose(0, 2, 1))
+    trackers[0].set_estimates(ids, x, P)
+    trackers[1].set_estimates_validated(ids, x, P)
+    t0, t1 = (tr.tracks() for tr in trackers)
+    for f in ("ids", "x", "P"):
+        np.testing.assert_array_equal(getattr(t0, f), getattr(t1, f))
 
 
 # ---------------------------------------------------------------------- latency

@@ -57,6 +57,30 @@ def test_information_round_trip_and_definition():
     np.testing.assert_allclose(R2, R)
 
 
+def test_information_closed_form_matches_numpy_inverse():
+    """The closed-form 2x2 inverses against np.linalg.inv on many random SPD R (rtol 1e-12),
+    and an asymmetric R is taken by its symmetric part."""
+    rng = np.random.default_rng(11)
+    B = rng.normal(size=(200, 2, 2))
+    R = B @ B.transpose(0, 2, 1) + 1e-3 * np.eye(2)
+    R = 0.5 * (R + R.transpose(0, 2, 1))
+    z = rng.normal(size=(200, 2)) * 10
+    u, U = information_from_measurements(z, R)
+    Ri = np.linalg.inv(R)
+    np.testing.assert_allclose(U[:, ::2, ::2], Ri, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(u[:, ::2], np.einsum("mij,mj->mi", Ri, z), rtol=1e-12,
+                               atol=1e-10)
+    assert not U[:, 1::2].any() and not U[:, :, 1::2].any() and not u[:, 1::2].any()
+    np.testing.assert_array_equal(U, U.transpose(0, 2, 1))
+    z2, R2 = measurements_from_information(u, U)
+    np.testing.assert_allclose(R2, R, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(z2, z, rtol=1e-9, atol=1e-12)
+    skew = np.array([[0.0, 1e-4], [-1e-4, 0.0]])
+    ua, Ua = information_from_measurements(z[:3], R[:3] + skew)
+    np.testing.assert_allclose(Ua, U[:3], rtol=1e-12)
+    np.testing.assert_allclose(ua, u[:3], rtol=1e-12)
+
+
 def test_position_sigma():
     cov = np.diag([0.04, 0.09, 0.01])
     assert position_sigma(cov) == pytest.approx(np.sqrt(0.065))

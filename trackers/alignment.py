@@ -160,6 +160,12 @@ def _jacobian_rows(params: np.ndarray, q: np.ndarray) -> np.ndarray:
     return J
 
 
+def _transform_parts(params: np.ndarray) -> tuple[float, float, float, float]:
+    """``(tx, ty, cos theta, sin theta)`` of a transform ``params (3,)`` as Python floats."""
+    tx, ty, th = params.tolist()
+    return tx, ty, math.cos(th), math.sin(th)
+
+
 def transform_states(params: np.ndarray, cov: np.ndarray | None, x: np.ndarray,
                      P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Bring track states from the neighbour frame into the own frame.
@@ -174,43 +180,77 @@ def transform_states(params: np.ndarray, cov: np.ndarray | None, x: np.ndarray,
         x: (n, 4) states; P: (n, 4, 4) covariances, in the neighbour frame.
 
     Returns:
-        ``x' (n, 4)``, ``P' (n, 4, 4)`` in the own frame.
+        ``x' (n, 4)``, ``P' (n, 4, 4)`` in the own frame (``P'`` exactly symmetric).
     """
     x = np.asarray(x, dtype=np.float64).reshape(-1, 4)
     P = np.asarray(P, dtype=np.float64).reshape(-1, 4, 4)
-    Rm = rotation(params[2])
-    G = np.zeros((4, 4))
-    G[::2, ::2] = Rm
-    G[1::2, 1::2] = Rm
+    tx, ty, c, s = _transform_parts(np.asarray(params, dtype=np.float64))
+    G = np.array([[c, 0.0, -s, 0.0], [0.0, c, 0.0, -s], [s, 0.0, c, 0.0], [0.0, s, 0.0, c]])
     xo = x @ G.T
-    xo[:, 0] += params[0]
-    xo[:, 2] += params[1]
-    Po = G @ P @ G.T
+    xo[:, 0] += tx
+    xo[:, 2] += ty
+    W = G @ P @ G.T
     if cov is not None and len(x):
-        dR = Rm @ _J2
-        J = np.zeros((len(x), 4, 3))
-        J[:, 0, 0] = 1.0
-        J[:, 2, 1] = 1.0
-        J[:, [0, 2], 2] = x[:, [0, 2]] @ dR.T
-        J[:, [1, 3], 2] = x[:, [1, 3]] @ dR.T
-        Po = Po + J @ np.asarray(cov, dtype=np.float64) @ np.swapaxes(J, 1, 2)
-    return xo, 0.5 * (Po + np.swapaxes(Po, 1, 2))
+        # J = [e_x, e_y, g] with g = dG/dtheta x, so J cov J^T = K0 + g a^T + a g^T
+        # + c22 g g^T (K0: cov's translation block on the position entries, a: its
+        # translation-rotation column there); written as sym(g w^T) + K0, w = 2 a + c22 g.
+        (c00, c01, c02), (_, c11, c12), (_, _, c22) = np.asarray(cov, np.float64).tolist()
+        dG = np.array([[-s, 0.0, -c, 0.0], [0.0, -s, 0.0, -c], [c, 0.0, -s, 0.0],
+                       [0.0, c, 0.0, -s]])
+        g = x @ dG.T
+        w = c22 * g + np.array([2.0 * c02, 0.0, 2.0 * c12, 0.0])
+        W += g[:, :, None] * w[:, None, :]
+        Po = 0.5 * (W + W.transpose(0, 2, 1))
+        Po += np.array([[c00, 0.0, c01, 0.0], [0.0, 0.0, 0.0, 0.0], [c01, 0.0, c11, 0.0],
+                        [0.0, 0.0, 0.0, 0.0]])
+        return xo, Po
+    return xo, 0.5 * (W + W.transpose(0, 2, 1))
+
+
+def _transform_states_and_measurements(
+        params: np.ndarray, cov: np.ndarray | None, x: np.ndarray, P: np.ndarray,
+        z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`transform_states` of float64 ``x (n, 4)``, ``P (n, 4, 4)`` and
+    :func:`transform_measurements` of float64 ``z (k, 2)``, ``R (k, 2, 2)`` in one pass: a
+    measurement maps like a state of zero velocity whose covariance is ``R`` on the position
+    entries (the same formulas, up to rounding). Returns ``x' (n, 4)``, ``P' (n, 4, 4)``,
+    ``z' (k, 2)``, ``R' (k, 2, 2)`` (views of shared arrays)."""
+    n = len(x)
+    X = np.zeros((n + len(z), 4))
+    X[:n] = x
+    X[n:, ::2] = z
+    PP = np.zeros((n + len(z), 4, 4))
+    PP[:n] = P
+    PP[n:, ::2, ::2] = R
+    xo, Po = transform_states(params, cov, X, PP)
+    return xo[:n], Po[:n], xo[n:, ::2], Po[n:, ::2, ::2]
 
 
 def transform_measurements(params: np.ndarray, cov: np.ndarray | None, z: np.ndarray,
                            R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Bring position measurements ``z (m, 2)``, ``R (m, 2, 2)`` from the neighbour frame into
-    the own frame: ``R(theta) z + t`` and ``Rot R Rot^T + J cov J^T`` (J = d(Rot z + t)/d params).
+    the own frame: ``R(theta) z + t`` and ``Rot R Rot^T + J cov J^T`` (J = d(Rot z + t)/d params;
+    the result exactly symmetric).
     """
     z = np.asarray(z, dtype=np.float64).reshape(-1, 2)
     R = np.asarray(R, dtype=np.float64).reshape(-1, 2, 2)
-    Rm = rotation(params[2])
-    zo = z @ Rm.T + params[:2]
-    Ro = Rm @ R @ Rm.T
+    tx, ty, c, s = _transform_parts(np.asarray(params, dtype=np.float64))
+    Rm = np.array([[c, -s], [s, c]])
+    zo = z @ Rm.T
+    zo[:, 0] += tx
+    zo[:, 1] += ty
+    W = Rm @ R @ Rm.T
     if cov is not None and len(z):
-        J = _jacobian_rows(params, z)
-        Ro = Ro + J @ np.asarray(cov, dtype=np.float64) @ np.swapaxes(J, 1, 2)
-    return zo, 0.5 * (Ro + np.swapaxes(Ro, 1, 2))
+        # as in transform_states: J cov J^T = cov[:2, :2] + sym(g w^T), g = dRot/dtheta z,
+        # w = 2 cov[:2, 2] + c22 g
+        (c00, c01, c02), (_, c11, c12), (_, _, c22) = np.asarray(cov, np.float64).tolist()
+        g = z @ np.array([[-s, c], [-c, -s]])
+        w = c22 * g + np.array([2.0 * c02, 2.0 * c12])
+        W += g[:, :, None] * w[:, None, :]
+        Ro = 0.5 * (W + W.transpose(0, 2, 1))
+        Ro += np.array([[c00, c01], [c01, c11]])
+        return zo, Ro
+    return zo, 0.5 * (W + W.transpose(0, 2, 1))
 
 
 @dataclass(frozen=True)

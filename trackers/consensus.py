@@ -62,7 +62,8 @@ class Fused(NamedTuple):
 
 
 def _sym(A: np.ndarray) -> np.ndarray:
-    return 0.5 * (A + np.swapaxes(A, -1, -2))
+    """``(A + A^T) / 2`` over the last two axes: exactly symmetric."""
+    return 0.5 * (A + A.swapaxes(-1, -2))
 
 
 def _states(name: str, x: np.ndarray, n: int | None = None) -> np.ndarray:
@@ -141,6 +142,38 @@ def _gain(P: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return _sym(np.linalg.solve(np.eye(4) + P @ Y, P))
 
 
+_ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
+_ADJ_SIGN.flags.writeable = False
+
+
+def _inv2(S: np.ndarray) -> np.ndarray:
+    """Closed-form inverses of invertible 2x2 matrices ``S (q, 2, 2)``: the adjugate
+    ``[[d, -b], [-c, a]]`` over the determinant (exactly symmetric when ``S`` is)."""
+    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+    return S[:, ::-1, ::-1].swapaxes(1, 2) * _ADJ_SIGN / det[:, None, None]
+
+
+def _fold_measurements(x: np.ndarray, M: np.ndarray, rows: np.ndarray, z: np.ndarray,
+                       R: np.ndarray) -> None:
+    """Fold one position measurement per row into an estimate, in place (information form).
+
+    For the rows ``rows (q,)`` (distinct indices into ``x (r, 4)``, ``M (r, 4, 4)``) with
+    measurements ``z (q, 2)``, ``R (q, 2, 2)`` (SPD, same frame as ``x``), this computes
+    ``M' = (M^-1 + H^T R^-1 H)^-1`` and ``x' = x + M' H^T R^-1 (z - H x)`` -- the paper's
+    ``M_i = (P^-1 + Y)^-1`` and ``x + M_i (y - Y x)`` for ``y = H^T R^-1 z``,
+    ``Y = H^T R^-1 H`` -- as the algebraically equal Kalman update
+    ``K = M H^T (H M H^T + R)^-1``, ``x' = x + K (z - H x)``, ``M' = M - K H M``: one
+    closed-form 2x2 inverse instead of a 4x4 solve. Folding the measurements of several
+    sources one after the other gives ``(P^-1 + sum_j Y_j)^-1`` and the summed information
+    term (the information form is additive). ``M`` is not symmetrised here.
+    """
+    xs, Ms = x[rows], M[rows]
+    B = Ms[:, :, ::2]  # M H^T
+    K = B @ _inv2(Ms[:, ::2, ::2] + R)
+    x[rows] = xs + (K @ (z - xs[:, ::2])[:, :, None])[:, :, 0]
+    M[rows] = Ms - K @ B.swapaxes(1, 2)
+
+
 def no_consensus(x_plus: np.ndarray, P_plus: np.ndarray) -> Fused:
     """The ``none`` rule: local estimates unchanged (copies), ``M = P_plus``."""
     x = _states("x_plus", x_plus)
@@ -188,6 +221,26 @@ def _dkcf(x: np.ndarray, P: np.ndarray, y: np.ndarray, Y: np.ndarray, xn: np.nda
     diff = np.einsum("nj,nji->ni", m.astype(np.float64), xn - x[:, None, :])
     gain = M / (1.0 + frobenius_norm(M))[:, None, None]
     return Fused(_innovation_step(x, M, y, Y) + np.einsum("nij,nj->ni", gain, diff), M)
+
+
+def _dkcf_folded(x: np.ndarray, P: np.ndarray,
+                 folds: list[tuple[np.ndarray, np.ndarray, np.ndarray]], xn: np.ndarray,
+                 m: np.ndarray, w: np.ndarray | None = None) -> Fused:
+    """:func:`dkcf` (``w`` None) or :func:`adaptive_dkcf` (neighbour weights ``w (n, J)``) of
+    validated inputs whose information is given as position measurements: ``folds`` lists
+    ``(rows (q,), z (q, 2), R (q, 2, 2))`` per source, distinct rows per source, and stands
+    for ``y = sum H^T R^-1 z``, ``Y = sum H^T R^-1 H`` over the rows (see
+    :func:`_fold_measurements`; equal to the information form up to rounding)."""
+    xi, M = x.copy(), P.copy()
+    for rows, z, R in folds:
+        if len(rows):
+            _fold_measurements(xi, M, rows, z, R)
+    M = _sym(M)
+    coef = m.astype(np.float64) if w is None else np.where(m, w, 0.0)
+    diff = (coef[:, None, :] @ (xn - x[:, None, :]))[:, 0]  # sum_j c_j (x_j - x_i)
+    if w is None:
+        diff = diff / (1.0 + frobenius_norm(M))[:, None]
+    return Fused(xi + (M @ diff[:, :, None])[:, :, 0], M)
 
 
 def adaptive_dkcf(x_plus: np.ndarray, P_plus: np.ndarray, y: np.ndarray, Y: np.ndarray,

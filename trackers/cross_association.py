@@ -26,6 +26,7 @@ into the own frame (aligned, and their covariances include the alignment uncerta
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -173,12 +174,19 @@ class CrossAssociator:
         rows = [i for i in range(n) if i not in own_taken]
         cols = [k for k in range(m) if nbr_to_own[k] < 0]
         if rows and cols:
-            cost = d2[np.ix_(rows, cols)]
-            for i, k in forbidden:
-                if i in rows and k in cols:
-                    cost[rows.index(i), cols.index(k)] = np.inf
-            r_match, c_match = assign(cost, self._gate)
-            for ri, ci in zip(r_match.tolist(), c_match.tolist()):
+            forbid = set(forbidden)
+            cost = [[math.inf if (i, k) in forbid else d2l[i][k] for k in cols] for i in rows]
+            gate = self._gate
+            adm = [(ri, ci) for ri, row in enumerate(cost) for ci, c in enumerate(row)
+                   if c <= gate]
+            if len({ri for ri, _ in adm}) == len(adm) == len({ci for _, ci in adm}):
+                # no admissible pair competes for a row or column: each is in every optimal
+                # assignment, which is what assign() returns then too (rows ascending)
+                matches = adm
+            else:
+                r_match, c_match = assign(np.array(cost), gate)
+                matches = list(zip(r_match.tolist(), c_match.tolist()))
+            for ri, ci in matches:
                 i, k = rows[ri], cols[ci]
                 b = nbr_l[k]
                 nbr_to_own[k] = i

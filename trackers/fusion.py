@@ -54,8 +54,7 @@ from trackers.alignment import (
     AlignerConfig,
     Alignment,
     FrameAligner,
-    transform_measurements,
-    transform_states,
+    _transform_states_and_measurements,
 )
 from trackers.cross_association import CrossAssociationConfig, CrossAssociator
 from trackers.detection import DetectorConfig
@@ -65,7 +64,6 @@ from trackers.messages import (
     Message,
     MessageLimits,
     MessageRejected,
-    information_from_measurements,
     make_message,
     position_sigma,
     validate_message_measurements,
@@ -174,8 +172,18 @@ class _Neighbour(NamedTuple):
     gids: np.ndarray  # (m,)
     to_own: np.ndarray  # (m,) own index or -1
     info_rows: np.ndarray  # (k,) rows of x that carry information
-    u: np.ndarray  # (k, 4)
-    U: np.ndarray  # (k, 4, 4)
+    z: np.ndarray  # (k, 2) their measurements in the own frame (information H^T R^-1 z)
+    R: np.ndarray  # (k, 2, 2) and covariances (information H^T R^-1 H)
+
+
+def _trackset(ids: np.ndarray, x: np.ndarray, P: np.ndarray) -> TrackSet:
+    """``TrackSet(ids, x, P)`` of arrays this module built with the right dtypes and shapes,
+    without the constructor's conversions (the same object)."""
+    ts = object.__new__(TrackSet)
+    object.__setattr__(ts, "ids", ids)
+    object.__setattr__(ts, "x", x)
+    object.__setattr__(ts, "P", P)
+    return ts
 
 
 _IDENTITY = Alignment(np.zeros(3), np.zeros((3, 3)), 0.0)
@@ -449,86 +457,129 @@ class FusionAgent:
             nz = nz + dt * v
             nR = nR + Q[np.ix_(_POS, _POS)] + dt * dt * Pvv
             x, P = predict(x, P, F, Q)
-        xo, Po = transform_states(al.params, cov, x, P)
-        zo, Ro = transform_measurements(al.params, cov, nz, nR)
-        uo, Uo = information_from_measurements(zo, Ro)
+        xo, Po, zo, Ro = _transform_states_and_measurements(al.params, cov, x, P, nz, nR)
         res = self._assoc.associate(m.sender, own.ids, own.x, own.P, m.ids, xo[:, ::2],
                                     Po[:, ::2, ::2])
         t_x = t if cfg.time_compensation else m.stamp
         return _Neighbour(m.sender, m.stamp, t_x, m.sigma, xo, Po, res.nbr_gids,
-                          res.nbr_to_own, rows, uo, Uo)
+                          res.nbr_to_own, rows, zo, Ro)
 
     def _consensus(self, own: TrackSet, nbrs: list[_Neighbour]) -> None:
         cfg = self.consensus
         n, J = len(own), len(nbrs)
-        # The rows are the own tracks paired with some neighbour (ascending own index); per
-        # row and neighbour: its estimate, information and masks (0 / identity where absent).
-        pairs = []
-        paired = np.zeros(n, dtype=bool)
-        for nb in nbrs:
-            k = np.flatnonzero(nb.to_own >= 0)
-            i = nb.to_own[k]
-            paired[i] = True
-            pairs.append((k, i))
-        rows = np.flatnonzero(paired)
-        if not len(rows):
-            return
-        r = len(rows)
-        row_of = np.empty(n, dtype=np.int64)
-        row_of[rows] = np.arange(r)
+        # The rows are the own tracks paired with some neighbour; per row and neighbour: its
+        # estimate and mask (0 where absent); per neighbour: the rows its information
+        # (measurements in the own frame) belongs to. Every row is fused on its own, so their
+        # order does not matter: one neighbour's pairs keep its order, several are merged in
+        # ascending own index.
         need_P = cfg.rule == "ci" or (cfg.rule == "adaptive"
                                       and self.weights.rule != "inverse_sigma")
-        xn = np.zeros((r, J, 4))
-        Pn = np.broadcast_to(np.eye(4), (r, J, 4, 4)).copy() if need_P else None
-        mask = np.zeros((r, J), dtype=bool)
-        u = np.zeros((r, J, 4))
-        U = np.zeros((r, J, 4, 4))
-        umask = np.zeros((r, J), dtype=bool)
-        for j, (nb, (k, i)) in enumerate(zip(nbrs, pairs)):
-            i = row_of[i]
-            xn[i, j], mask[i, j] = nb.x[k], True
-            if need_P:
-                Pn[i, j] = nb.P[k]
-            if len(nb.info_rows):
-                to = nb.to_own[nb.info_rows]
-                with_own = to >= 0
-                ii = row_of[to[with_own]]
-                u[ii, j], U[ii, j] = nb.u[with_own], nb.U[with_own]
-                umask[ii, j] = cfg.use_information
+        if J == 1:
+            nb = nbrs[0]
+            k = np.flatnonzero(nb.to_own >= 0)
+            rows = nb.to_own[k]
+            r = len(rows)
+            if not r:
+                return
+            xn = nb.x[k][:, None, :]
+            mask = np.ones((r, 1), dtype=bool)
+            Pn = nb.P[k][:, None] if need_P else None
+        else:
+            pairs = []
+            paired = np.zeros(n, dtype=bool)
+            for nb in nbrs:
+                k = np.flatnonzero(nb.to_own >= 0)
+                i = nb.to_own[k]
+                paired[i] = True
+                pairs.append((k, i))
+            rows = np.flatnonzero(paired)
+            r = len(rows)
+            if not r:
+                return
+        row_of = np.empty(n, dtype=np.int64)
+        row_of[rows] = np.arange(r)
+        if J > 1:
+            xn = np.zeros((r, J, 4))
+            Pn = np.broadcast_to(np.eye(4), (r, J, 4, 4)).copy() if need_P else None
+            mask = np.zeros((r, J), dtype=bool)
+            for j, (nb, (k, i)) in enumerate(zip(nbrs, pairs)):
+                i = row_of[i]
+                xn[i, j], mask[i, j] = nb.x[k], True
+                if need_P:
+                    Pn[i, j] = nb.P[k]
+        info = []  # (neighbour j, rows, z (q, 2), R (q, 2, 2))
+        if cfg.use_information:
+            for j, nb in enumerate(nbrs):
+                if len(nb.info_rows):
+                    to = nb.to_own[nb.info_rows]
+                    with_own = to >= 0
+                    if with_own.all():
+                        info.append((j, row_of[to], nb.z, nb.R))
+                    elif with_own.any():
+                        info.append((j, row_of[to[with_own]], nb.z[with_own],
+                                     nb.R[with_own]))
         x0, P0 = own.x[rows], own.P[rows]
         if cfg.rule == "ci":
             out = consensus.covariance_intersection(x0, P0, xn, Pn, mask)
         elif cfg.rule == "dkcf":
-            out = consensus._dkcf(x0, P0, *consensus._aggregate(u, U, umask), xn, mask)
-        elif cfg.weight_information:
-            out = consensus.adaptive_dkcf_weighted_information(
-                x0, P0, u, U, umask, xn, mask, self._weights(P0, Pn, mask, nbrs))
+            out = consensus._dkcf_folded(x0, P0, [f[1:] for f in info], xn, mask)
         else:
-            out = consensus._adaptive_dkcf(x0, P0, *consensus._aggregate(u, U, umask), xn, mask,
-                                           self._weights(P0, Pn, mask, nbrs)[:, 1:])
+            w = self._weights(P0, Pn, mask, nbrs)
+            folds = [f[1:] for f in info]
+            if cfg.weight_information:
+                # information scaled by c_j = U_j c_j: measurement covariance R_j / c_j
+                c = consensus.information_scales(w)
+                folds = []
+                for j, ii, z, R in info:
+                    cj = c[ii, j]
+                    keep = cj > 0
+                    folds.append((ii[keep], z[keep], R[keep] / cj[keep, None, None]))
+            out = consensus._dkcf_folded(x0, P0, folds, xn, mask, w[:, 1:])
         # A valid but numerically extreme message must not corrupt the tracker: only finite,
-        # symmetric positive definite results are written back.
-        if np.isfinite(out.x).all() and np.isfinite(out.M).all():
-            ok = np.linalg.eigvalsh(out.M)[:, 0] > 0
+        # symmetric (the rules symmetrise) positive definite results are written back.
+        ok = None
+        # a sum is finite only if every term is (an overflow just takes the exact path)
+        if math.isfinite(float(out.x.sum()) + float(out.M.sum())):
+            try:
+                np.linalg.cholesky(out.M)
+            except np.linalg.LinAlgError:
+                ok = np.ones(r, dtype=bool)
         else:
             ok = np.isfinite(out.x).all(axis=1) & np.isfinite(out.M).all(axis=(1, 2))
-            if ok.any():
-                ok[ok] = np.linalg.eigvalsh(out.M[ok])[:, 0] > 0
-        n_ok = int(np.count_nonzero(ok))
+        if ok is not None:
+            for q in np.flatnonzero(ok).tolist():
+                try:
+                    np.linalg.cholesky(out.M[q])
+                except np.linalg.LinAlgError:
+                    ok[q] = False
+            n_ok = int(np.count_nonzero(ok))
+        else:
+            n_ok = r
         self._counters["fusion_rejected"] += r - n_ok
         if n_ok == r:
-            self.tracker.set_estimates(own.ids[rows], out.x, out.M)
+            self.tracker.set_estimates_validated(own.ids[rows], out.x, out.M)
         elif n_ok:
-            self.tracker.set_estimates(own.ids[rows[ok]], out.x[ok], out.M[ok])
+            self.tracker.set_estimates_validated(own.ids[rows[ok]], out.x[ok], out.M[ok])
         self._counters["tracks_fused"] += n_ok
 
     def _weights(self, P0: np.ndarray, Pn: np.ndarray | None, mask: np.ndarray,
                  nbrs: list[_Neighbour]) -> np.ndarray:
         """Weights ``(n, J + 1)`` over self (column 0) and the neighbours, per track (``Pn``
         may be None for the inverse-sigma rule, which does not use it)."""
+        rule = self.weights.rule
+        if rule == "inverse_sigma" and len(nbrs) == 1:  # then every row has the neighbour
+            s0, s1 = self._sigma, nbrs[0].sigma  # validated sigma > 0; own NaN before observe
+            if math.isfinite(s0) and s0 > 0:
+                # every row sees self and the one neighbour: one weight pair for all rows,
+                # the same floating-point operations as inverse_sigma_weights
+                i0, i1 = 1.0 / s0, 1.0 / s1
+                w = np.empty((len(mask), 2))
+                w[:, 0] = i0 / (i0 + i1)
+                w[:, 1] = i1 / (i0 + i1)
+                self._gauges["neighbour_weight_mean"] = i1 / (i0 + i1)
+                return w
         full = np.ones((len(mask), mask.shape[1] + 1), dtype=bool)
         full[:, 1:] = mask
-        rule = self.weights.rule
         if rule == "inverse_sigma":
             sig = [self._sigma] + [nb.sigma for nb in nbrs]
             if all(math.isfinite(v) and v > 0 for v in sig):
@@ -559,14 +610,11 @@ class FusionAgent:
                                                             for nb in self._latest.values())
             for sender in sorted(self._latest):
                 nb = self._latest[sender]
-                k = np.flatnonzero(nb.to_own < 0)
-                if not len(k):
+                gl = nb.gids.tolist()
+                k = [q for q, (o, g) in enumerate(zip(nb.to_own.tolist(), gl))
+                     if o < 0 and g not in taken]
+                if not k:
                     continue
-                new = [g not in taken for g in nb.gids[k].tolist()]
-                if not all(new):
-                    k = k[new]
-                    if not len(k):
-                        continue
                 if w_min > 0 and (1.0 / nb.sigma) / inv_total < w_min:
                     self._counters["extension_tracks_rejected"] += len(k)
                     continue
@@ -575,11 +623,10 @@ class FusionAgent:
                     dt = t - nb.t_x
                     x, P = predict(x, P, transition(dt),
                                    process_noise(dt, self.tracker.config.accel_var))
-                g = nb.gids[k]
-                extra.append((g, x, P))
-                taken.update(g.tolist())
+                extra.append((nb.gids[k], x, P))
+                taken.update(gl[q] for q in k)
         if not extra:
-            return TrackSet(gids, own.x.copy(), own.P.copy())
-        return TrackSet(np.concatenate([gids, *(e[0] for e in extra)]),
-                        np.concatenate([own.x, *(e[1] for e in extra)]),
-                        np.concatenate([own.P, *(e[2] for e in extra)]))
+            return _trackset(gids, own.x.copy(), own.P.copy())
+        return _trackset(np.concatenate([gids, *(e[0] for e in extra)]),
+                         np.concatenate([own.x, *(e[1] for e in extra)]),
+                         np.concatenate([own.P, *(e[2] for e in extra)]))

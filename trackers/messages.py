@@ -135,6 +135,16 @@ class MessageLimits:
                              f"{self.max_tracks!r}")
 
 
+def _new_message(sender: str, stamp: float, sigma: float, ids: np.ndarray, x: np.ndarray,
+                 P: np.ndarray, info_ids: np.ndarray, u: np.ndarray, U: np.ndarray) -> Message:
+    """``Message(...)`` of fields this module built or checked, without the frozen
+    dataclass's per-field ``__init__`` (the same object)."""
+    msg = object.__new__(Message)
+    msg.__dict__.update(sender=sender, stamp=stamp, sigma=sigma, ids=ids, x=x, P=P,
+                        info_ids=info_ids, u=u, U=U)
+    return msg
+
+
 def _is_real(v: object) -> bool:
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
 
@@ -151,9 +161,20 @@ def position_sigma(pose_cov: np.ndarray) -> float:
     return float(math.sqrt(var))
 
 
+_ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
+_ADJ_SIGN.flags.writeable = False
+
+
+def _inv2_sym(A: np.ndarray) -> np.ndarray:
+    """Closed-form inverses of exactly symmetric invertible 2x2 matrices ``A (m, 2, 2)``:
+    the adjugate over the determinant (exactly symmetric again)."""
+    det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 0, 1]
+    return A[:, ::-1, ::-1] * _ADJ_SIGN / det[:, None, None]
+
+
 def information_from_measurements(z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``u = H^T R^-1 z (m, 4)`` and ``U = H^T R^-1 H (m, 4, 4)`` for ``z (m, 2)``, ``R (m, 2, 2)``
-    (R symmetric positive definite)."""
+    (R symmetric positive definite; an asymmetry is averaged out first)."""
     z = np.asarray(z, dtype=np.float64).reshape(-1, 2)
     R = np.asarray(R, dtype=np.float64).reshape(-1, 2, 2)
     m = len(z)
@@ -162,30 +183,43 @@ def information_from_measurements(z: np.ndarray, R: np.ndarray) -> tuple[np.ndar
     u = np.zeros((m, 4))
     U = np.zeros((m, 4, 4))
     if m:
-        Ri = np.linalg.inv(R)
-        Ri = 0.5 * (Ri + np.swapaxes(Ri, 1, 2))
+        if np.count_nonzero(R[:, 0, 1] - R[:, 1, 0]):
+            R = 0.5 * (R + R.transpose(0, 2, 1))
+        Ri = _inv2_sym(R)
         # H only selects, so H^T R^-1 z and H^T R^-1 H are R^-1 z and R^-1 placed at the
         # position entries and exact zeros elsewhere (their other terms are products with 0).
-        u[:, ::2] = np.einsum("mjk,mk->mj", Ri, z)
+        u[:, ::2] = (Ri @ z[:, :, None])[:, :, 0]
         U[:, ::2, ::2] = Ri
     return u, U
 
 
-def _measurements(u: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _measurements(u: np.ndarray, U: np.ndarray, out: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`measurements_from_information` of float64 ``u (m, 4)``, ``U (m, 4, 4)`` with
-    m >= 1, without converting its inputs."""
-    R = np.linalg.inv(U[:, ::2, ::2])
-    R = 0.5 * (R + np.swapaxes(R, 1, 2))
-    return np.einsum("mij,mj->mi", R, u[:, ::2]), R
+    m >= 1 and exactly symmetric position blocks, without converting its inputs; ``out``
+    (6 m,) optionally receives ``R`` (first 4 m entries) and ``z`` (the rest)."""
+    m = len(u)
+    if out is None:
+        out = np.empty(6 * m)
+    R = out[:4 * m].reshape(m, 2, 2)
+    z = out[4 * m:].reshape(m, 2, 1)
+    Up = U[:, ::2, ::2]
+    det = Up[:, 0, 0] * Up[:, 1, 1] - Up[:, 0, 1] * Up[:, 0, 1]
+    np.divide(Up[:, ::-1, ::-1] * _ADJ_SIGN, det[:, None, None], out=R)
+    np.matmul(R, u[:, ::2, None], out=z)
+    return z[:, :, 0], R
 
 
 def measurements_from_information(u: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Inverse of :func:`information_from_measurements`: ``z (m, 2)``, ``R (m, 2, 2)`` from
-    ``u (m, 4)`` and ``U (m, 4, 4)`` whose position block is positive definite."""
+    ``u (m, 4)`` and ``U (m, 4, 4)`` whose position block is positive definite (and symmetric;
+    an asymmetry is averaged out first)."""
     u = np.asarray(u, dtype=np.float64).reshape(-1, 4)
     U = np.asarray(U, dtype=np.float64).reshape(-1, 4, 4)
     if len(u) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2, 2))
+    if np.count_nonzero(U[:, 0, 2] - U[:, 2, 0]):
+        U = 0.5 * (U + U.transpose(0, 2, 1))
     return _measurements(u, U)
 
 
@@ -194,11 +228,9 @@ def make_message(sender: str, stamp: float, sigma: float, tracks: TrackSet,
     """Build a well-formed message from the sender's confirmed ``tracks`` and the detections
     ``z (m, 2)``, ``R (m, 2, 2)`` that updated the tracks ``info_ids (m,)`` this period."""
     u, U = information_from_measurements(z, R)
-    return Message(
-        sender=str(sender), stamp=float(stamp), sigma=float(sigma),
-        ids=tracks.ids.copy(), x=tracks.x.copy(), P=tracks.P.copy(),
-        info_ids=np.array(info_ids, dtype=np.int64).reshape(-1), u=u, U=U,
-    )
+    return _new_message(str(sender), float(stamp), float(sigma), tracks.ids.copy(),
+                        tracks.x.copy(), tracks.P.copy(),
+                        np.array(info_ids, dtype=np.int64).reshape(-1), u, U)
 
 
 _INT64_MAX = np.iinfo(np.int64).max
@@ -281,6 +313,11 @@ def _clearly_pd(A: np.ndarray, rtol: float) -> bool:
     return True
 
 
+_POS_BLOCK = np.zeros((4, 4))
+_POS_BLOCK[::2, ::2] = 1.0
+_POS_BLOCK.flags.writeable = False
+
+
 def _clearly_pd_pair(PU: np.ndarray, n: int, rtol: float) -> bool:
     """:func:`_clearly_pd` of the symmetric ``P = PU[:n]`` and of the position blocks
     ``U[:, ::2, ::2]`` of ``U = PU[n:]`` together (``PU (n + k, 4, 4)``, n + k >= 1), with one
@@ -288,14 +325,13 @@ def _clearly_pd_pair(PU: np.ndarray, n: int, rtol: float) -> bool:
     entries and the identity on the velocity ones, which has a Cholesky factorisation exactly
     when ``U_pos - c I`` is positive definite."""
     S = PU.copy()
-    S[n:, 1::2] = 0.0
-    S[n:, :, 1::2] = 0.0
-    tr = np.trace(S, axis1=1, axis2=2)  # the position block's trace for the U rows
+    S[n:] *= _POS_BLOCK
+    diag = S.reshape(-1, 16)[:, ::5]  # a view of the diagonals
+    tr = diag.sum(axis=1)  # the position block's trace for the U rows
     if not tr.min() > 0:
         return False
-    S[:, _DIAG4, _DIAG4] -= ((rtol + _PD_FAST_MARGIN) * tr)[:, None]
-    S[n:, 1, 1] = 1.0
-    S[n:, 3, 3] = 1.0
+    diag -= ((rtol + _PD_FAST_MARGIN) * tr)[:, None]
+    diag[n:, 1::2] = 1.0
     try:
         np.linalg.cholesky(S)
     except np.linalg.LinAlgError:
@@ -435,7 +471,7 @@ def validate_message_measurements(payload: object, *, receiver: str, now: float,
         raise MessageRejected("ids", f"info_ids from {m.sender!r} are duplicated or not among "
                               "its track ids")
 
-    if n + k and np.count_nonzero(PU - np.swapaxes(PU, 1, 2)):  # not exactly symmetric
+    if n + k and np.count_nonzero(PU - PU.transpose(0, 2, 1)):  # not exactly symmetric
         P = _check_symmetric("P", P, limits.symmetry_rtol)
         U = _check_symmetric("U", U, limits.symmetry_rtol)
         PU[:n], PU[n:] = P, U
@@ -445,9 +481,9 @@ def validate_message_measurements(payload: object, *, receiver: str, now: float,
         _check_pd_exact("U[pos]", U[:, ::2, ::2], limits.pd_rtol)
 
     if k:
-        # entries that must be 0 usually are exactly 0 (make_message builds them with H)
-        if (np.count_nonzero(u[:, 1::2]) or np.count_nonzero(U[:, 1::2])
-                or np.count_nonzero(U[:, ::2, 1::2])):
+        # entries that must be 0 usually are exactly 0 (make_message builds them with H);
+        # U is exactly symmetric here, so its rows 1 and 3 hold every off-block entry
+        if np.count_nonzero(u[:, 1::2]) or np.count_nonzero(U[:, 1::2]):
             scale_u = np.abs(u).max(axis=1)
             scale_U = np.abs(U).max(axis=(1, 2))
             off = np.ones((4, 4), dtype=bool)
@@ -458,14 +494,15 @@ def validate_message_measurements(payload: object, *, receiver: str, now: float,
                 raise MessageRejected("info_structure", f"u/U from {m.sender!r} are not of "
                                       "the form H^T R^-1 z, H^T R^-1 H (velocity entries must "
                                       "be 0)")
-        z, R = _measurements(u, U)
-        zmax = float(np.abs(z).max())
-        if not (zmax <= limits.max_abs_state and math.isfinite(zmax)
-                and np.abs(R).max() <= limits.max_abs_cov):
+        zR = np.empty(6 * k)  # R then z, so that one maximum bounds both in the common case
+        z, R = _measurements(u, U, zR)
+        peak = float(np.abs(zR).max())
+        if not (peak <= min(limits.max_abs_state, limits.max_abs_cov) or (
+                float(np.abs(z).max()) <= limits.max_abs_state
+                and float(np.abs(R).max()) <= limits.max_abs_cov)):
             raise MessageRejected("out_of_range", f"measurements z = U^-1 u from {m.sender!r} "
                                   f"exceed {limits.max_abs_state:g} (or R = U^-1 exceeds "
                                   f"{limits.max_abs_cov:g})")
     else:
         z, R = np.zeros((0, 2)), np.zeros((0, 2, 2))
-    return Message(sender=m.sender, stamp=stamp, sigma=float(m.sigma), ids=ids, x=x, P=P,
-                   info_ids=info_ids, u=u, U=U), z, R
+    return _new_message(m.sender, stamp, float(m.sigma), ids, x, P, info_ids, u, U), z, R

@@ -198,11 +198,12 @@ class LocalTracker:
         (copy before modifying).
         """
         if self._out is None:
-            c = self._meta[:, _CONF].astype(bool)
-            out = TrackSet(self._meta[c, _ID], self._x[c], self._P[c])
-            for a in (out.ids, out.x, out.P):
-                a.flags.writeable = False
-            self._out = out
+            c = np.flatnonzero(self._meta[:, _CONF])
+            ids = self._meta[:, _ID].take(c)
+            x = self._x.take(c, axis=0)
+            P = self._P.take(c, axis=0)
+            ids.flags.writeable = x.flags.writeable = P.flags.writeable = False
+            self._out = TrackSet.trusted(ids, x, P)
         return self._out
 
     def tracks(self) -> TrackSet:
@@ -271,7 +272,6 @@ class LocalTracker:
             x, P = kalman.predict(x, P, self._F, self._Q)
 
         conf = meta[:, _CONF] == 1
-        hit = np.zeros(n, np.int64)
         ti = di = _NONE
         if n and k:
             ti, di = assign(mahalanobis_cost(x, P, z, R), self._gate, conf)
@@ -279,21 +279,25 @@ class LocalTracker:
                 if x is self._x:  # no prediction happened: do not write into the old arrays
                     x, P = x.copy(), P.copy()
                 x[ti], P[ti] = kalman.update(x[ti], P[ti], z[di], R[di])
-                hit[ti] = 1
 
         # life cycle (nothing below can raise: the state may now be written in place)
-        hist = ((meta[:, _HIST] << 1) | hit) & self._hist_mask
-        miss = (meta[:, _MISS] + 1) * (1 - hit)
+        hist = meta[:, _HIST] << 1
+        hist[ti] |= 1  # the hits
+        hist &= self._hist_mask
+        miss = meta[:, _MISS] + 1
+        miss[ti] = 0
         code = self._code[hist]
         newly = (code == _CONFIRM) & ~conf
-        if cfg.min_confirm_displacement > 0 and newly.any():
+        n_new = np.count_nonzero(newly)
+        if cfg.min_confirm_displacement > 0 and n_new:
             d = x[newly][:, ::2] - self._x0[newly]
             newly[newly] = (d * d).sum(1) >= cfg.min_confirm_displacement**2
+            n_new = np.count_nonzero(newly)
         conf |= newly
         dead = np.where(conf, miss >= cfg.max_misses, code == _DROP)
         pa = P[:, 0, 0]
         pc = P[:, 2, 2]
-        if n and (pa + pc > cfg.max_position_var).any():  # the trace bounds lambda_max above
+        if n and np.count_nonzero(pa + pc > cfg.max_position_var):  # trace >= lambda_max
             half_diff = 0.5 * (pa - pc)
             lam_max = 0.5 * (pa + pc) + np.sqrt(half_diff * half_diff + P[:, 0, 2] ** 2)
             dead |= lam_max > cfg.max_position_var
@@ -303,13 +307,13 @@ class LocalTracker:
         # rows of ti ascend (solver order), so the ids of the measured tracks do too
         self._measured_src = (meta[ti, _ID], conf[ti] & ~dead[ti], di, z, R) if len(ti) else None
 
-        n_dead = int(dead.sum())
+        n_dead = np.count_nonzero(dead)
         if n_dead:
             keep = ~dead
             meta, x, P = meta[keep], x[keep], P[keep]
             x0 = x0[keep]
             self.deleted += n_dead
-        self.confirmations += int(newly.sum())
+        self.confirmations += n_new
 
         nb = k - len(di)
         if nb:
@@ -317,8 +321,9 @@ class LocalTracker:
                 self._grow_birth_templates(nb)
             free = np.ones(k, bool)
             free[di] = False
+            zb = z[free]
             xb = np.zeros((nb, 4))
-            xb[:, ::2] = z[free]
+            xb[:, ::2] = zb
             Pb = self._birth_P[:nb].copy()
             Pb[:, ::2, ::2] = R[free]
             mb = self._birth_meta[:nb].copy()
@@ -330,7 +335,7 @@ class LocalTracker:
             meta = np.concatenate((meta, mb))
             x = np.concatenate((x, xb))
             P = np.concatenate((P, Pb))
-            x0 = np.concatenate((x0, z[free]))
+            x0 = np.concatenate((x0, zb))
 
         self._meta, self._x, self._P, self._x0 = meta, x, P, x0
         self._t = t
@@ -410,6 +415,20 @@ class LocalTracker:
         Pn = self._P.copy()
         xn[pos] = x
         Pn[pos] = 0.5 * (P + P.swapaxes(-1, -2))
+        self._x, self._P = xn, Pn
+        self._out = None
+
+    def set_estimates_validated(self, ids: np.ndarray, x: np.ndarray, P: np.ndarray) -> None:
+        """:meth:`set_estimates` for callers that guarantee its preconditions (the fusion
+        agent writing back results for ids of :meth:`confirmed`): ``ids (m,)`` int64 ids of
+        tracks alive now (distinct, any order), ``x (m, 4)`` finite float64, ``P (m, 4, 4)``
+        finite float64, exactly symmetric and positive definite. Nothing is checked (the
+        result is what :meth:`set_estimates` stores for such input)."""
+        pos = np.searchsorted(self._meta[:, _ID], ids)
+        xn = self._x.copy()
+        Pn = self._P.copy()
+        xn[pos] = x
+        Pn[pos] = P
         self._x, self._P = xn, Pn
         self._out = None
 
