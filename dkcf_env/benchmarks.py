@@ -21,8 +21,10 @@ from dkcf_env.scenario import Scenario
 __all__ = ["env_vs_floor", "pipeline_vs_floor", "sweep_shared_vs_per_trial"]
 
 
-def _floor_loop(env, data: mujoco.MjData, periods: int) -> float:
-    """Seconds for ``periods`` floor periods on ``data`` (held wheel command in data.ctrl)."""
+def _floor_loop(env, data: mujoco.MjData, periods: int, ctrl: np.ndarray | None = None) -> float:
+    """Seconds for ``periods`` floor periods on ``data``: the wheel command held in data.ctrl,
+    or, with ``ctrl`` (periods, nu), set from its row k at period k (the same commands an
+    episode applied, so the floor runs the episode's own trajectory and contacts)."""
     model = env.model
     fs = env.frame_skip
     casts = []
@@ -32,8 +34,11 @@ def _floor_loop(env, data: mujoco.MjData, periods: int) -> float:
         vec[:, 0], vec[:, 1] = np.cos(lidar.angles), np.sin(lidar.angles)
         casts.append((lidar.site, lidar.body, vec.reshape(-1), np.empty(n, np.int32),
                       np.empty(n), np.empty(3 * n), n, lidar.spec.range_max, lidar.geomgroup))
+    rows = [None] * periods if ctrl is None else list(ctrl)
     t0 = time.perf_counter()
-    for _ in range(periods):
+    for row in rows:
+        if row is not None:
+            data.ctrl[:] = row
         for _ in range(fs):
             mujoco.mj_step(model, data)
         for site, body, vec, gid, dist, normal, n, rmax, group in casts:
@@ -42,9 +47,17 @@ def _floor_loop(env, data: mujoco.MjData, periods: int) -> float:
     return time.perf_counter() - t0
 
 
-def _explorer_loop(sc: Scenario, seed: int) -> float:
-    """Seconds for one episode of env + explorers alone (no agents, no recording): what every
-    episode costs before any tracking."""
+def _explorer_loop(sc: Scenario, seed: int) -> tuple[float, mujoco.MjData, np.ndarray]:
+    """One episode of env + explorers alone (no agents, no recording): what every episode
+    costs before any tracking.
+
+    Returns:
+        (wall seconds, a copy of the MjData right after reset, (periods, nu) wheel commands the
+        env applied each period); the explorer never sees tracks, so these are the commands
+        and the start state of every variant's episode of this seed.
+    """
+    import copy
+
     from dkcf_env.env import parallel_env
     from dkcf_env.policies import make_explorers
 
@@ -52,12 +65,16 @@ def _explorer_loop(sc: Scenario, seed: int) -> float:
     try:
         t0 = time.perf_counter()
         obs, _ = env.reset(seed=seed)
+        start = copy.copy(env.data)
         policies = make_explorers(env)
+        ctrl = []
         while env.agents:
             obs, *_ = env.step({a: policies[a](obs[a]) for a in env.agents})
-        return time.perf_counter() - t0
+            ctrl.append(env.data.ctrl.copy())
+        wall = time.perf_counter() - t0
     finally:
         env.close()
+    return wall, start, np.array(ctrl)
 
 
 def env_vs_floor(seconds: float = 10.0, scenario: str | Scenario = "paper", rounds: int = 7,
@@ -156,7 +173,6 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
     sc = make_scenario(scenario, seconds)
     env = parallel_env(scenario=sc)
     periods = sc.max_cycles
-    actions = {a: np.array([0.2, 0.15], dtype=np.float32) for a in env.possible_agents}
     pipe_times, floor_times, replay_times, explore_times = [], [], [], []
     try:
         for k in range(rounds):
@@ -166,13 +182,9 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
             t0 = time.perf_counter()
             replay(res.recording, variant)
             replay_times.append(time.perf_counter() - t0)
-            explore_times.append(_explorer_loop(sc, seed + k))
-            env.reset(seed=seed + k)
-            env.step(actions)
-            floor_data = mujoco.MjData(env.model)
-            mujoco.mj_forward(env.model, floor_data)
-            floor_data.ctrl[:] = env.data.ctrl
-            floor_times.append(_floor_loop(env, floor_data, periods))
+            wall, start, ctrl = _explorer_loop(sc, seed + k)
+            explore_times.append(wall)
+            floor_times.append(_floor_loop(env, start, len(ctrl), ctrl) * periods / len(ctrl))
     finally:
         env.close()
     pipe_best, pipe_med = min(pipe_times), float(np.median(pipe_times))
