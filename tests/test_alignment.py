@@ -53,6 +53,32 @@ def test_kabsch_returns_best_proper_rotation_for_mirrored_points():
         assert sse <= np.sum((p - q @ Rm.T - t) ** 2) + 1e-9
 
 
+def _svd_kabsch(p, q, w):
+    """Arun / Umeyama: SVD of the weighted cross-covariance with the reflection fix."""
+    wn = w / w.sum()
+    pc, qc = wn @ p, wn @ q
+    U, _, Vt = np.linalg.svd((q - qc).T @ ((p - pc) * wn[:, None]))
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    Rm = Vt.T @ np.diag([1.0, d]) @ U.T
+    return np.array([*(pc - Rm @ qc), np.arctan2(Rm[1, 0], Rm[0, 0])])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_closed_form_kabsch_equals_the_svd_solution(seed):
+    """The closed-form angle atan2(B, A) is the SVD solution with the reflection fix, for
+    noisy, weighted and (seed 5) mirrored correspondences."""
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-5, 5, size=(12, 2))
+    p = se2_apply(rng.uniform(-3, 3, 3), q) + rng.normal(0, 0.3, (12, 2))
+    if seed == 5:
+        p = q * np.array([-1.0, 1.0])
+    w = rng.uniform(0.1, 3.0, 12)
+    est, sse = kabsch_2d(p, q, w)
+    np.testing.assert_allclose(est, _svd_kabsch(p, q, w), rtol=1e-9, atol=1e-12)
+    r = p - q @ rotation(est[2]).T - est[:2]
+    np.testing.assert_allclose(sse, w @ (r ** 2).sum(1), rtol=1e-12)
+
+
 def test_kabsch_rejects_bad_input():
     with pytest.raises(ValueError):
         kabsch_2d(np.zeros((1, 2)), np.zeros((1, 2)))

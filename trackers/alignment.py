@@ -69,9 +69,6 @@ __all__ = [
 ALIGNMENT_STATUSES = ("accepted", "reset", "few_objects", "few_pairs", "collinear",
                       "inconsistent")
 
-_J2 = np.array([[0.0, -1.0], [1.0, 0.0]])  # d R(theta) / d theta = R(theta) @ _J2
-
-
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Angle(s) wrapped to (-pi, pi]."""
     w = np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2.0 * np.pi)
@@ -100,8 +97,8 @@ def kabsch_2d(p: np.ndarray, q: np.ndarray, w: np.ndarray | None = None
 
     Returns:
         ``params (3,)`` = (tx, ty, theta) minimising ``sum w |p - R q - t|^2`` over proper
-        rotations (det R = +1: the SVD solution is corrected when it is a reflection), and the
-        weighted sum of squared residuals.
+        rotations (det R = +1; in closed form, equal to the SVD solution with the reflection
+        fix up to rounding), and the weighted sum of squared residuals.
     """
     p = np.asarray(p, dtype=np.float64)
     q = np.asarray(q, dtype=np.float64)
@@ -116,25 +113,36 @@ def kabsch_2d(p: np.ndarray, q: np.ndarray, w: np.ndarray | None = None
     return params, float(w @ np.einsum("ni,ni->n", r, r))
 
 
-_DIAG = (np.diag([1.0, -1.0]), np.eye(2))  # diag(1, d) for d = -1, +1 (read only)
-
-
 def _kabsch_params(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
     """:func:`kabsch_2d`'s params without validation: ``p, q (N, 2)`` float64, ``w (N,)``
     valid (the aligner's own arrays)."""
-    wn = w / w.sum()
-    pc = wn @ p
-    qc = wn @ q
-    C = (q - qc).T @ ((p - pc) * wn[:, None])  # sum w q' p'^T
-    U, _, Vt = np.linalg.svd(C)
-    # det of the orthogonal V U^T is +-1, so the closed form has the sign of LAPACK's det
-    M = Vt.T @ U.T
-    d = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-    Rm = Vt.T @ _DIAG[bool(d >= 0)] @ U.T
-    theta = math.atan2(Rm[1, 0], Rm[0, 0])
-    Rm = rotation(theta)
-    t = pc - Rm @ qc
-    return np.array([t[0], t[1], theta])
+    X = np.empty((5, len(p)))
+    X[:2] = p.T
+    X[2:4] = q.T
+    X[4] = w
+    return _kabsch_columns(X)[0]
+
+
+def _kabsch_columns(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Weighted 2D Kabsch in closed form on the columns ``X (5, N)`` = (p_x, p_y, q_x, q_y,
+    w): returns ``params (3,)``, the normalised weights ``wn (N,)`` and the weighted
+    centred source coordinates ``wn * (q - q_c)`` as ``(2, N)`` (reused by the caller).
+
+    With ``p', q'`` centred on the weighted centroids, ``sum w |p' - R q'|^2`` is least where
+    ``cos(theta) A + sin(theta) B`` is largest, ``A = sum w p'.q'``, ``B = sum w q' x p'``:
+    ``theta = atan2(B, A)``, the proper rotation the SVD solution with the reflection fix
+    gives (equal up to rounding)."""
+    wt = X[4]
+    wn = wt / wt.sum()
+    cen = X[:4] @ wn
+    D = X[:4] - cen[:, None]
+    Dq = D[2:] * wn
+    (m00, m01), (m10, m11) = (Dq @ D[:2].T).tolist()  # m_ab = sum wn q'_a p'_b
+    theta = math.atan2(m01 - m10, m00 + m11)
+    c, s = math.cos(theta), math.sin(theta)
+    pcx, pcy, qcx, qcy = cen.tolist()
+    return (np.array([pcx - (c * qcx - s * qcy), pcy - (s * qcx + c * qcy), theta]), wn,
+            np.stack((Dq, D[2:])))
 
 
 def transform_from_two_pairs(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -148,16 +156,6 @@ def transform_from_two_pairs(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     Rm = rotation(theta)
     t = p.mean(axis=1) - np.einsum("kij,kj->ki", Rm, q.mean(axis=1))
     return np.column_stack([t, theta])
-
-
-def _jacobian_rows(params: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """``d(R q + t)/d(tx, ty, theta)`` for points ``q (N, 2)`` -> ``(N, 2, 3)``."""
-    Rm = rotation(params[2])
-    J = np.zeros((len(q), 2, 3))
-    J[:, 0, 0] = 1.0
-    J[:, 1, 1] = 1.0
-    J[:, :, 2] = q @ (Rm @ _J2).T
-    return J
 
 
 def _transform_parts(params: np.ndarray) -> tuple[float, float, float, float]:
@@ -378,8 +376,10 @@ class Alignment:
     def aged(self, t: float, drift_cov_rate: np.ndarray) -> Alignment:
         """The same transform with its covariance grown by the drift over ``t - stamp``."""
         dt = max(0.0, t - self.stamp)
-        return Alignment(self.params, self.cov + dt * drift_cov_rate, self.stamp,
-                         self.n_pairs, self.n_objects)
+        out = object.__new__(Alignment)  # the frozen dataclass's fields, set as __init__ would
+        out.__dict__.update(params=self.params, cov=self.cov + dt * drift_cov_rate,
+                            stamp=self.stamp, n_pairs=self.n_pairs, n_objects=self.n_objects)
+        return out
 
 
 def _even_positions(n: int, num: int) -> np.ndarray:
@@ -414,9 +414,12 @@ class _Window:
     """Arrays of one window state that the estimation derives once and reuses: the pairs,
     contiguous coordinate columns, dense object indices, instants and grouping keys."""
 
-    __slots__ = ("a", "b", "inv_a", "inv_b", "k_ab", "k_ta", "k_tb", "p", "p0", "p1", "q",
-                 "q0", "q1", "s", "starts", "stops", "t", "times", "total_ab")
+    __slots__ = ("X", "a", "b", "inv_a", "inv_b", "k_ab", "k_ta", "k_tb", "p", "p0",
+                 "p1", "q", "q0", "q1", "s", "starts", "stops", "t", "times", "total_ab")
 
+
+_F_SCALE = np.array([-2.0, -2.0, -2.0, -2.0, 2.0, 2.0])  # of the features c, s, t, ...
+_F_SCALE.flags.writeable = False
 
 #: Elements per (hypotheses x pairs) block of the MSAC scoring: small enough that the block's
 #: temporaries stay in cache (the rows are independent, so blocking does not change results).
@@ -438,6 +441,7 @@ class FrameAligner:
         self._alloc(256)
         self._triu: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # np.triu_indices(n, 1)
         self._gate_m2 = float(chi2.ppf(config.consistency_probability, 3))
+        self._rate = config.drift_cov_rate  # computed once: the property builds it anew
         self._accepted: Alignment | None = None
         self._inconsistent = 0
         self._candidate: Alignment | None = None
@@ -484,6 +488,15 @@ class FrameAligner:
             raise ValueError("add_pairs: ids, z and R must have equal lengths")
         if not (np.isfinite(own_z).all() and np.isfinite(nbr_z).all() and math.isfinite(t)):
             raise ValueError("add_pairs: t and positions must be finite")
+        self._add_pairs_trusted(float(t), own_ids, own_z, own_R, nbr_ids, nbr_z, nbr_R)
+
+    def _add_pairs_trusted(self, t: float, own_ids: np.ndarray, own_z: np.ndarray,
+                           own_R: np.ndarray, nbr_ids: np.ndarray, nbr_z: np.ndarray,
+                           nbr_R: np.ndarray) -> None:
+        """:meth:`add_pairs` of arrays its checks would accept unchanged: int64 ids ``(m,)``,
+        ``(k,)``, finite float64 ``(m, 2)``, ``(k, 2)`` positions and ``(m, 2, 2)``,
+        ``(k, 2, 2)`` covariances, finite ``t`` (the fusion agent's own and validated
+        arrays)."""
         m, k = len(own_ids), len(nbr_ids)
         if m == 0 or k == 0:
             return
@@ -493,7 +506,7 @@ class FrameAligner:
             self._alloc(max(256, 2 * (n + mk)))
         h0, h1 = self._hi, self._hi + mk
         # own-major order: row i * k + j pairs own detection i with neighbour detection j
-        self._bt[h0:h1] = float(t)
+        self._bt[h0:h1] = t
         self._ba[h0:h1].reshape(m, k)[:] = own_ids[:, None]
         self._bb[h0:h1].reshape(m, k)[:] = nbr_ids[None, :]
         self._bp[h0:h1].reshape(m, k, 2)[:] = own_z[:, None, :]
@@ -529,7 +542,7 @@ class FrameAligner:
         the first data) before any estimate, or None without a prior."""
         if self._accepted is None:
             return None
-        return self._accepted.aged(t, self.config.drift_cov_rate)
+        return self._accepted.aged(t, self._rate)
 
     def _ensure_prior(self, t: float) -> None:
         c = self.config
@@ -559,7 +572,7 @@ class FrameAligner:
 
     def _consistent(self, a: Alignment, b: Alignment, t: float) -> bool:
         """Whether two estimates agree (chi-square(3) test on their difference, each aged)."""
-        rate = self.config.drift_cov_rate
+        rate = self._rate
         a, b = a.aged(t, rate), b.aged(t, rate)
         d = b.params - a.params
         d[2] = wrap_angle(d[2])
@@ -597,8 +610,12 @@ class FrameAligner:
             return None
         t = w.t = self._bt[lo:hi]
         w.p, w.q, w.s = self._bp[lo:hi], self._bq[lo:hi], self._bs[lo:hi]
-        w.p0, w.p1 = w.p[:, 0].copy(), w.p[:, 1].copy()
-        w.q0, w.q1 = w.q[:, 0].copy(), w.q[:, 1].copy()
+        # contiguous rows p_x, p_y, q_x, q_y, weight 1 / s; object ids a, b
+        X = w.X = np.empty((5, len(t)))
+        X[:2] = w.p.T
+        X[2:4] = w.q.T
+        np.divide(1.0, w.s, out=X[4])
+        w.p0, w.p1, w.q0, w.q1 = X[0], X[1], X[2], X[3]
         if (t[1:] >= t[:-1]).all():
             # instants are runs of equal t, already in increasing order
             new = np.flatnonzero(t[1:] != t[:-1]) + 1
@@ -651,23 +668,23 @@ class FrameAligner:
             hyp = np.zeros((0, 3))
         else:
             i, j = np.concatenate(ii), np.concatenate(jj)
-            ok = (w.a[i] != w.a[j]) & (w.b[i] != w.b[j])
-            pi0, pi1, pj0, pj1 = w.p0[i], w.p1[i], w.p0[j], w.p1[j]
-            qi0, qi1, qj0, qj1 = w.q0[i], w.q1[i], w.q0[j], w.q1[j]
-            # segment vectors j - i and their lengths (np.linalg.norm's sqrt of the sum of
-            # squares, same operations)
-            dpx, dpy, dqx, dqy = pj0 - pi0, pj1 - pi1, qj0 - qi0, qj1 - qi1
-            dp = np.sqrt(dpx * dpx + dpy * dpy)
-            dq = np.sqrt(dqx * dqx + dqy * dqy)
+            ok = (w.a[i] != w.a[j]) & (w.b[i] != w.b[j])  # distinct objects on both sides
+            # (take along axis 1: much cheaper than X[:4, i] on small arrays)
+            X4 = w.X[:4]
+            Xi, Xj = X4.take(i, axis=1), X4.take(j, axis=1)
+            # segment vectors j - i (rows p_x, p_y, q_x, q_y) and their lengths (np.linalg
+            # .norm's sqrt of the sum of squares, same operations)
+            D = Xj - Xi
+            D2 = D * D
+            dp, dq = np.sqrt(D2[0::2] + D2[1::2])
             ok &= (np.abs(dp - dq) < c.distance_tolerance) & (dp >= c.min_baseline)
             # transform_from_two_pairs on the passing samples, the same operations per row
-            pi0, pi1, pj0, pj1 = pi0[ok], pi1[ok], pj0[ok], pj1[ok]
-            qi0, qi1, qj0, qj1 = qi0[ok], qi1[ok], qj0[ok], qj1[ok]
-            theta = np.arctan2(dpy[ok], dpx[ok]) - np.arctan2(dqy[ok], dqx[ok])
+            sel = np.flatnonzero(ok)
+            D = D.take(sel, axis=1)
+            theta = np.arctan2(D[1], D[0]) - np.arctan2(D[3], D[2])
             theta = np.pi - np.mod(np.pi - theta, 2.0 * np.pi)
             cs, sn = np.cos(theta), np.sin(theta)
-            mpx, mpy = (pi0 + pj0) / 2, (pi1 + pj1) / 2
-            mqx, mqy = (qi0 + qj0) / 2, (qi1 + qj1) / 2
+            mpx, mpy, mqx, mqy = (Xi.take(sel, axis=1) + Xj.take(sel, axis=1)) / 2
             hyp = np.empty((len(theta), 3))
             np.subtract(mpx, cs * mqx - sn * mqy, out=hyp[:, 0])
             np.subtract(mpy, sn * mqx + cs * mqy, out=hyp[:, 1])
@@ -748,18 +765,19 @@ class FrameAligner:
         F = np.empty((K, 8))
         F[:, 0] = 1.0
         F[:, 1] = tx * tx + ty * ty
-        F[:, 2] = -2.0 * c
-        F[:, 3] = -2.0 * s
-        F[:, 4] = -2.0 * tx
-        F[:, 5] = -2.0 * ty
-        F[:, 6] = 2.0 * (c * tx + s * ty)
-        F[:, 7] = 2.0 * (c * ty - s * tx)
+        F[:, 2] = c
+        F[:, 3] = s
+        F[:, 4:6] = params[:, :2]
+        F[:, 6] = c * tx + s * ty
+        F[:, 7] = c * ty - s * tx
+        F[:, 2:] *= _F_SCALE  # powers of two: exact
         G = np.empty((8, N))
-        G[0] = p0 * p0 + p1 * p1 + q0 * q0 + q1 * q1
+        G[4], G[5], G[6], G[7] = p0, p1, q0, q1
+        sq = G[4:] * G[4:]
+        G[0] = sq[0] + sq[1] + sq[2] + sq[3]
         G[1] = 1.0
         G[2] = p0 * q0 + p1 * q1
         G[3] = p1 * q0 - p0 * q1
-        G[4], G[5], G[6], G[7] = p0, p1, q0, q1
         approx = np.empty(K)
         rows = max(1, min(K, _SCORE_BLOCK // max(N, 1)))
         buf = np.empty((rows, N))
@@ -767,13 +785,16 @@ class FrameAligner:
             k1 = min(K, k0 + rows)
             r2 = np.matmul(F[k0:k1], G, out=buf[:k1 - k0])
             np.minimum(r2, d2, out=r2).sum(axis=1, out=approx[k0:k1])
-        S = (float(np.max(np.abs(p0) + np.abs(p1))) + float(np.max(np.abs(q0) + np.abs(q1)))
+        ab = np.abs(G[4:])
+        S = (float((ab[0] + ab[1]).max()) + float((ab[2] + ab[3]).max())
              + float(np.max(np.abs(tx) + np.abs(ty))) + 1.0)
         u = 2.0 ** -53
         bound = N * (64.0 * u * S * S) + 2.0 * N * N * u * d2
         if not math.isfinite(bound + float(approx.min())):
             return int(np.argmin(cls._msac_costs(params, cs, sn, p0, p1, q0, q1, d2)))
         cand = np.flatnonzero(approx <= float(approx.min()) + 4.0 * bound)
+        if len(cand) == 1:  # the only hypothesis that can have the least exact cost
+            return int(cand[0])
         exact = cls._msac_costs(params[cand], cs[cand], sn[cand], p0, p1, q0, q1, d2)
         return int(cand[int(np.argmin(exact))])
 
@@ -808,11 +829,15 @@ class FrameAligner:
         return idx[np.sort(o[head])]
 
     def _inliers(self, params: np.ndarray, w: _Window) -> np.ndarray:
+        return self._inliers_r2(params, w)[0]
+
+    def _inliers_r2(self, params: np.ndarray, w: _Window) -> tuple[np.ndarray, np.ndarray]:
         """Sorted window indices of the inliers under ``params (3,)``: residual below
         ``inlier_distance``; per instant and object (own side first, then neighbour side)
         only the one of least residual (ties: the older pair); and a correspondence (own
         object, neighbour object) only if it is an inlier at no less than
-        ``min_pair_support`` of the pairs it forms in the window."""
+        ``min_pair_support`` of the pairs it forms in the window. (``_inliers_r2`` also
+        returns the squared residuals ``(N,)`` of all pairs.)"""
         c = self.config
         r = self._residuals2(params, w)
         idx = np.flatnonzero(r < c.inlier_distance ** 2)
@@ -824,7 +849,7 @@ class FrameAligner:
             hits = np.bincount(key, minlength=len(w.total_ab))
             idx = idx[hits[key] / w.total_ab[key] >= c.min_pair_support]
         idx.sort()
-        return idx
+        return idx, r
 
     def _estimate(self, t: float) -> tuple[str, Alignment | None]:
         c = self.config
@@ -840,16 +865,18 @@ class FrameAligner:
             best = self._best_hypothesis(hyp, w.p0, w.p1, w.q0, w.q1, d2)
         else:  # evenly spread pairs (spacing > 1: distinct, increasing)
             score = _even_positions(n, c.score_samples)
-            best = self._best_hypothesis(hyp, w.p0[score], w.p1[score], w.q0[score],
-                                         w.q1[score], d2)
+            Xs = w.X[:4].take(score, axis=1)
+            best = self._best_hypothesis(hyp, Xs[0], Xs[1], Xs[2], Xs[3], d2)
         params = hyp[best]
         # three refinements; once the inliers repeat, further ones reproduce them exactly
-        inl = self._inliers(params, w)
+        inl, r2 = self._inliers_r2(params, w)
+        fit = None  # (inliers, normalised weights, (2, 2, n) weighted / centred q) of params
         for _ in range(3):
             if len(inl) < 2:
                 return "few_pairs", None
-            params = _kabsch_params(w.p[inl], w.q[inl], 1.0 / w.s[inl])
-            prev, inl = inl, self._inliers(params, w)
+            params, wn, dq = _kabsch_columns(w.X.take(inl, axis=1))
+            fit = (inl, wn, dq)
+            prev, (inl, r2) = inl, self._inliers_r2(params, w)
             if np.array_equal(inl, prev):
                 break
         n = len(inl)
@@ -859,15 +886,29 @@ class FrameAligner:
             return "few_objects", None
         if n < c.min_pairs:
             return "few_pairs", None
-        q, wt = w.q[inl], 1.0 / w.s[inl]
-        qc = (wt / wt.sum()) @ q
-        scatter = ((q - qc) * (wt / wt.sum())[:, None]).T @ (q - qc)
-        if math.sqrt(max(np.linalg.eigvalsh(scatter)[0], 0.0)) < c.min_spread:
+        Xi = w.X.take(inl, axis=1)
+        if fit[0] is not inl and not np.array_equal(fit[0], inl):
+            wt = Xi[4]
+            wn = wt / wt.sum()
+            Dq = Xi[2:4] - (Xi[2:4] @ wn)[:, None]
+            dq = np.stack((Dq * wn, Dq))
+        else:
+            wn, dq = fit[1], fit[2]
+        # weighted scatter of the source points; its smaller eigenvalue in closed form
+        (s00, s01), (_, s11) = (dq[0] @ dq[1].T).tolist()
+        lam = 0.5 * (s00 + s11) - math.hypot(0.5 * (s00 - s11), s01)
+        if math.sqrt(max(lam, 0.0)) < c.min_spread:
             return "collinear", None
-        J = _jacobian_rows(params, q)
-        info = np.einsum("nki,nkj,n->ij", J, J, wt)
-        res = w.p[inl] - (q @ rotation(params[2]).T + params[:2])
-        var_factor = float(np.einsum("ni,ni,n->", res, res, wt)) / max(1, 2 * n - 3)
+        # Gauss-Newton information sum_k w_k J_k^T J_k with J_k = [I, dR/dtheta q_k]: the
+        # rotation column g = R J2 q has sum w g = R J2 sum w q and |g| = |q|
+        wt = Xi[4]
+        S = float(wt.sum())
+        sq0, sq1 = (Xi[2:4] @ wt).tolist()
+        H = float(wt @ (Xi[2] * Xi[2] + Xi[3] * Xi[3]))
+        ct, st = math.cos(params[2]), math.sin(params[2])
+        g0, g1 = -st * sq0 - ct * sq1, ct * sq0 - st * sq1
+        # r2: the squared residuals under the final params (the last inlier search)
+        var_factor = float(wt @ r2[inl]) / max(1, 2 * n - 3)
         # distinct (own object, decorrelation block) rows, compared as float64 like a
         # column_stack of the two
         obj = w.a[inl].astype(np.float64)
@@ -875,5 +916,16 @@ class FrameAligner:
         o = np.lexsort((blk, obj))
         obj, blk = obj[o], blk[o]
         n_indep = 1 + int(np.count_nonzero((obj[1:] != obj[:-1]) | (blk[1:] != blk[:-1])))
-        cov = np.linalg.inv(info) * max(1.0, var_factor) * (n / n_indep)
-        return "accepted", Alignment(params, 0.5 * (cov + cov.T), float(t), n, n_obj)
+        scale = max(1.0, var_factor) * (n / n_indep)
+        # inverse of [[S, 0, g0], [0, S, g1], [g0, g1, H]] by its adjugate (exactly symmetric)
+        det = S * (S * H - g0 * g0 - g1 * g1)
+        if not (det > 0 and math.isfinite(det)):
+            info = np.array([[S, 0.0, g0], [0.0, S, g1], [g0, g1, H]])
+            cov = np.linalg.inv(info) * scale
+            cov = 0.5 * (cov + cov.T)
+        else:
+            f = scale / det
+            c01, c02, c12 = g0 * g1 * f, -S * g0 * f, -S * g1 * f
+            cov = np.array([[(S * H - g1 * g1) * f, c01, c02], [c01, (S * H - g0 * g0) * f, c12],
+                            [c02, c12, S * S * f]])
+        return "accepted", Alignment(params, cov, float(t), n, n_obj)

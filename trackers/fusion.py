@@ -433,7 +433,9 @@ class FusionAgent:
                 aligner = self._aligners[m.sender] = FrameAligner(self.aligner)
             mine = self._own_measurements_at(m.stamp)
             if mine is not None:
-                aligner.add_pairs(m.stamp, mine[0], mine[1], mine[2], m.info_ids, nz, nR)
+                # trusted: the tracker's own measurements and the validated message's
+                aligner._add_pairs_trusted(m.stamp, mine[0], mine[1], mine[2], m.info_ids,
+                                           nz, nR)
             aligner.update(t)
         al = self.alignment(m.sender, t)
         if al is None:
