@@ -103,7 +103,7 @@ def parse_observation(
         raise ValueError(
             f"agent {agent!r}: obs['scan'] must have shape ({n_beams},), got {scan.shape}"
         )
-    if pose.shape != (3,) or not np.isfinite(pose).all():
+    if pose.shape != (3,) or not all(map(math.isfinite, pose.tolist())):
         raise ValueError(f"agent {agent!r}: obs['pose'] must be 3 finite numbers, got {pose!r}")
     if cov.shape != (3, 3):
         raise ValueError(f"agent {agent!r}: obs['pose_cov'] must be a finite (3, 3) array")
@@ -114,8 +114,10 @@ def parse_observation(
                 abs(c22), 1e-300)  # fmt: skip
     if max(abs(c01 - c10), abs(c02 - c20), abs(c12 - c21)) > 1e-6 * scale:
         raise ValueError(f"agent {agent!r}: obs['pose_cov'] is not symmetric")
-    cov = 0.5 * (cov + cov.T)
-    if not _clearly_positive_definite(cov, scale):
+    # symmetrised (0.5 (a + a) == a exactly, so the diagonal is kept as it is)
+    s01, s02, s12 = 0.5 * (c01 + c10), 0.5 * (c02 + c20), 0.5 * (c12 + c21)
+    cov = np.array([[c00, s01, s02], [s01, c11, s12], [s02, s12, c22]])
+    if not _clearly_positive_definite(c00, s01, s02, c11, s12, c22, scale):
         w, v = np.linalg.eigh(cov)
         if w[0] < -1e-6 * scale:
             raise ValueError(
@@ -127,15 +129,16 @@ def parse_observation(
     return scan, pose, cov
 
 
-def _clearly_positive_definite(cov: np.ndarray, scale: float) -> bool:
-    """Whether symmetric ``cov`` (3, 3) is positive definite with its smallest eigenvalue above
-    ~1e-8 ``scale`` (``scale`` = its largest absolute entry), so far above rounding that an
+def _clearly_positive_definite(
+    a: float, b: float, c: float, d: float, e: float, f: float, scale: float
+) -> bool:
+    """Whether the symmetric 3x3 matrix ``[[a, b, c], [b, d, e], [c, e, f]]`` is positive
+    definite with its smallest eigenvalue above ~1e-8 ``scale`` (``scale`` = its largest absolute entry), so far above rounding that an
     eigendecomposition cannot find a negative one; False means "undecided", not "indefinite".
 
     Sylvester's criterion with margins far above the rounding of the minors makes it positive
     definite, and then ``lambda_min = det / (lambda_2 lambda_3) >= 4 det / trace^2``.
     """
-    a, b, c, _, d, e, _, _, f = cov.ravel().tolist()
     minor2 = a * d - b * b
     det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
     tr = a + d + f

@@ -68,7 +68,21 @@ def mahalanobis_cost(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray)
     a = P[:, None, 0, 0] + R[None, :, 0, 0]
     b = P[:, None, 0, 2] + R[None, :, 0, 1]
     c = P[:, None, 2, 2] + R[None, :, 1, 1]
-    return (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / (a * c - b * b)
+    # (c dx^2 - 2 b dx dy + a dy^2) / (a c - b^2), evaluated in that order, in place
+    m2 = c * dx
+    m2 *= dx
+    t = b * 2.0
+    t *= dx
+    t *= dy
+    m2 -= t
+    a_dy = a * dy
+    a_dy *= dy
+    m2 += a_dy
+    a *= c
+    b *= b
+    a -= b
+    m2 /= a
+    return m2
 
 
 def assign(

@@ -137,7 +137,7 @@ def _dense_labels(x: np.ndarray, y: np.ndarray, eps: float, eps2: float, min_sam
         if (np.abs(d2 - eps2) <= _BRUTE_RTOL * (sq[:, None] + sq + eps2)).any():
             return _sklearn(np.stack((x, y), axis=1), eps, min_samples)
     adj = d2 <= eps2  # symmetric (the squares of dx and -dx are equal), diagonal True
-    ci = np.flatnonzero(np.add.reduce(adj, axis=1) >= min_samples)
+    ci = (np.add.reduce(adj, axis=1) >= min_samples).nonzero()[0]
     nc = len(ci)
     if nc == 0:
         return np.full(n, -1, np.intp)
@@ -150,7 +150,7 @@ def _dense_labels(x: np.ndarray, y: np.ndarray, eps: float, eps2: float, min_sam
     lab = np.maximum.accumulate(np.where(run_start, arc, 0))
     # lab is non-decreasing, so the least label among a point's core neighbours is that of
     # its first core neighbour (argmax of a boolean row): a cheap fixed-point test
-    monotone = np.array_equal(lab[cadj.argmax(axis=1)], lab)
+    monotone = bool((lab[cadj.argmax(axis=1)] == lab).all())
     if not monotone:
         while True:
             m = np.where(cadj, lab, nc).min(axis=1)  # <= lab: the diagonal is set

@@ -154,7 +154,7 @@ class StaticMap:
             return self._distance_xy(p[:, 0], p[:, 1]) <= margin
         code = grid.lookup(p)
         out = code == _ON
-        near = np.flatnonzero(code == _STRADDLE)
+        near = (code == _STRADDLE).nonzero()[0]
         if len(near):
             q = p[near]
             out[near] = self._distance_xy(q[:, 0], q[:, 1]) <= margin

@@ -198,7 +198,7 @@ class LocalTracker:
         (copy before modifying).
         """
         if self._out is None:
-            c = np.flatnonzero(self._meta[:, _CONF])
+            c = self._meta[:, _CONF].nonzero()[0]
             ids = self._meta[:, _ID].take(c)
             x = self._x.take(c, axis=0)
             P = self._P.take(c, axis=0)
