@@ -284,7 +284,8 @@ def simulation_key(trial: Trial) -> tuple:
         detector = configure(trial.variant).detector
     except ValueError:
         detector = ("unknown variant", trial.variant)
-    return (trial.scenario, trial.seconds, trial.overrides, trial.seed, repr(detector))
+    # overrides as canonical JSON: 1, 1.0 and True are different trials, and here too
+    return (trial.scenario, trial.seconds, trial.overrides_json, trial.seed, repr(detector))
 
 
 def group_by_simulation(trials: Sequence[Trial]) -> list[tuple[Trial, ...]]:
@@ -301,8 +302,10 @@ def execute_shared_episodes(trials: Sequence[Trial]) -> list[dict]:
     replayed on its recording (:func:`dkcf_env.rollout.replay`), which gives the rows those
     trials would get from their own simulation, bit for bit, at the cost of their trackers only.
 
-    Never raises for an error of a trial: a failed simulation fails every trial of the group
-    (each record carries the error and traceback); a failed replay fails that trial alone.
+    Never raises for an error of a trial, and a trial fails only for its own reasons: a failed
+    replay fails that trial alone; when the simulation fails (which may be its variant's
+    tracker), that trial is recorded as failed and the next trial of the group is simulated
+    in its place, and so on.
     """
     from dkcf_env.rollout import replay, run_episode
 
@@ -311,12 +314,11 @@ def execute_shared_episodes(trials: Sequence[Trial]) -> list[dict]:
         return []
     if len({simulation_key(t) for t in trials}) != 1:
         raise ValueError("execute_shared_episodes: the trials do not share one simulation key")
-    first = trials[0]
     state: dict[str, Any] = {}
 
     def simulate(trial: Trial) -> list[dict]:
         result = run_episode(scenario=trial.scenario, variant=trial.variant, seed=trial.seed,
-                             seconds=trial.seconds, record=len(trials) > 1,
+                             seconds=trial.seconds, record=trial is not trials[-1],
                              overrides=dict(trial.overrides) or None)
         state["recording"] = result.recording
         return list(result.metrics)
@@ -324,13 +326,12 @@ def execute_shared_episodes(trials: Sequence[Trial]) -> list[dict]:
     def replayed(trial: Trial) -> list[dict]:
         return list(replay(state["recording"], trial.variant).metrics)
 
-    records = [execute_trial(simulate, first)]
-    if records[0]["status"] != "ok":
-        failed = records[0]
-        return records + [{**failed, "trial_id": t.trial_id, "trial": t.fields(),
-                           "error": f"the shared simulation (trial {first.trial_id}) failed: "
-                                    f"{failed['error']}"} for t in trials[1:]]
-    return records + [execute_trial(replayed, t) for t in trials[1:]]
+    records = []
+    for k, trial in enumerate(trials):
+        records.append(execute_trial(simulate, trial))
+        if records[-1]["status"] == "ok":
+            return records + [execute_trial(replayed, t) for t in trials[k + 1:]]
+    return records
 
 
 def _check_rows(rows: Any, trial: Trial) -> list[dict]:
@@ -804,11 +805,12 @@ def _run_local(trial_fn, jobs, on_record, workers, start_method) -> None:
     ctx = multiprocessing.get_context(start_method)
     lost = _pool_pass(trial_fn, jobs, on_record, workers, ctx)
     # A worker that dies (segfault, os._exit, OOM kill) breaks the whole pool, and every
-    # unfinished job is lost with it. Rerun those one per fresh single-worker pool, so the
-    # job that kills its worker is identified and recorded as failed, and the others finish.
+    # unfinished job is lost with it. Rerun those trial by trial, each in a fresh single-worker
+    # pool, so the trial that kills its worker is identified and recorded as failed, and the
+    # others (shared-simulation partners included) finish.
     for job in sorted(lost, key=jobs.index):
-        if _pool_pass(trial_fn, [job], on_record, 1, ctx):
-            for trial in job:
+        for trial in job:
+            if _pool_pass(trial_fn, [(trial,)], on_record, 1, ctx):
                 on_record(_failure_record(
                     trial, RuntimeError("the worker process died while running this trial")))
 
@@ -865,7 +867,10 @@ def _run_ray(trial_fn, jobs, on_record, workers, address) -> None:
             try:
                 recs = ray.get(done[0])
             except Exception as exc:  # noqa: BLE001 (worker crashed or task undeserialisable)
-                recs = [_failure_record(t, exc) for t in job]
+                if len(job) > 1:  # rerun its trials one by one: fail only the one at fault
+                    queue[:0] = [(t,) for t in job]
+                    continue
+                recs = [_failure_record(job[0], exc)]
             for rec in recs:
                 on_record(rec)
     finally:

@@ -488,20 +488,44 @@ def test_simulation_groups_split_on_seed_overrides_and_detector():
     assert simulation_key(unknown) != simulation_key(a)
 
 
-def test_a_failed_shared_simulation_fails_each_trial_of_its_group(tmp_path):
+def test_a_failed_shared_simulation_fails_each_trial_for_its_own_reason(tmp_path):
     res = run_sweep([0], ["dkcf", "dkcf-adaptive", "no-such-variant"], tmp_path, seconds=2,
                     overrides_grid=[{"network.latency_mean": -1.0}], backend="serial",
                     progress=False, plots=False)
     assert res.n_ok == 0 and len(res.failed) == 3
-    by_variant = {r["trial"]["variant"]: r for r in res.failed}
-    for variant in ("dkcf", "dkcf-adaptive"):
-        assert "latency_mean" in by_variant[variant]["error"]
-        assert "with_overrides" in by_variant[variant]["traceback"]
-    assert "shared simulation" in by_variant["dkcf-adaptive"]["error"]
-    assert "latency_mean" in by_variant["no-such-variant"]["error"]  # its own simulation
+    for rec in res.failed:  # each trial tried its own simulation and hit the bad override
+        assert "latency_mean" in rec["error"], rec["trial"]["variant"]
+        assert "with_overrides" in rec["traceback"]
 
     # an unknown variant fails on its own; its seed's known variants still run
     res = run_sweep([0], ["no-such-variant", "local"], tmp_path / "unknown", seconds=2,
                     backend="serial", progress=False, plots=False)
     assert res.n_ok == 1 and len(res.failed) == 1
     assert "unknown variant 'no-such-variant'" in res.failed[0]["error"]
+
+
+def test_a_variant_that_fails_does_not_fail_the_variants_sharing_its_simulation(
+        tmp_path, monkeypatch):
+    """A tracker fault injected into the 'ci' rule (simulated first, so it is the shared
+    simulation) fails the 'ci' trial only; 'dkcf' is simulated in its place and is exact."""
+    import trackers.consensus
+    from dkcf_env.rollout import run_episode
+
+    direct = run_episode("paper", "dkcf", seed=0, seconds=3, record=False).metrics
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("injected fault in covariance intersection")
+
+    monkeypatch.setattr(trackers.consensus, "covariance_intersection", broken)
+    res = run_sweep([0], ["ci", "dkcf"], tmp_path, seconds=3, backend="serial",
+                    progress=False, plots=False)
+    assert [r["trial"]["variant"] for r in res.failed] == ["ci"]
+    assert "injected fault" in res.failed[0]["error"]
+    rows = [r for r in read_csv(res.csv_path) if r["variant"] == "dkcf"]
+    assert [float(r["mota"]) for r in rows] == [d["mota"] for d in direct]
+
+    # resuming retries the failed trial only (the fault is gone now)
+    monkeypatch.undo()
+    again = run_sweep([0], ["ci", "dkcf"], tmp_path, seconds=3, backend="serial",
+                      progress=False, plots=False)
+    assert again.n_run == 1 and again.n_ok == 2 and not again.failed
