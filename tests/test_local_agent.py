@@ -205,3 +205,36 @@ def test_parse_observation_pose_cov_matches_the_eigen_contract(seed):
     else:
         got = parse_observation(obs, 4, "robot_0")[2]
         np.testing.assert_array_equal(got, want)
+
+
+def test_absurd_pose_covariance_is_refused_and_loses_nothing():
+    """A finite but absurd yaw variance makes the detections' R overflow: the agent raises
+    ValueError naming pose_cov, before its tracker changes."""
+    from trackers.variants import make_agent
+
+    angles = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+    agent = make_agent("local", "robot_0", beam_angles=angles, range_max=8.0)
+    scan = np.full(360, 8.0, np.float32)
+    scan[10:16] = 2.0  # a small object ahead-left
+    good = {"scan": scan, "pose": np.zeros(3, np.float32),
+            "pose_cov": np.diag([1e-4, 1e-4, 1e-5]).astype(np.float32),
+            "odom": np.zeros(2, np.float32)}
+    agent.observe(good, 0.0)
+    before = agent.tracker._x.copy(), agent.stats["scans"]
+    bad = {**good, "pose_cov": np.diag([1e-4, 1e-4, 1e307])}
+    with pytest.raises(ValueError, match="robot_0.*pose_cov"):
+        agent.observe(bad, 0.1)
+    assert np.array_equal(agent.tracker._x, before[0]) and agent.stats["scans"] == before[1]
+    agent.observe(good, 0.1)  # and it goes on
+
+
+@pytest.mark.parametrize("scale", [1e-120, 1e-3, 1e150])
+def test_parse_observation_rejects_indefinite_pose_cov_at_any_scale(scale):
+    from trackers.agent import parse_observation
+
+    cov = scale * np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -2e-6]])
+    obs = {"scan": np.ones(8), "pose": np.zeros(3), "pose_cov": cov, "odom": np.zeros(2)}
+    with pytest.raises(ValueError, match="pose_cov.*positive semi-definite"):
+        parse_observation(obs, 8, "robot_0")
+    ok = {**obs, "pose_cov": scale * np.diag([1.0, 2.0, 3.0])}
+    assert np.array_equal(parse_observation(ok, 8, "robot_0")[2], ok["pose_cov"])

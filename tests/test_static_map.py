@@ -122,3 +122,19 @@ def test_on_structure_grid_levels_and_degenerate_maps(walls, circles, margin):
     d = m.distance(pts)
     np.testing.assert_allclose(d, _brute_distance(m, pts), rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(m.on_structure(pts, margin), d <= margin)
+
+
+def test_static_map_owns_its_geometry():
+    """Changing the caller's arrays afterwards changes neither the map nor its answers."""
+    seg = np.array([[[0.0, -1.0], [0.0, 1.0]]])
+    circ = np.array([[3.0, 0.0, 0.5]])
+    smap = StaticMap(seg, circ)
+    p = np.array([[0.05, 0.0], [3.0, 0.6]])
+    before = smap.distance(p), smap.on_structure(p, 0.12)
+    seg[:] = 100.0
+    circ[:] = 100.0
+    assert smap.segments[0, 0, 1] == -1.0 and smap.circles[0, 0] == 3.0
+    assert np.array_equal(smap.distance(p), before[0])
+    assert np.array_equal(smap.on_structure(p, 0.12), before[1])
+    with pytest.raises(ValueError):
+        smap.segments[0, 0, 0] = 1.0

@@ -139,13 +139,31 @@ def _clearly_positive_definite(
     Sylvester's criterion with margins far above the rounding of the minors makes it positive
     definite, and then ``lambda_min = det / (lambda_2 lambda_3) >= 4 det / trace^2``.
     """
+    # on the matrix divided by its scale (entries in [-1, 1]), so that no product underflows
+    # or overflows whatever the units
+    a, b, c, d, e, f = a / scale, b / scale, c / scale, d / scale, e / scale, f / scale
     minor2 = a * d - b * b
     det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
     tr = a + d + f
-    s2 = scale * scale
-    return a > 1e-8 * scale and minor2 > 1e-8 * s2 and det > 1e-8 * s2 * scale and (
-        4.0 * det > 1e-8 * scale * tr * tr
-    )
+    return a > 1e-8 and minor2 > 1e-8 and det > 1e-8 and 4.0 * det > 1e-8 * tr * tr
+
+
+def _check_detections(z: np.ndarray, R: np.ndarray, agent: str) -> None:
+    """ValueError unless the detector's ``z`` (k, 2) is finite and ``R`` (k, 2, 2) finite,
+    symmetric positive definite: a valid but extreme ``pose_cov`` (e.g. a yaw variance of
+    1e307) can push R out of range, and the tracker's trusted path would not notice."""
+    if len(z) == 0:
+        return
+    r00, r01, r10, r11 = R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1]
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is a failed check here
+        ok = math.isfinite(float(z.sum())) and math.isfinite(float(R.sum()))
+        ok = ok and bool((np.minimum(r00, r00 * r11 - r01 * r01) > 0).all()
+                         and (r01 == r10).all())
+    if not ok:
+        raise ValueError(
+            f"agent {agent!r}: obs['pose_cov'] makes the detections' covariances R non-finite "
+            "or not positive definite (is the pose covariance absurdly large?)"
+        )
 
 
 class LocalAgent:
@@ -219,6 +237,7 @@ class LocalAgent:
         # the inputs are validated (here and in __init__), the detections are ours: skip the
         # public entry points' checks; z and R are shared with the tracker, so read-only
         det = detect_validated(scan, self.beam_angles, pose, cov, self.detector_config)
+        _check_detections(det.z, det.R, self.name)
         det.z.flags.writeable = False
         det.R.flags.writeable = False
         self._local = self.tracker.step_validated(t, det.z, det.R)

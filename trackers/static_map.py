@@ -50,8 +50,11 @@ class StaticMap:
     circles: np.ndarray
 
     def __post_init__(self) -> None:
-        seg = np.asarray(self.segments, np.float64).reshape(-1, 2, 2)
-        circ = np.asarray(self.circles, np.float64).reshape(-1, 3)
+        # own read-only copies: the lookup structures below are built from them once
+        seg = np.array(self.segments, np.float64).reshape(-1, 2, 2)
+        circ = np.array(self.circles, np.float64).reshape(-1, 3)
+        seg.flags.writeable = False
+        circ.flags.writeable = False
         if not (np.isfinite(seg).all() and np.isfinite(circ).all()):
             raise ValueError("StaticMap: segments and circles must be finite")
         if (circ[:, 2] < 0).any():
