@@ -248,8 +248,3 @@ def test_folded_measurements_equal_the_information_form(seed):
     no_info = cs._dkcf_folded(x, P, [], xn, mask, w)
     np.testing.assert_array_equal(no_info.M, P)
 
-
-def test_closed_form_2x2_inverse_matches_numpy():
-    rng = np.random.default_rng(5)
-    A = rng.normal(size=(50, 2, 2))
-    np.testing.assert_allclose(cs._inv2(A), np.linalg.inv(A), rtol=1e-9, atol=1e-12)

@@ -96,3 +96,15 @@ def test_covariances_symmetric_pd_over_1e5_steps_with_coasting():
             assert np.isfinite(x).all()
     assert np.array_equal(P, P.swapaxes(1, 2))
     np.linalg.cholesky(P)
+
+
+def test_closed_form_2x2_inverse_matches_numpy():
+    from trackers.kalman import inv_2x2
+
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(50, 2, 2))
+    np.testing.assert_allclose(inv_2x2(A), np.linalg.inv(A), rtol=1e-9, atol=1e-12)
+    S = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(2)
+    S = 0.5 * (S + S.transpose(0, 2, 1))
+    Si = inv_2x2(S)
+    np.testing.assert_array_equal(Si, Si.transpose(0, 2, 1))  # exactly symmetric again

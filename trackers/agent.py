@@ -23,7 +23,12 @@ import numpy as np
 
 from trackers.detection import DEFAULT_DETECTOR, Detections, DetectorConfig, detect_validated
 from trackers.messages import Message  # re-export: the protocol's message type
-from trackers.tracker import DEFAULT_TRACKER, LocalTracker, TrackerConfig
+from trackers.tracker import (
+    DEFAULT_TRACKER,
+    LocalTracker,
+    TrackerConfig,
+    symmetric_positive_definite_2x2,
+)
 from trackers.tracks import TrackSet
 
 if TYPE_CHECKING:
@@ -154,12 +159,9 @@ def _check_detections(z: np.ndarray, R: np.ndarray, agent: str) -> None:
     1e307) can push R out of range, and the tracker's trusted path would not notice."""
     if len(z) == 0:
         return
-    r00, r01, r10, r11 = R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1]
-    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is a failed check here
-        ok = math.isfinite(float(z.sum())) and math.isfinite(float(R.sum()))
-        ok = ok and bool((np.minimum(r00, r00 * r11 - r01 * r01) > 0).all()
-                         and (r01 == r10).all())
-    if not ok:
+    with np.errstate(over="ignore", invalid="ignore"):  # a sum that overflows is not finite
+        finite = math.isfinite(float(z.sum())) and math.isfinite(float(R.sum()))
+    if not (finite and symmetric_positive_definite_2x2(R)):
         raise ValueError(
             f"agent {agent!r}: obs['pose_cov'] makes the detections' covariances R non-finite "
             "or not positive definite (is the pose covariance absurdly large?)"

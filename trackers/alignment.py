@@ -228,27 +228,14 @@ def transform_measurements(params: np.ndarray, cov: np.ndarray | None, z: np.nda
                            R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Bring position measurements ``z (m, 2)``, ``R (m, 2, 2)`` from the neighbour frame into
     the own frame: ``R(theta) z + t`` and ``Rot R Rot^T + J cov J^T`` (J = d(Rot z + t)/d params;
-    the result exactly symmetric).
+    the result exactly symmetric). A measurement maps like a state of zero velocity, so this is
+    :func:`transform_states` on those states.
     """
     z = np.asarray(z, dtype=np.float64).reshape(-1, 2)
     R = np.asarray(R, dtype=np.float64).reshape(-1, 2, 2)
-    tx, ty, c, s = _transform_parts(np.asarray(params, dtype=np.float64))
-    Rm = np.array([[c, -s], [s, c]])
-    zo = z @ Rm.T
-    zo[:, 0] += tx
-    zo[:, 1] += ty
-    W = Rm @ R @ Rm.T
-    if cov is not None and len(z):
-        # as in transform_states: J cov J^T = cov[:2, :2] + sym(g w^T), g = dRot/dtheta z,
-        # w = 2 cov[:2, 2] + c22 g
-        (c00, c01, c02), (_, c11, c12), (_, _, c22) = np.asarray(cov, np.float64).tolist()
-        g = z @ np.array([[-s, c], [-c, -s]])
-        w = c22 * g + np.array([2.0 * c02, 2.0 * c12])
-        W += g[:, :, None] * w[:, None, :]
-        Ro = 0.5 * (W + W.transpose(0, 2, 1))
-        Ro += np.array([[c00, c01], [c01, c11]])
-        return zo, Ro
-    return zo, 0.5 * (W + W.transpose(0, 2, 1))
+    _, _, zo, Ro = _transform_states_and_measurements(params, cov, np.zeros((0, 4)),
+                                                      np.zeros((0, 4, 4)), z, R)
+    return np.ascontiguousarray(zo), np.ascontiguousarray(Ro)
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from trackers.kalman import inv_2x2
+
 __all__ = [
     "Fused",
     "adaptive_dkcf",
@@ -142,17 +144,6 @@ def _gain(P: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return _sym(np.linalg.solve(np.eye(4) + P @ Y, P))
 
 
-_ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
-_ADJ_SIGN.flags.writeable = False
-
-
-def _inv2(S: np.ndarray) -> np.ndarray:
-    """Closed-form inverses of invertible 2x2 matrices ``S (q, 2, 2)``: the adjugate
-    ``[[d, -b], [-c, a]]`` over the determinant (exactly symmetric when ``S`` is)."""
-    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
-    return S[:, ::-1, ::-1].swapaxes(1, 2) * _ADJ_SIGN / det[:, None, None]
-
-
 def _fold_measurements(x: np.ndarray, M: np.ndarray, rows: np.ndarray, z: np.ndarray,
                        R: np.ndarray) -> None:
     """Fold one position measurement per row into an estimate, in place (information form).
@@ -169,7 +160,7 @@ def _fold_measurements(x: np.ndarray, M: np.ndarray, rows: np.ndarray, z: np.nda
     """
     xs, Ms = x[rows], M[rows]
     B = Ms[:, :, ::2]  # M H^T
-    K = B @ _inv2(Ms[:, ::2, ::2] + R)
+    K = B @ inv_2x2(Ms[:, ::2, ::2] + R)
     x[rows] = xs + (K @ (z - xs[:, ::2])[:, :, None])[:, :, 0]
     M[rows] = Ms - K @ B.swapaxes(1, 2)
 

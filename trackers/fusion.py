@@ -176,16 +176,6 @@ class _Neighbour(NamedTuple):
     R: np.ndarray  # (k, 2, 2) and covariances (information H^T R^-1 H)
 
 
-def _trackset(ids: np.ndarray, x: np.ndarray, P: np.ndarray) -> TrackSet:
-    """``TrackSet(ids, x, P)`` of arrays this module built with the right dtypes and shapes,
-    without the constructor's conversions (the same object)."""
-    ts = object.__new__(TrackSet)
-    object.__setattr__(ts, "ids", ids)
-    object.__setattr__(ts, "x", x)
-    object.__setattr__(ts, "P", P)
-    return ts
-
-
 _IDENTITY = Alignment(np.zeros(3), np.zeros((3, 3)), 0.0)
 
 
@@ -628,7 +618,7 @@ class FusionAgent:
                 extra.append((nb.gids[k], x, P))
                 taken.update(gl[q] for q in k)
         if not extra:
-            return _trackset(gids, own.x.copy(), own.P.copy())
-        return _trackset(np.concatenate([gids, *(e[0] for e in extra)]),
-                         np.concatenate([own.x, *(e[1] for e in extra)]),
-                         np.concatenate([own.P, *(e[2] for e in extra)]))
+            return TrackSet.trusted(gids, own.x.copy(), own.P.copy())
+        return TrackSet.trusted(np.concatenate([gids, *(e[0] for e in extra)]),
+                                np.concatenate([own.x, *(e[1] for e in extra)]),
+                                np.concatenate([own.P, *(e[2] for e in extra)]))

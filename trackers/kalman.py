@@ -33,8 +33,16 @@ __all__ = ["H", "innovation", "predict", "process_noise", "transition", "update"
 
 _I4 = np.eye(4)
 _I4.flags.writeable = False
-_ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
-_ADJ_SIGN.flags.writeable = False
+#: Signs of the 2x2 adjugate: adj([[a, b], [c, d]]) = [[d, -b], [-c, a]] = reversed * ADJ_SIGN.
+ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
+ADJ_SIGN.flags.writeable = False
+
+
+def inv_2x2(S: np.ndarray) -> np.ndarray:
+    """Closed-form inverses of invertible 2x2 matrices ``S (q, 2, 2)``: the adjugate
+    ``[[d, -b], [-c, a]]`` over the determinant (exactly symmetric when ``S`` is)."""
+    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+    return S[:, ::-1, ::-1].swapaxes(1, 2) * ADJ_SIGN / det[:, None, None]
 
 
 def transition(dt: float) -> np.ndarray:
@@ -103,7 +111,7 @@ def update(
     S = PHt[:, ::2] + R  # H P H^T + R
     det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
     # S^-1 = adj(S) / det with adj(S) = [[s11, -s01], [-s10, s00]]: S reversed in both axes
-    K = (PHt @ (S[:, ::-1, ::-1] * _ADJ_SIGN)) / det[:, None, None]  # P H^T S^-1
+    K = (PHt @ (S[:, ::-1, ::-1] * ADJ_SIGN)) / det[:, None, None]  # P H^T S^-1
     xn = x + (K @ (z - x[:, ::2])[:, :, None])[:, :, 0]
     # A = I - K H: K H holds K's columns at the position columns (0, 2) and zeros elsewhere,
     # exactly (the products with H's zeros and ones are exact)

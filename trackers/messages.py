@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trackers.kalman import ADJ_SIGN, inv_2x2
 from trackers.tracks import TrackSet
 
 __all__ = [
@@ -161,17 +162,6 @@ def position_sigma(pose_cov: np.ndarray) -> float:
     return float(math.sqrt(var))
 
 
-_ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
-_ADJ_SIGN.flags.writeable = False
-
-
-def _inv2_sym(A: np.ndarray) -> np.ndarray:
-    """Closed-form inverses of exactly symmetric invertible 2x2 matrices ``A (m, 2, 2)``:
-    the adjugate over the determinant (exactly symmetric again)."""
-    det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 0, 1]
-    return A[:, ::-1, ::-1] * _ADJ_SIGN / det[:, None, None]
-
-
 def information_from_measurements(z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``u = H^T R^-1 z (m, 4)`` and ``U = H^T R^-1 H (m, 4, 4)`` for ``z (m, 2)``, ``R (m, 2, 2)``
     (R symmetric positive definite; an asymmetry is averaged out first)."""
@@ -185,7 +175,7 @@ def information_from_measurements(z: np.ndarray, R: np.ndarray) -> tuple[np.ndar
     if m:
         if np.count_nonzero(R[:, 0, 1] - R[:, 1, 0]):
             R = 0.5 * (R + R.transpose(0, 2, 1))
-        Ri = _inv2_sym(R)
+        Ri = inv_2x2(R)
         # H only selects, so H^T R^-1 z and H^T R^-1 H are R^-1 z and R^-1 placed at the
         # position entries and exact zeros elsewhere (their other terms are products with 0).
         u[:, ::2] = (Ri @ z[:, :, None])[:, :, 0]
@@ -205,7 +195,7 @@ def _measurements(u: np.ndarray, U: np.ndarray, out: np.ndarray | None = None
     z = out[4 * m:].reshape(m, 2, 1)
     Up = U[:, ::2, ::2]
     det = Up[:, 0, 0] * Up[:, 1, 1] - Up[:, 0, 1] * Up[:, 0, 1]
-    np.divide(Up[:, ::-1, ::-1] * _ADJ_SIGN, det[:, None, None], out=R)
+    np.divide(Up[:, ::-1, ::-1] * ADJ_SIGN, det[:, None, None], out=R)
     np.matmul(R, u[:, ::2, None], out=z)
     return z[:, :, 0], R
 

@@ -144,14 +144,18 @@ def _check_measurements(z, R) -> tuple[np.ndarray, np.ndarray]:
     if len(z):
         if not (np.isfinite(z).all() and np.isfinite(R).all()):
             raise ValueError("z and R must be finite")
-        r00 = R[:, 0, 0]
-        r01 = R[:, 0, 1]
-        if not (
-            (np.minimum(r00, r00 * R[:, 1, 1] - r01 * r01) > 0).all()
-            and (r01 == R[:, 1, 0]).all()
-        ):
+        if not symmetric_positive_definite_2x2(R):
             raise ValueError("R must be symmetric positive definite")
     return z, R
+
+
+def symmetric_positive_definite_2x2(R: np.ndarray) -> bool:
+    """Whether every finite float64 ``R (k, 2, 2)`` is exactly symmetric with positive leading
+    minors (a minor that overflows counts as a failure, quietly)."""
+    r00, r01 = R[:, 0, 0], R[:, 0, 1]
+    with np.errstate(over="ignore", invalid="ignore"):
+        return bool((np.minimum(r00, r00 * R[:, 1, 1] - r01 * r01) > 0).all()
+                    and (r01 == R[:, 1, 0]).all())
 
 
 class LocalTracker:
