@@ -34,8 +34,8 @@ from trackers.variants import make_agent
 
 MESSAGE_COUNTERS = ("sent", "delivered", "rejected")
 
-__all__ = ["EpisodeResult", "Recording", "make_scenario", "replay", "run_episode",
-           "run_variants"]
+__all__ = ["EpisodeResult", "Recording", "detection_key", "make_scenario", "replay",
+           "run_episode", "run_variants"]
 
 
 @dataclass
@@ -330,6 +330,16 @@ def replay(
     return EpisodeResult(sc.name, variant, recording.seed, rows, out, stats)
 
 
+def detection_key(variant: str) -> str:
+    """Variants with equal keys see bit-identical detections of a given episode (the repr of
+    their detector configuration; everything else about an episode is independent of the
+    variant), so one simulation serves them all through :func:`replay`. ValueError on an
+    unknown variant."""
+    from trackers.variants import configure
+
+    return repr(configure(variant).detector)
+
+
 def run_variants(
     scenario: str | Scenario = "paper",
     variants: Sequence[str] = ("local", "dkcf", "dkcf-adaptive"),
@@ -350,15 +360,13 @@ def run_variants(
         ``{variant: EpisodeResult}`` in the order of ``variants``; every result has its
         recording.
     """
-    from trackers.variants import configure
-
     variants = list(dict.fromkeys(variants))
     if not variants:
         raise ValueError("run_variants: variants is empty")
     simulated: dict[str, EpisodeResult] = {}  # repr(detector config) -> simulated result
     out: dict[str, EpisodeResult] = {}
     for variant in variants:
-        key = repr(configure(variant).detector)
+        key = detection_key(variant)
         base = simulated.get(key)
         if base is None:
             out[variant] = simulated[key] = run_episode(scenario, variant, seed=seed,

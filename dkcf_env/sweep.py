@@ -278,14 +278,14 @@ def simulation_key(trial: Trial) -> tuple:
     others being exact :func:`dkcf_env.rollout.replay` s of its recording. An unknown variant
     gets a key of its own (its trial then fails on its own, with the usual error).
     """
-    from trackers.variants import configure
+    from dkcf_env.rollout import detection_key
 
     try:
-        detector = configure(trial.variant).detector
+        detector = detection_key(trial.variant)
     except ValueError:
-        detector = ("unknown variant", trial.variant)
+        detector = f"unknown variant {trial.variant!r}"
     # overrides as canonical JSON: 1, 1.0 and True are different trials, and here too
-    return (trial.scenario, trial.seconds, trial.overrides_json, trial.seed, repr(detector))
+    return (trial.scenario, trial.seconds, trial.overrides_json, trial.seed, detector)
 
 
 def group_by_simulation(trials: Sequence[Trial]) -> list[tuple[Trial, ...]]:
