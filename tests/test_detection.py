@@ -118,11 +118,60 @@ def test_dense_and_grid_kernels_equal_sklearn_around_the_switch(seed, extra, eps
         p = np.stack([rad * np.cos(t), rad * np.sin(t)], axis=1) + rng.normal(0, 0.03, (n, 2))
     x, y = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
     ref = sk_labels(p, eps, ms)
-    dense = dbscan_module._dense_labels(x, y, eps, eps * eps, ms)
-    grid = dbscan_module._grid_labels(x, y, eps, eps * eps, ms)
-    np.testing.assert_array_equal(dense, ref)
-    np.testing.assert_array_equal(grid, ref)
+    for method in (dbscan_module.DENSE, dbscan_module.GRID):
+        labels, status = dbscan_module.labels_kernel(x, y, eps, ms, method)
+        assert status == dbscan_module.OK
+        np.testing.assert_array_equal(labels, ref)
     assert_same_as_sklearn(p, eps, ms)
+
+
+@pytest.mark.parametrize("method", ["DENSE", "GRID"])
+def test_labels_kernel_edge_inputs(method):
+    """Both pair finders on no point, one point, duplicates and a chain whose links are all
+    exactly eps (dyadic, so the squared distances equal eps**2 exactly)."""
+    m = getattr(dbscan_module, method)
+    labels, status = dbscan_module.labels_kernel(np.zeros(0), np.zeros(0), 0.5, 1, m)
+    assert status == dbscan_module.OK and labels.shape == (0,)
+    for ms, want in ((1, [0]), (2, [-1])):
+        labels, status = dbscan_module.labels_kernel(np.array([1.0]), np.array([2.0]), 0.5, ms, m)
+        assert status == dbscan_module.OK and labels.tolist() == want
+    x = np.concatenate([np.arange(20) * 0.5, [3.0, 3.0, 20.0]])
+    y = np.zeros(23)
+    p = np.stack([x, y], axis=1)
+    for ms in (1, 2, 3, 4):
+        labels, status = dbscan_module.labels_kernel(x, y, 0.5, ms, m)
+        assert status == dbscan_module.OK
+        np.testing.assert_array_equal(labels, sk_labels(p, 0.5, ms))
+
+
+def test_tiny_ambiguous_inputs_defer_to_sklearn():
+    """n <= 11 points with a pair at exactly eps: the kernel says scikit-learn must answer
+    (its brute-force distances may round either way), and dbscan does ask it."""
+    p = np.array([[0.0, 0.0], [0.25, 0.0], [3.0, 3.0]])
+    labels, status = dbscan_module.labels_kernel(p[:, 0].copy(), p[:, 1].copy(), 0.25, 2,
+                                                 dbscan_module.AUTO)  # fmt: skip
+    assert status == dbscan_module.NEEDS_SKLEARN and labels.shape == (0,)
+    assert_same_as_sklearn(p, 0.25, 2)
+    _, status = dbscan_module.labels_kernel(p[:, 0].copy(), p[:, 1].copy(), 0.3, 2,
+                                            dbscan_module.AUTO)  # fmt: skip
+    assert status == dbscan_module.OK
+
+
+def test_sparse_grid_and_oversized_extent():
+    """A grid far larger than the point count takes the sorted-key path; an extent beyond
+    2**30 cells defers to scikit-learn. Labels equal scikit-learn's either way."""
+    rng = np.random.default_rng(7)
+    centres = rng.uniform(-500, 500, (40, 2))
+    p = np.concatenate([c + rng.normal(0, 0.1, (5, 2)) for c in centres])
+    labels, status = dbscan_module.labels_kernel(p[:, 0].copy(), p[:, 1].copy(), 0.2, 3,
+                                                 dbscan_module.GRID)  # fmt: skip
+    assert status == dbscan_module.OK
+    np.testing.assert_array_equal(labels, sk_labels(p, 0.2, 3))
+    far = np.concatenate([p, [[1e9, 0.0]]])
+    _, status = dbscan_module.labels_kernel(far[:, 0].copy(), far[:, 1].copy(), 0.2, 3,
+                                            dbscan_module.GRID)  # fmt: skip
+    assert status == dbscan_module.NEEDS_SKLEARN
+    assert_same_as_sklearn(far, 0.2, 3)
 
 
 def test_dbscan_large_and_empty():
@@ -231,6 +280,64 @@ def test_R_is_symmetric_positive_definite():
         det = detect(r, ang, pose, a @ a.T, DetectorConfig(range_max=8.0))
         np.testing.assert_array_equal(det.R, det.R.swapaxes(1, 2))
         assert (np.linalg.eigvalsh(det.R) > 0).all()
+
+
+def test_R_equals_its_formula_term_by_term():
+    """R against the module docstring's sum, computed here with numpy from the labelled
+    points (sensor term from the beams, population covariance, J Sigma J^T, floor)."""
+    rng = np.random.default_rng(4)
+    ang, r = scan(noise=0.01, rng=rng)
+    a = rng.normal(size=(3, 3)) * 0.05
+    sigma = a @ a.T
+    cfg = DetectorConfig(range_max=8.0, range_std=0.03, bearing_std=0.01, spread_scale=0.2,
+                         floor_std=0.02)  # fmt: skip
+    det = detect(r, ang, POSE, sigma, cfg)
+    valid = (r > 0) & (r < 8.0)
+    rv, av = r[valid], ang[valid] + POSE[2]
+    assert len(det.z) == len(CYL)
+    for k in range(len(det.z)):
+        sel = det.labels == k
+        pts, rr, aa = det.points[sel], rv[sel], av[sel]
+        n = len(pts)
+        u = np.stack([np.cos(aa), np.sin(aa)], axis=1)
+        v = np.stack([-np.sin(aa), np.cos(aa)], axis=1)
+        sensor = (cfg.range_std**2 * u.T @ u + ((rr * cfg.bearing_std)[:, None] * v).T
+                  @ ((rr * cfg.bearing_std)[:, None] * v)) / n**2  # fmt: skip
+        m = pts.mean(axis=0)
+        spread = cfg.spread_scale * (pts - m).T @ (pts - m) / n
+        J = np.array([[1, 0, -(m[1] - POSE[1])], [0, 1, m[0] - POSE[0]]])
+        want = sensor + spread + J @ sigma @ J.T + cfg.floor_std**2 * np.eye(2)
+        np.testing.assert_allclose(det.z[k], m, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(det.R[k], want, rtol=1e-10, atol=1e-15)
+        assert det.sizes[k] == n
+
+
+def test_sklearn_backend_and_static_map_give_the_same_detections():
+    """The scikit-learn backend (labels from scikit-learn between two kernel runs) gives the
+    fast backend's detections, with and without map subtraction, and the labels of the
+    points off the map are scikit-learn's DBSCAN of those points."""
+    from trackers.static_map import StaticMap
+
+    rng = np.random.default_rng(2)
+    ang, r = scan(noise=0.01, rng=rng)
+    walls = StaticMap.from_boxes(walls=[[[-5, -5], [5, -5]], [[5, -5], [5, 5]],
+                                        [[5, 5], [-5, 5]], [[-5, 5], [-5, -5]]])  # fmt: skip
+    cov = np.eye(3) * 1e-4
+    for smap in (None, walls):
+        base = {"range_max": 8.0, "static_map": smap}
+        fast = detect(r, ang, POSE, cov, DetectorConfig(**base))
+        sk = detect(r, ang, POSE, cov, DetectorConfig(**base, backend="sklearn"))
+        for f in ("z", "R", "points", "labels", "sizes"):
+            np.testing.assert_array_equal(getattr(fast, f), getattr(sk, f))
+        assert (fast.n_rejected, fast.n_static) == (sk.n_rejected, sk.n_static)
+        free = fast.labels != -3
+        raw = sk_labels(fast.points[free], 0.3, 3)
+        # kept clusters renumbered in order, oversize ones -2: the partition is scikit-learn's
+        lab = fast.labels[free]
+        for c in np.unique(raw[raw >= 0]):
+            assert len(np.unique(lab[raw == c])) == 1
+        assert ((raw == -1) == (lab == -1)).all()
+    assert fast.n_static > 100 and fast.n_rejected == 0  # the walls were removed, not rejected
 
 
 # ---------------------------------------------------------------- edge inputs

@@ -138,3 +138,17 @@ def test_static_map_owns_its_geometry():
     assert np.array_equal(smap.on_structure(p, 0.12), before[1])
     with pytest.raises(ValueError):
         smap.segments[0, 0, 0] = 1.0
+
+
+def test_on_structure_without_a_grid():
+    """An empty map (nothing is on structure) and a map too large for a grid (exact
+    distances for every point) still answer exactly ``distance <= margin``."""
+    empty = StaticMap(np.zeros((0, 2, 2)), np.zeros((0, 3)))
+    pts = np.array([[0.0, 0.0], [1e3, -2.0]])
+    assert not empty.on_structure(pts, 0.5).any()
+    assert empty.on_structure(np.zeros((0, 2)), 0.5).shape == (0,)
+    huge = StaticMap([[[0.0, 0.0], [1e101, 0.0]]], [[0.0, 3.0, 1.0]])
+    assert len(huge.filter_arrays(0.12)[0]) == 0  # no grid
+    q = np.array([[5.0, 0.1], [5.0, 0.2], [0.0, 2.05], [0.0, 1.8], [np.nan, 0.0]])
+    np.testing.assert_array_equal(huge.on_structure(q, 0.12), [True, False, True, False, False])
+    np.testing.assert_array_equal(huge.on_structure(q, 0.12), huge.distance(q) <= 0.12)

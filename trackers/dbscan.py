@@ -1,4 +1,4 @@
-"""DBSCAN for 2D points with exactly scikit-learn's labels, several times faster on lidar scans.
+"""DBSCAN for 2D points with exactly scikit-learn's labels, compiled for lidar scans.
 
 :func:`dbscan` returns the labels ``sklearn.cluster.DBSCAN(eps, min_samples).fit(points)``
 would: the same clusters, numbered the same way, the same noise points (-1), and border
@@ -12,32 +12,42 @@ from the lowest-index unlabelled core point, so
 * everything else is noise.
 
 Neighbourhoods use scikit-learn's KD-tree test ``dx*dx + dy*dy <= eps*eps`` in float64
-(the point itself included when counting ``min_samples``). The fast kernel bins points into a
-grid of cell size ``eps``, collects candidate pairs from a cell's own column and the next
-column (each unordered pair once), labels components by vectorised union-find whose initial
-forest already links runs of consecutive core points (a scan's natural order), and resolves
-border points with a scatter-minimum. Memory is O(number of pairs within eps).
+(the point itself included when counting ``min_samples``). The compiled kernel
+(:func:`labels_kernel`, :mod:`trackers.jit`) finds every pair within ``eps`` once, either by
+testing all pairs (up to ``_DENSE_MAX_N`` points) or from a grid of cells a little larger than
+``eps`` (each point against the rest of its cell and the four cells after it), then labels
+the components of the core points by union-find (roots are the lowest indices) and gives each
+border point the lowest cluster number among its core neighbours. Memory is O(number of pairs
+within eps).
 
 scikit-learn's ``NearestNeighbors`` (which ``DBSCAN`` uses, ``n_neighbors`` left at its default
 5) switches to brute force when ``n_neighbors >= n // 2``, i.e. for n <= 11 points, where
 distances come from the BLAS expansion ``|a|^2 - 2 a.b + |b|^2`` whose rounding depends on the
-BLAS build. For such tiny inputs the fast kernel answers only when no pair's squared
-distance is within that rounding error of ``eps**2`` (then both neighbourhood tests agree);
-otherwise, and where the grid would not fit an int64 key (extent / eps beyond 2**30), the
-fast backend calls scikit-learn itself.
+BLAS build. For such tiny inputs the kernel answers only when no pair's squared distance is
+within that rounding error of ``eps**2`` (then both neighbourhood tests agree); otherwise, and
+where the grid would not fit an int64 key (extent / eps beyond 2**30), the fast backend calls
+scikit-learn itself.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import types
 
-__all__ = ["BACKENDS", "dbscan", "dbscan_fast", "dbscan_sklearn"]
+from trackers.jit import jit
+
+__all__ = ["BACKENDS", "dbscan", "dbscan_fast", "dbscan_sklearn", "fast_labels_xy",
+           "labels_kernel"]  # fmt: skip
 
 BACKENDS = ("fast", "sklearn")
 _MAX_CELLS = float(2**30)
 _SKLEARN_BRUTE_MAX_N = 11  # 5 >= n // 2, see the module docstring
-_BRUTE_RTOL = 1e-9  # relative margin of _brute_ambiguous
-_DENSE_MAX_N = 96  # up to here the (n, n) kernel is the cheaper one
+_BRUTE_RTOL = 1e-9  # relative margin of the brute-force ambiguity test
+_DENSE_MAX_N = 48  # up to here testing all pairs is the cheaper way to find them (measured)
+#: labels_kernel's status: labels valid / scikit-learn must answer
+OK, NEEDS_SKLEARN = 0, 1
+#: labels_kernel's ``method``: choose by size / all pairs / grid
+AUTO, DENSE, GRID = 0, 1, 2
 
 
 def _check(points, eps, min_samples) -> np.ndarray:
@@ -69,8 +79,8 @@ def dbscan(points, eps: float, min_samples: int, backend: str = "fast") -> np.nd
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     p = _check(points, eps, min_samples)
     if backend == "sklearn":
-        return _sklearn(p, float(eps), int(min_samples))
-    return _fast(p, float(eps), int(min_samples))
+        return sklearn_labels(p, float(eps), int(min_samples))
+    return fast_labels_xy(p[:, 0].copy(), p[:, 1].copy(), float(eps), int(min_samples))
 
 
 def dbscan_fast(points, eps: float, min_samples: int) -> np.ndarray:
@@ -83,7 +93,8 @@ def dbscan_sklearn(points, eps: float, min_samples: int) -> np.ndarray:
     return dbscan(points, eps, min_samples, "sklearn")
 
 
-def _sklearn(p: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+def sklearn_labels(p: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+    """scikit-learn's DBSCAN labels of validated (n, 2) float64 points, (n,) intp."""
     if len(p) == 0:
         return np.zeros(0, np.intp)
     from sklearn.cluster import DBSCAN
@@ -91,165 +102,224 @@ def _sklearn(p: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
     return DBSCAN(eps=eps, min_samples=min_samples).fit(p).labels_.astype(np.intp)
 
 
-def _brute_ambiguous(x: np.ndarray, y: np.ndarray, eps2: float) -> bool:
+def fast_labels_xy(x: np.ndarray, y: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+    """The fast backend's labels of the points ``(x, y)``, for callers that hold validated
+    data: ``x``, ``y`` (n,) finite float64, ``eps`` > 0 float, ``min_samples`` >= 1 int (not
+    checked here; :func:`dbscan` is the checked entry point)."""
+    labels, status = labels_kernel(x, y, eps, min_samples, AUTO)
+    if status != OK:
+        return sklearn_labels(np.stack((x, y), axis=1), eps, min_samples)
+    return labels
+
+
+_RO_F1 = types.Array(types.float64, 1, "A", readonly=True)
+_I1 = types.int64[::1]
+
+
+@jit
+def _brute_ambiguous(x, y, eps2):
     """Whether scikit-learn's brute-force neighbourhoods (n <= 11) might differ from the exact
     test ``dx*dx + dy*dy <= eps2``: some pair's squared distance lies within the rounding
     error of the BLAS expansion ``|a|^2 - 2 a.b + |b|^2`` (a few ulps of ``|a|^2 + |b|^2``;
     the margin here is ~10^7 ulps) of ``eps2``. Otherwise both give the same neighbourhoods,
-    hence (same expansion order) the same labels, and the fast kernel can answer."""
-    dx = x[:, None] - x[None, :]
-    dy = y[:, None] - y[None, :]
-    sq = x * x + y * y
-    tol = _BRUTE_RTOL * (sq[:, None] + sq[None, :] + eps2)
-    return bool((np.abs(dx * dx + dy * dy - eps2) <= tol).any())
-
-
-def _fast(p: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
-    return fast_labels_xy(np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]), eps,
-                          min_samples)  # fmt: skip
-
-
-def fast_labels_xy(x: np.ndarray, y: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
-    """The fast backend's labels of the points ``(x, y)``, for callers that hold validated
-    data: ``x``, ``y`` (n,) finite contiguous float64, ``eps`` > 0 float, ``min_samples`` >= 1
-    int (not checked here; :func:`dbscan` is the checked entry point)."""
+    hence (same expansion order) the same labels, and the kernel can answer."""
     n = len(x)
-    if n == 0:
-        return np.zeros(0, np.intp)
-    eps2 = eps * eps
-    if n <= _DENSE_MAX_N:
-        return _dense_labels(x, y, eps, eps2, min_samples)
-    return _grid_labels(x, y, eps, eps2, min_samples)
+    for i in range(n):
+        sqi = x[i] * x[i] + y[i] * y[i]
+        for j in range(i, n):  # the point with itself too (d2 = 0)
+            dx = x[i] - x[j]
+            dy = y[i] - y[j]
+            d2 = dx * dx + dy * dy
+            sqj = x[j] * x[j] + y[j] * y[j]
+            if abs(d2 - eps2) <= _BRUTE_RTOL * (sqi + sqj + eps2):
+                return True
+    return False
 
 
-def _dense_labels(x: np.ndarray, y: np.ndarray, eps: float, eps2: float, min_samples: int):
-    """Labels from the full (n, n) neighbourhood matrix: fewer, larger numpy operations than
-    the grid kernel, cheaper for a few dozen points. Components of the core points by min-label
-    propagation with pointer jumping: ``lab[v]`` is always a core point of ``v``'s component
-    with index <= ``v``, so at the fixed point it is the component's lowest core index."""
+@jit
+def _pairs_dense(x, y, eps2):
+    """Every unordered pair ``i < j`` with ``dx*dx + dy*dy <= eps2``: ``(ei, ej, count,
+    deg)``, ``deg`` (n,) each point's number of pairs."""
     n = len(x)
-    dx = x[:, None] - x
-    dy = y[:, None] - y
-    d2 = dx * dx
-    d2 += dy * dy
-    if n <= _SKLEARN_BRUTE_MAX_N:  # _brute_ambiguous on the same squared distances
-        sq = x * x + y * y
-        if (np.abs(d2 - eps2) <= _BRUTE_RTOL * (sq[:, None] + sq + eps2)).any():
-            return _sklearn(np.stack((x, y), axis=1), eps, min_samples)
-    adj = d2 <= eps2  # symmetric (the squares of dx and -dx are equal), diagonal True
-    ci = (np.add.reduce(adj, axis=1) >= min_samples).nonzero()[0]
-    nc = len(ci)
-    if nc == 0:
-        return np.full(n, -1, np.intp)
-    to_core = adj[:, ci]  # (n, nc)
-    cadj = to_core[ci]  # (nc, nc) core-core links
-    # start from runs of consecutive linked core points (a scan's order)
-    arc = np.arange(nc)
-    run_start = np.ones(nc, bool)
-    run_start[1:] = ~np.diagonal(cadj, 1)
-    lab = np.maximum.accumulate(np.where(run_start, arc, 0))
-    # lab is non-decreasing, so the least label among a point's core neighbours is that of
-    # its first core neighbour (argmax of a boolean row): a cheap fixed-point test
-    monotone = bool((lab[cadj.argmax(axis=1)] == lab).all())
-    if not monotone:
-        while True:
-            m = np.where(cadj, lab, nc).min(axis=1)  # <= lab: the diagonal is set
-            m = m[m]
-            if np.array_equal(m, lab):  # then the propagation itself changed nothing
-                break
-            lab = m
-    rank = np.cumsum(lab == arc)
-    rank -= 1
-    clab = rank[lab]  # cluster number of each core point, numbered by lowest core index
-    # every point takes the lowest cluster number among its core neighbours: a core point
-    # its own cluster's (all its core neighbours share it), a border point the first cluster
-    # that reaches it, the rest none (noise)
-    if monotone:  # clab is non-decreasing too: the first core neighbour has the lowest
-        first = to_core.argmax(axis=1)
-        labels = clab[first]
-        labels[~to_core[np.arange(n), first]] = -1
+    ei = np.empty(n * (n - 1) // 2, np.int64)
+    ej = np.empty(n * (n - 1) // 2, np.int64)
+    deg = np.zeros(n, np.int64)
+    m = 0
+    for i in range(n):
+        xi = x[i]
+        yi = y[i]
+        di = 0
+        for j in range(i + 1, n):
+            dx = xi - x[j]
+            dy = yi - y[j]
+            if dx * dx + dy * dy <= eps2:
+                ei[m] = i
+                ej[m] = j
+                m += 1
+                di += 1
+                deg[j] += 1
+        deg[i] += di
+    return ei, ej, m, deg
+
+
+@jit
+def _pairs_grid(x, y, eps, eps2):
+    """:func:`_pairs_dense`'s pairs from a grid: cells a little larger than ``eps`` (so pairs
+    within eps are never two cells apart however the division rounds), each point tested
+    against the later points of its own cell and every point of the four cells after it
+    (right column, and the cell above). ``count`` -1: the grid would not fit an int64 key."""
+    n = len(x)
+    inv = 1.0 / (eps * (1.0 + 1e-9))
+    x0 = x.min()
+    y0 = y.min()
+    if (x.max() - x0) * inv >= _MAX_CELLS or (y.max() - y0) * inv >= _MAX_CELLS:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), -1, np.zeros(0, np.int64)
+    cx = np.empty(n, np.int64)
+    cy = np.empty(n, np.int64)
+    for i in range(n):
+        cx[i] = np.int64((x[i] - x0) * inv)
+        cy[i] = np.int64((y[i] - y0) * inv)
+    # key = cx * ny + cy + 1: rows -1 .. ny - 2 of a column are contiguous keys, never shared
+    # with the next column (ny = max(cy) + 3)
+    ny = cy.max() + 3
+    nxc = cx.max() + 2  # one empty column on the right
+    n_cells = nxc * ny
+    key = cx * ny + cy + 1
+    # points sorted by cell (stable), and first[k] = first sorted position with key >= k
+    if n_cells <= 16 * n:
+        first = np.zeros(n_cells + 1, np.int64)
+        for i in range(n):
+            first[key[i] + 1] += 1
+        for k in range(n_cells):
+            first[k + 1] += first[k]
+        order = np.empty(n, np.int64)
+        fill = first[:-1].copy()
+        for i in range(n):
+            k = key[i]
+            order[fill[k]] = i
+            fill[k] += 1
+        dense_table = True
     else:
-        labels = np.where(to_core, clab, nc).min(axis=1)
-        labels[labels == nc] = -1
+        order = np.argsort(key, kind="mergesort")
+        first = np.zeros(0, np.int64)
+        dense_table = False
+    skey = key[order]
+    # candidate range of each sorted position: own column [s + 1, first key >= k + 2), next
+    # column [first key >= k + ny - 1, first key >= k + ny + 2), for the point's key k (its own
+    # cell and the one above; rows cy - 1 .. cy + 1 of the next column)
+    lo0 = np.arange(1, n + 1)
+    hi0 = np.empty(n, np.int64)
+    lo1 = np.empty(n, np.int64)
+    hi1 = np.empty(n, np.int64)
+    for s in range(n):
+        k = skey[s]
+        if dense_table:
+            hi0[s] = first[k + 2]
+            lo1[s] = first[k + ny - 1]
+            hi1[s] = first[k + ny + 2]
+        else:
+            hi0[s] = np.searchsorted(skey, k + 2)
+            lo1[s] = np.searchsorted(skey, k + ny - 1)
+            hi1[s] = np.searchsorted(skey, k + ny + 2)
+    n_cand = 0
+    for s in range(n):
+        n_cand += (hi0[s] - lo0[s]) + (hi1[s] - lo1[s])
+    ei = np.empty(n_cand, np.int64)
+    ej = np.empty(n_cand, np.int64)
+    deg = np.zeros(n, np.int64)
+    m = 0
+    for s in range(n):
+        i = order[s]
+        xi = x[i]
+        yi = y[i]
+        di = 0
+        for part in range(2):
+            lo, hi = (lo0[s], hi0[s]) if part == 0 else (lo1[s], hi1[s])
+            for t in range(lo, hi):
+                j = order[t]
+                dx = xi - x[j]
+                dy = yi - y[j]
+                if dx * dx + dy * dy <= eps2:
+                    ei[m] = i
+                    ej[m] = j
+                    m += 1
+                    di += 1
+                    deg[j] += 1
+        deg[i] += di
+    return ei, ej, m, deg
+
+
+@jit
+def _root(parent, a):
+    """Root of ``a`` in the forest ``parent``, halving the path on the way."""
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@jit
+def _expand(ei, ej, m, deg, min_samples):
+    """scikit-learn's labels from the ``m`` unordered pairs ``(ei, ej)`` within eps and each
+    point's number of them ``deg``: core points have ``min_samples`` neighbours counting
+    themselves; clusters are the components
+    of the core points (union-find whose roots are the components' lowest indices), numbered
+    by lowest core index; a border point takes the lowest cluster number among its core
+    neighbours (the first cluster scikit-learn's expansion reaches it with)."""
+    n = len(deg)
+    core = np.empty(n, np.bool_)
+    parent = np.empty(n, np.int64)
+    for i in range(n):
+        core[i] = deg[i] + 1 >= min_samples
+        parent[i] = i
+    for q in range(m):
+        a = ei[q]
+        b = ej[q]
+        if core[a] and core[b]:
+            a = _root(parent, a)
+            b = _root(parent, b)
+            if a < b:  # the lower index stays the root
+                parent[b] = a
+            elif b < a:
+                parent[a] = b
+    labels = np.full(n, -1, np.int64)
+    cluster = 0
+    for i in range(n):  # in index order, so every root is numbered before its members
+        if core[i]:
+            root = _root(parent, i)
+            if root == i:
+                labels[i] = cluster
+                cluster += 1
+            else:
+                labels[i] = labels[root]
+    for q in range(m):
+        a = ei[q]
+        b = ej[q]
+        if core[a] != core[b]:
+            if core[b]:
+                a, b = b, a
+            if labels[b] == -1 or labels[a] < labels[b]:
+                labels[b] = labels[a]
     return labels
 
 
-def _grid_labels(x: np.ndarray, y: np.ndarray, eps: float, eps2: float, min_samples: int):
-    """Labels from candidate pairs of a grid of cell size ~eps (memory O(pairs within eps))."""
+@jit(signature_or_function=types.Tuple((_I1, types.int64))(
+    _RO_F1, _RO_F1, types.float64, types.int64, types.int64))  # fmt: skip
+def labels_kernel(x, y, eps, min_samples, method):
+    """``(labels (n,) int64, status)`` of DBSCAN on the points ``(x[i], y[i])`` (finite),
+    ``eps`` > 0, ``min_samples`` >= 1; ``method`` AUTO (all pairs up to ``_DENSE_MAX_N``
+    points, else the grid), DENSE or GRID. ``status`` NEEDS_SKLEARN (labels then empty): the
+    neighbourhoods scikit-learn uses may differ from the exact test, ask it instead."""
     n = len(x)
+    if n == 0:
+        return np.zeros(0, np.int64), OK
+    eps2 = eps * eps
     if n <= _SKLEARN_BRUTE_MAX_N and _brute_ambiguous(x, y, eps2):
-        return _sklearn(np.stack((x, y), axis=1), eps, min_samples)
-    # cells a little larger than eps, so pairs within eps are never two cells apart however
-    # the division rounds
-    inv = 1.0 / (eps * (1.0 + 1e-9))
-    x0, y0 = x.min(), y.min()
-    if (x.max() - x0) * inv >= _MAX_CELLS or (y.max() - y0) * inv >= _MAX_CELLS:
-        return _sklearn(np.stack((x, y), axis=1), eps, min_samples)
-    cx = ((x - x0) * inv).astype(np.int64)
-    cy = ((y - y0) * inv).astype(np.int64)
-    ny = int(cy.max()) + 3
-    key = cx * ny + cy
-    order = np.argsort(key, kind="stable")
-    skey = key[order]
-    # candidate ranges in sorted order, for the point at sorted position s:
-    #  own column: cells cy .. cy+1, positions after s  -> [s + 1, first key >= key + 2)
-    #  next column: cells cy-1 .. cy+1 of cx+1          -> [first >= key+ny-1, first >= key+ny+2)
-    needles = np.concatenate((skey + 2, skey + (ny - 1), skey + (ny + 2)))
-    n_cells = (int(cx.max()) + 2) * ny + 3  # every needle is < n_cells
-    if n_cells <= 16 * n:
-        # dense table: first sorted position with key >= K is the count of keys < K
-        first = np.zeros(n_cells + 1, np.int64)
-        np.cumsum(np.bincount(skey, minlength=n_cells), out=first[1:])
-        ends = first[needles]
+        return np.zeros(0, np.int64), NEEDS_SKLEARN
+    if method == DENSE or (method == AUTO and n <= _DENSE_MAX_N):
+        ei, ej, m, deg = _pairs_dense(x, y, eps2)
     else:
-        ends = np.searchsorted(skey, needles)
-    ar = np.arange(n)
-    lo = np.concatenate((ar + 1, ends[n : 2 * n]))
-    cnt = np.concatenate((ends[:n], ends[2 * n :])) - lo
-    cs = np.cumsum(cnt)
-    i = np.repeat(np.concatenate((ar, ar)), cnt)
-    j = np.arange(int(cs[-1])) + np.repeat(lo - cs + cnt, cnt)
-    xs = x[order]
-    ys = y[order]
-    dx = xs[i] - xs[j]
-    dy = ys[i] - ys[j]
-    within = dx * dx + dy * dy <= eps2
-    i = order[i[within]]  # original indices; every unordered pair within eps exactly once
-    j = order[j[within]]
-    core = (np.bincount(i, minlength=n) + np.bincount(j, minlength=n)) >= min_samples - 1
-
-    # union-find over core-core pairs; parents point to lower indices, roots are the lowest
-    # core index of their component. Start from runs of consecutive linked core points.
-    dxc = x[1:] - x[:-1]
-    dyc = y[1:] - y[:-1]
-    run_start = np.ones(n, bool)
-    run_start[1:] = ~((dxc * dxc + dyc * dyc <= eps2) & core[1:] & core[:-1])
-    parent = np.maximum.accumulate(np.where(run_start, ar, 0))
-    both = core[i] & core[j]
-    ei = i[both]
-    ej = j[both]
-    while True:
-        pi = parent[ei]
-        pj = parent[ej]
-        differ = pi != pj
-        if not differ.any():
-            break
-        pi = pi[differ]
-        pj = pj[differ]
-        np.minimum.at(parent, pi, pj)
-        np.minimum.at(parent, pj, pi)
-        while True:  # pointer jumping until every node points at its root
-            jumped = parent[parent]
-            if np.array_equal(jumped, parent):
-                break
-            parent = jumped
-    is_root = core & (parent == ar)
-    rank = np.cumsum(is_root) - 1
-    labels = np.where(core, rank[parent], n)
-    # border points: lowest cluster number among core neighbours (both pair orientations)
-    b = core[j] & ~core[i]
-    np.minimum.at(labels, i[b], labels[j[b]])
-    b = core[i] & ~core[j]
-    np.minimum.at(labels, j[b], labels[i[b]])
-    labels[labels == n] = -1
-    return labels.astype(np.intp, copy=False)
+        ei, ej, m, deg = _pairs_grid(x, y, eps, eps2)
+        if m < 0:
+            return np.zeros(0, np.int64), NEEDS_SKLEARN
+    return _expand(ei, ej, m, deg, min_samples), OK

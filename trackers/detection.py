@@ -33,6 +33,16 @@ Measurement covariance of a cluster of ``n`` points (map frame), the sum of four
            [0, 1,  cos(yaw) m_x - sin(yaw) m_y]]     [0, 1,   z_x - x_r ]];
 
   the correlation this induces between detections of one scan is not represented.
+
+Everything from the scan to ``z`` and ``R`` runs in one compiled kernel (:func:`detect_kernel`,
+:mod:`trackers.jit`; numpy's per-call overhead dominated a 360-beam scan), which calls the map
+filter (:func:`trackers.static_map.on_structure_kernel`) and DBSCAN
+(:func:`trackers.dbscan.labels_kernel`) itself. Only when scikit-learn must give the labels
+(the ``"sklearn"`` backend, or the rare inputs where the fast kernel defers to it) does
+:func:`detect_validated` call it between two runs of the kernel. Sums run in point order, as
+``np.bincount`` summed them; the pose term's two matrix products use fused multiply-adds (one
+rounding per entry), as the BLAS under numpy's ``matmul`` did, so detections are bit-for-bit
+those of the numpy implementation this replaced.
 """
 
 from __future__ import annotations
@@ -41,11 +51,14 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
+from numba import types
 
-from trackers.dbscan import BACKENDS, dbscan, fast_labels_xy
-from trackers.static_map import StaticMap
+from trackers.dbscan import AUTO, BACKENDS, OK, dbscan, labels_kernel, sklearn_labels
+from trackers.jit import fma, jit
+from trackers.static_map import StaticMap, on_structure_kernel
 
-__all__ = ["DEFAULT_DETECTOR", "Detections", "DetectorConfig", "dbscan", "detect", "detect_validated"]
+__all__ = ["DEFAULT_DETECTOR", "Detections", "DetectorConfig", "dbscan", "detect", "detect_kernel",
+           "detect_validated"]  # fmt: skip
 
 #: label of points in a cluster discarded for its size
 OVERSIZE = -2
@@ -123,6 +136,14 @@ class DetectorConfig:
             raise ValueError(
                 f"DetectorConfig.backend must be one of {BACKENDS}, got {self.backend!r}"
             )
+        # the kernel's view of this configuration (derived, read-only; not a field)
+        params = np.array([
+            self.range_max, self.eps, self.min_samples, self.max_extent, self.range_std**2,
+            self.bearing_std, self.spread_scale, self.floor_std**2, self.static_margin,
+            0.0 if r is None else r, self.backend == "sklearn", self.static_map is not None,
+        ], np.float64)  # fmt: skip
+        params.flags.writeable = False
+        object.__setattr__(self, "_params", params)
 
 
 #: The default configuration (frozen, so safe to share).
@@ -197,155 +218,292 @@ def detect_validated(
     """:func:`detect` for callers that validated their input (an agent, once per scan):
     ``r``, ``th`` (n,) float64 with finite ``th``, ``pose`` (3,) finite float64, ``cov``
     (3, 3) finite float64. Nothing is checked here."""
-    rm = config.range_max
-    valid = (r > 0.0) & (r < rm)  # NaN and +-inf fail one of the two
-    beyond = r >= rm  # no return, and +inf (invalid)
-    n_no_return = int(np.count_nonzero(beyond))
-    if n_no_return:
-        n_no_return -= int(np.count_nonzero(r[beyond] == np.inf))
-    n_valid = int(np.count_nonzero(valid))
-    n_invalid = len(r) - n_no_return - n_valid
-    r = r[valid]
-    a = th[valid]
-    a += pose[2]
-    ca = np.cos(a)
-    sa = np.sin(a)
-    px = r * ca
-    px += pose[0]
-    py = r * sa
-    py += pose[1]
-    points = np.empty((n_valid, 2))
-    points[:, 0] = px
-    points[:, 1] = py
-
-    n_static = 0
     smap = config.static_map
     if smap is None:
-        lab = _cluster(px, py, config)
+        code, grid, parts = _NO_CODE, _NO_GRID, _NO_PARTS
     else:
-        static = smap._on_structure_points(points, config.static_margin)
-        free = ~static
-        n_static = n_valid - int(np.count_nonzero(free))
-        lab = np.full(n_valid, STATIC, np.intp)
-        if n_static < n_valid:
-            lab[free] = _cluster(px[free], py[free], config)
-    n_clusters = int(lab.max()) + 1 if n_valid else 0  # all-static scans: none
-    if n_clusters <= 0:
-        return Detections(
-            np.zeros((0, 2)), np.zeros((0, 2, 2)), points, lab, np.zeros(0, np.int64),
-            n_invalid, n_no_return, 0, n_static,
-        )
-
-    # per-cluster moments over clustered points
-    m = lab >= 0
-    c = lab[m]
-    px, py = px[m], py[m]
-    cnt = np.bincount(c, minlength=n_clusters).astype(np.float64)
-    mx = np.bincount(c, px, n_clusters) / cnt
-    my = np.bincount(c, py, n_clusters) / cnt
-    dx = px - mx[c]
-    dy = py - my[c]
-    dxx = dx * dx
-    dyy = dy * dy
-    # a cluster is kept when 2 sqrt(max d2) <= max_extent, i.e. when no point has
-    # 2 sqrt(d2) > max_extent (sqrt and doubling are monotone)
-    over = np.sqrt(dxx + dyy)
-    over *= 2.0
-    over = over > config.max_extent
-    if over.any():
-        keep = np.bincount(c[over], minlength=n_clusters) == 0
-        n_kept = int(np.count_nonzero(keep))
-        labels = lab.copy()
-        labels[m] = np.where(keep, np.cumsum(keep) - 1, OVERSIZE)[c]
-        if n_kept == 0:
-            return Detections(
-                np.zeros((0, 2)), np.zeros((0, 2, 2)), points, labels, np.zeros(0, np.int64),
-                n_invalid, n_no_return, n_clusters, n_static,
-            )
-        k = np.flatnonzero(keep)
-    else:  # the common case: every cluster kept, labels unchanged
-        n_kept = n_clusters
-        labels = lab
-        k = None
-    n_rejected = n_clusters - n_kept
-
-    cxx = np.bincount(c, dxx, n_clusters) / cnt
-    cxy = np.bincount(c, dx * dy, n_clusters) / cnt
-    cyy = np.bincount(c, dyy, n_clusters) / cnt
-    rr = r[m]
-    ca_m, sa_m = ca[m], sa[m]
-    vr = config.range_std**2
-    vb = (rr * config.bearing_std) ** 2
-    n2 = cnt * cnt
-    sxx = np.bincount(c, vr * ca_m * ca_m + vb * sa_m * sa_m, n_clusters) / n2
-    sxy = np.bincount(c, (vr - vb) * ca_m * sa_m, n_clusters) / n2
-    syy = np.bincount(c, vr * sa_m * sa_m + vb * ca_m * ca_m, n_clusters) / n2
-
-    zx, zy = mx, my
-    if config.cylinder_radius is not None:
-        zx, zy = _circle_centres(px, py, c, n_clusters, mx, my, pose, config.cylinder_radius)
-
-    if k is not None:
-        zx, zy, cnt = zx[k], zy[k], cnt[k]
-        sxx, sxy, syy, cxx, cxy, cyy = sxx[k], sxy[k], syy[k], cxx[k], cxy[k], cyy[k]
-    # pose term: J = [[1, 0, -(zy - y_r)], [0, 1, zx - x_r]]
-    J = np.zeros((n_kept, 2, 3))
-    J[:, 0, 0] = J[:, 1, 1] = 1.0
-    J[:, 0, 2] = -(zy - pose[1])
-    J[:, 1, 2] = zx - pose[0]
-    R = J @ cov @ J.swapaxes(1, 2)
-    s = config.spread_scale
-    f2 = config.floor_std**2
-    R[:, 0, 0] += sxx + s * cxx + f2
-    R[:, 1, 1] += syy + s * cyy + f2
-    off = sxy + s * cxy
-    R[:, 0, 1] += off
-    R[:, 1, 0] += off
-    R = 0.5 * (R + R.swapaxes(1, 2))
-    z = np.empty((n_kept, 2))
-    z[:, 0] = zx
-    z[:, 1] = zy
-    return Detections(
-        z, R, points, labels, cnt.astype(np.int64), n_invalid, n_no_return, n_rejected, n_static
-    )
+        code, grid, parts = smap.filter_arrays(config.static_margin)
+    prm = config._params
+    out = detect_kernel(r, th, pose, cov, prm, code, grid, parts, _NO_LABELS, False)
+    if out[9] != OK:  # scikit-learn labels the points off the map, the kernel does the rest
+        points, labels = out[2], out[3]
+        given = sklearn_labels(points[labels != STATIC], float(config.eps), config.min_samples)
+        out = detect_kernel(r, th, pose, cov, prm, code, grid, parts, given, True)
+    # Detections(*out[:9]) without the frozen dataclass's per-field __init__ (the same object)
+    det = object.__new__(Detections)
+    det.__dict__.update(zip(_FIELDS, out))
+    return det
 
 
-def _cluster(x: np.ndarray, y: np.ndarray, config: DetectorConfig) -> np.ndarray:
-    """DBSCAN labels of the points ``(x, y)`` with the configured backend."""
-    if config.backend == "fast":
-        return fast_labels_xy(x, y, float(config.eps), config.min_samples)
-    return dbscan(np.stack((x, y), axis=1), config.eps, config.min_samples, config.backend)
+_FIELDS = tuple(f.name for f in fields(Detections))
 
 
-def _circle_centres(px, py, c, n_clusters, mx, my, pose, radius, iterations: int = 10):
-    """Least-squares centres of circles of known ``radius`` through each cluster's points.
+_NO_CODE = np.zeros(0, np.int8)
+_NO_GRID = np.zeros(6)
+_NO_PARTS = np.zeros((6, 0))
+_NO_LABELS = np.zeros(0, np.int64)
+for _a in (_NO_CODE, _NO_GRID, _NO_PARTS, _NO_LABELS):
+    _a.flags.writeable = False
+del _a
 
-    Minimises ``sum_i (|p_i - C| - radius)^2`` per cluster by Gauss-Newton from
-    ``C0 = centroid + radius * u`` (``u`` the unit vector from the sensor to the centroid).
-    A cluster whose normal matrix is singular (a single point) keeps its current estimate,
-    which for one point is the point pushed ``radius`` further along its beam.
-    """
-    ux = mx - pose[0]
-    uy = my - pose[1]
-    norm = np.hypot(ux, uy)
-    norm[norm == 0] = 1.0
-    cx = mx + radius * ux / norm
-    cy = my + radius * uy / norm
-    for _ in range(iterations):
-        ex = cx[c] - px
-        ey = cy[c] - py
-        d = np.hypot(ex, ey)
-        d[d == 0] = 1e-12
-        gx, gy = ex / d, ey / d  # gradient of |p - C| w.r.t. C
-        res = d - radius
-        a = np.bincount(c, gx * gx, n_clusters)
-        b = np.bincount(c, gx * gy, n_clusters)
-        e = np.bincount(c, gy * gy, n_clusters)
-        fx = np.bincount(c, gx * res, n_clusters)
-        fy = np.bincount(c, gy * res, n_clusters)
-        det = a * e - b * b
-        ok = det > 1e-9 * np.maximum(a + e, 1e-300) ** 2
-        safe = np.where(ok, det, 1.0)
-        cx = cx - np.where(ok, (e * fx - b * fy) / safe, 0.0)
-        cy = cy - np.where(ok, (a * fy - b * fx) / safe, 0.0)
+
+@jit
+def _scatter_free(labels, free_labels):
+    """Write ``free_labels`` over the entries of ``labels`` that are not STATIC, in order."""
+    k = 0
+    for i in range(len(labels)):
+        if labels[i] != STATIC:
+            labels[i] = free_labels[k]
+            k += 1
+
+
+@jit
+def _circle_centres(px, py, labels, n_clusters, mx, my, pose, radius):
+    """Least-squares centres ``(cx, cy)`` of circles of known ``radius`` through each
+    cluster's points (``labels`` >= 0), by 10 Gauss-Newton steps on
+    ``sum_i (|p_i - C| - radius)^2`` from ``C0 = centroid + radius * u`` (``u`` the unit
+    vector from the sensor to the centroid). A cluster whose normal matrix is singular (a
+    single point) keeps its current estimate, which for one point is the point pushed
+    ``radius`` further along its beam."""
+    cx = np.empty(n_clusters)
+    cy = np.empty(n_clusters)
+    for c in range(n_clusters):
+        ux = mx[c] - pose[0]
+        uy = my[c] - pose[1]
+        norm = math.hypot(ux, uy)
+        if norm == 0.0:
+            norm = 1.0
+        cx[c] = mx[c] + radius * ux / norm
+        cy[c] = my[c] + radius * uy / norm
+    a = np.empty(n_clusters)
+    b = np.empty(n_clusters)
+    e = np.empty(n_clusters)
+    fx = np.empty(n_clusters)
+    fy = np.empty(n_clusters)
+    for _ in range(10):
+        a[:] = 0.0
+        b[:] = 0.0
+        e[:] = 0.0
+        fx[:] = 0.0
+        fy[:] = 0.0
+        for i in range(len(px)):
+            c = labels[i]
+            if c < 0:
+                continue
+            ex = cx[c] - px[i]
+            ey = cy[c] - py[i]
+            d = math.hypot(ex, ey)
+            if d == 0.0:
+                d = 1e-12
+            gx = ex / d  # gradient of |p - C| w.r.t. C
+            gy = ey / d
+            res = d - radius
+            a[c] += gx * gx
+            b[c] += gx * gy
+            e[c] += gy * gy
+            fx[c] += gx * res
+            fy[c] += gy * res
+        for c in range(n_clusters):
+            det = a[c] * e[c] - b[c] * b[c]
+            t = max(a[c] + e[c], 1e-300)
+            if det > 1e-9 * (t * t):
+                cx[c] = cx[c] - (e[c] * fx[c] - b[c] * fy[c]) / det
+                cy[c] = cy[c] - (a[c] * fy[c] - b[c] * fx[c]) / det
     return cx, cy
+
+
+_RO_F1 = types.Array(types.float64, 1, "A", readonly=True)
+_RO_F2 = types.Array(types.float64, 2, "A", readonly=True)
+_KERNEL_SIG = types.Tuple((
+    types.float64[:, ::1], types.float64[:, :, ::1], types.float64[:, ::1], types.int64[::1],
+    types.int64[::1], types.int64, types.int64, types.int64, types.int64, types.int64,
+))(
+    _RO_F1, _RO_F1, _RO_F1, _RO_F2, _RO_F1, types.Array(types.int8, 1, "A", readonly=True),
+    _RO_F1, _RO_F2, types.Array(types.int64, 1, "A", readonly=True), types.boolean,
+)  # fmt: skip
+
+
+@jit(signature_or_function=_KERNEL_SIG)
+def detect_kernel(r, th, pose, cov, prm, code, grid, parts, given, use_given):
+    """The whole detector on one scan (see the module docstring), compiled.
+
+    Args:
+        r, th: (n,) ranges (m) and finite beam angles (rad).
+        pose, cov: (3,) finite believed pose, (3, 3) finite covariance.
+        prm: ``DetectorConfig._params``.
+        code, grid, parts: :meth:`StaticMap.filter_arrays` (unused without a map).
+        given: with ``use_given``, the DBSCAN labels of the points off the map, in order.
+
+    Returns:
+        ``(z, R, points, labels, sizes, n_invalid, n_no_return, n_rejected, n_static,
+        status)``, :class:`Detections`' fields in order, then ``status``: OK, or (labels
+        needed from outside: the "sklearn" backend or the fast kernel deferring to it) not OK
+        with only ``points`` and ``labels`` (STATIC or -1) filled in.
+    """
+    rm = prm[0]
+    eps = prm[1]
+    min_samples = np.int64(prm[2])
+    max_extent = prm[3]
+    vr = prm[4]
+    bearing_std = prm[5]
+    s = prm[6]
+    f2 = prm[7]
+    margin = prm[8]
+    radius = prm[9]
+    n = len(r)
+    n_valid = 0
+    n_no_return = 0
+    for i in range(n):
+        v = r[i]
+        if v > 0.0 and v < rm:  # NaN and +-inf fail one of the two
+            n_valid += 1
+        elif v >= rm and v != math.inf:
+            n_no_return += 1
+    n_invalid = n - n_no_return - n_valid
+    px = np.empty(n_valid)
+    py = np.empty(n_valid)
+    rv = np.empty(n_valid)
+    ca = np.empty(n_valid)
+    sa = np.empty(n_valid)
+    points = np.empty((n_valid, 2))
+    k = 0
+    for i in range(n):
+        v = r[i]
+        if v > 0.0 and v < rm:
+            a = th[i] + pose[2]
+            c = math.cos(a)
+            sn = math.sin(a)
+            x = v * c + pose[0]
+            y = v * sn + pose[1]
+            px[k] = x
+            py[k] = y
+            points[k, 0] = x
+            points[k, 1] = y
+            rv[k] = v
+            ca[k] = c
+            sa[k] = sn
+            k += 1
+
+    labels = np.full(n_valid, -1, np.int64)
+    n_static = 0
+    if prm[11] != 0.0:
+        static = on_structure_kernel(px, py, margin, code, grid, parts)
+        for i in range(n_valid):
+            if static[i]:
+                labels[i] = STATIC
+                n_static += 1
+    n_free = n_valid - n_static
+    empty2 = np.zeros((0, 2))
+    empty3 = np.zeros((0, 2, 2))
+    empty_i = np.zeros(0, np.int64)
+    if n_free and use_given:
+        _scatter_free(labels, given)
+    elif n_free and prm[10] != 0.0:
+        return empty2, empty3, points, labels, empty_i, n_invalid, n_no_return, 0, n_static, 1
+    elif n_free:
+        fx = np.empty(n_free)
+        fy = np.empty(n_free)
+        k = 0
+        for i in range(n_valid):
+            if labels[i] != STATIC:
+                fx[k] = px[i]
+                fy[k] = py[i]
+                k += 1
+        flab, status = labels_kernel(fx, fy, eps, min_samples, AUTO)
+        if status != OK:
+            return (empty2, empty3, points, labels, empty_i, n_invalid, n_no_return, 0,
+                    n_static, status)  # fmt: skip
+        _scatter_free(labels, flab)
+    n_clusters = 0
+    for i in range(n_valid):
+        n_clusters = max(n_clusters, labels[i] + 1)
+    if n_clusters == 0:
+        return empty2, empty3, points, labels, empty_i, n_invalid, n_no_return, 0, n_static, OK
+
+    # per-cluster moments, summed in point order
+    cnt = np.zeros(n_clusters)
+    mx = np.zeros(n_clusters)
+    my = np.zeros(n_clusters)
+    for i in range(n_valid):
+        c = labels[i]
+        if c >= 0:
+            cnt[c] += 1.0
+            mx[c] += px[i]
+            my[c] += py[i]
+    for c in range(n_clusters):
+        mx[c] /= cnt[c]
+        my[c] /= cnt[c]
+    over = np.zeros(n_clusters, np.bool_)
+    cxx = np.zeros(n_clusters)
+    cxy = np.zeros(n_clusters)
+    cyy = np.zeros(n_clusters)
+    sxx = np.zeros(n_clusters)
+    sxy = np.zeros(n_clusters)
+    syy = np.zeros(n_clusters)
+    for i in range(n_valid):
+        c = labels[i]
+        if c < 0:
+            continue
+        dx = px[i] - mx[c]
+        dy = py[i] - my[c]
+        dxx = dx * dx
+        dyy = dy * dy
+        # a cluster is kept when its extent 2 sqrt(max d2) <= max_extent
+        if math.sqrt(dxx + dyy) * 2.0 > max_extent:
+            over[c] = True
+        cxx[c] += dxx
+        cxy[c] += dx * dy
+        cyy[c] += dyy
+        cc = ca[i]
+        ss = sa[i]
+        vb = rv[i] * bearing_std
+        vb = vb * vb
+        sxx[c] += vr * cc * cc + vb * ss * ss
+        sxy[c] += (vr - vb) * cc * ss
+        syy[c] += vr * ss * ss + vb * cc * cc
+    if radius > 0.0:
+        zx, zy = _circle_centres(px, py, labels, n_clusters, mx, my, pose, radius)
+    else:
+        zx, zy = mx, my
+
+    new = np.empty(n_clusters, np.int64)  # kept clusters renumbered in order
+    n_kept = 0
+    for c in range(n_clusters):
+        if over[c]:
+            new[c] = OVERSIZE
+        else:
+            new[c] = n_kept
+            n_kept += 1
+    if n_kept < n_clusters:
+        for i in range(n_valid):
+            if labels[i] >= 0:
+                labels[i] = new[labels[i]]
+    z = np.empty((n_kept, 2))
+    R = np.empty((n_kept, 2, 2))
+    sizes = np.empty(n_kept, np.int64)
+    for c in range(n_clusters):
+        q = new[c]
+        if q < 0:
+            continue
+        n1 = cnt[c]
+        n2 = n1 * n1
+        # pose term (J Sigma) J^T with J = [[1, 0, j0], [0, 1, j1]]
+        j0 = -(zy[c] - pose[1])
+        j1 = zx[c] - pose[0]
+        m00 = fma(j0, cov[2, 0], cov[0, 0])
+        m01 = fma(j0, cov[2, 1], cov[0, 1])
+        m02 = fma(j0, cov[2, 2], cov[0, 2])
+        m10 = fma(j1, cov[2, 0], cov[1, 0])
+        m11 = fma(j1, cov[2, 1], cov[1, 1])
+        m12 = fma(j1, cov[2, 2], cov[1, 2])
+        off = sxy[c] / n2 + s * (cxy[c] / n1)
+        r01 = fma(m02, j1, m01) + off
+        r10 = fma(m12, j0, m10) + off
+        R[q, 0, 0] = fma(m02, j0, m00) + (sxx[c] / n2 + s * (cxx[c] / n1) + f2)
+        R[q, 1, 1] = fma(m12, j1, m11) + (syy[c] / n2 + s * (cyy[c] / n1) + f2)
+        R[q, 0, 1] = R[q, 1, 0] = 0.5 * (r01 + r10)
+        z[q, 0] = zx[c]
+        z[q, 1] = zy[c]
+        sizes[q] = np.int64(n1)
+    return (z, R, points, labels, sizes, n_invalid, n_no_return, n_clusters - n_kept, n_static,
+            OK)  # fmt: skip

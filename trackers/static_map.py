@@ -14,6 +14,11 @@ built once per map and margin (cells wholly within the margin, wholly beyond it,
 it; about margin / 8 wide, built coarse to fine so that only cells near the margin's boundary
 are ever refined) and computes exact distances only for the points in straddling cells; the
 answer is the same as ``distance(points) <= margin``.
+
+The per-scan work (grid lookup, exact distances) is compiled (:mod:`trackers.jit`):
+:func:`on_structure_kernel` is what the detector's own kernel calls on every scan, with the
+arrays of :meth:`StaticMap.filter_arrays`. Building a grid (once per map and margin) stays numpy
+around one compiled distance kernel.
 """
 
 from __future__ import annotations
@@ -22,6 +27,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import types
+
+from trackers.jit import jit
 
 #: the lookup grid's cells are about margin / _CELLS_PER_MARGIN wide (a thin band of undecided
 #: cells), but at least extent / _MAX_CELLS_PER_AXIS (the grid is a dense int8 array)
@@ -31,7 +39,6 @@ _MAX_CELLS_PER_AXIS = 2048
 _COARSE_CELLS_PER_AXIS = 32
 #: maps with more (coarse cell, element) pairs than this get no grid (exact distances only)
 _MAX_PAIRS = 16e6
-_CHUNK = 1 << 20
 #: most grids (margins) kept per map
 _GRID_CACHE = 4
 _FAR, _ON, _STRADDLE = 0, 1, 2
@@ -69,9 +76,8 @@ class StaticMap:
         aby = np.concatenate((seg[:, 1, 1] - seg[:, 0, 1], np.zeros(len(circ))))
         denom = np.maximum(abx * abx + aby * aby, 1e-18)
         rad = np.concatenate((np.zeros(len(seg)), circ[:, 2]))
-        parts = (ax, ay, abx, aby, denom, rad)
-        for a in parts:
-            a.flags.writeable = False
+        parts = np.stack((ax, ay, abx, aby, denom, rad))  # (6, S + C), the kernels' layout
+        parts.flags.writeable = False
         object.__setattr__(self, "_parts", parts)
         # per-margin lookup grids of on_structure (derived data, not a field)
         object.__setattr__(self, "_grids", {})
@@ -101,37 +107,9 @@ class StaticMap:
     def distance(self, points: np.ndarray) -> np.ndarray:
         """(n,) Euclidean distance (m) of each point (n, 2) to the nearest static structure
         (segment, or circle outline); +inf for an empty map (NaN or inf for a non-finite
-        point).
-
-        Computed on per-axis (n, S + C) arrays: this runs on every scan of every robot, and
-        (n, S, 2) temporaries with reductions over their last axis cost three times as much.
-        """
+        point). Compiled (:func:`distance_kernel`)."""
         p = np.asarray(points, np.float64).reshape(-1, 2)
-        return self._distance_xy(p[:, 0], p[:, 1])
-
-    def _distance_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """:meth:`distance` of the points ``(x, y)`` (two (n,) float64 arrays)."""
-        ax, ay, abx, aby, denom, rad = self._parts
-        if len(ax) == 0:
-            return np.full(len(x), np.inf)
-        apx = x[:, None] - ax
-        apy = y[:, None] - ay
-        u = apx * abx
-        u += apy * aby
-        u /= denom
-        np.maximum(u, 0.0, out=u)  # clip to the segment
-        np.minimum(u, 1.0, out=u)
-        dx = u * abx
-        np.subtract(apx, dx, out=dx)
-        dy = u * aby
-        np.subtract(apy, dy, out=dy)
-        dx *= dx
-        dy *= dy
-        dx += dy
-        np.sqrt(dx, out=dx)
-        dx -= rad
-        np.abs(dx, out=dx)
-        return np.minimum.reduce(dx, axis=1)
+        return distance_kernel(p[:, 0].copy(), p[:, 1].copy(), self._parts)
 
     def on_structure(self, points: np.ndarray, margin: float) -> np.ndarray:
         """(n,) bool: the point lies within ``margin`` (m) of mapped static structure.
@@ -142,38 +120,119 @@ class StaticMap:
         if not (np.isfinite(margin) and margin >= 0):
             raise ValueError(f"StaticMap.on_structure: margin must be finite and >= 0, "
                              f"got {margin!r}")  # fmt: skip
-        return self._on_structure_points(np.asarray(points, np.float64).reshape(-1, 2), margin)
+        p = np.asarray(points, np.float64).reshape(-1, 2)
+        code, grid, parts = self.filter_arrays(float(margin))
+        return on_structure_kernel(p[:, 0].copy(), p[:, 1].copy(), float(margin), code, grid,
+                                   parts)  # fmt: skip
 
-    def _on_structure_points(self, p: np.ndarray, margin: float) -> np.ndarray:
-        """:meth:`on_structure` of the points ``p`` ((n, 2) float64), ``margin`` already
-        validated."""
+    def filter_arrays(self, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The read-only arrays :func:`on_structure_kernel` takes for ``margin`` (a validated
+        float, m): ``(code, grid, parts)``. The grid is built on first use and kept (a few
+        margins per map)."""
         grid = self._grids.get(margin)
         if grid is None:
-            grid = _Grid.build(self, float(margin))
+            grid = _Grid.build(self, margin)
             if len(self._grids) >= _GRID_CACHE:
                 self._grids.pop(next(iter(self._grids)))
             self._grids[margin] = grid
-        if grid.code is None or len(p) == 0:  # empty map, or a grid that would not fit
-            return self._distance_xy(p[:, 0], p[:, 1]) <= margin
-        code = grid.lookup(p)
-        out = code == _ON
-        near = (code == _STRADDLE).nonzero()[0]
-        if len(near):
-            q = p[near]
-            out[near] = self._distance_xy(q[:, 0], q[:, 1]) <= margin
-        return out
+        return grid.code, grid.params, self._parts
 
 
-def _element_distance(smap: StaticMap, x: np.ndarray, y: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """Distance of each point ``(x[i], y[i])`` to structure element ``e[i]`` (a segment for
-    ``e < S``, else circle ``e - S``), by the formulas of :meth:`StaticMap._distance_xy`."""
-    ax, ay, abx, aby, denom, rad = (a[e] for a in smap._parts)
-    apx = x - ax
-    apy = y - ay
-    u = np.minimum(np.maximum((apx * abx + apy * aby) / denom, 0.0), 1.0)
+_RO_F1 = types.Array(types.float64, 1, "A", readonly=True)
+_RO_F2 = types.Array(types.float64, 2, "A", readonly=True)
+_RO_I1 = types.Array(types.int64, 1, "A", readonly=True)
+_RO_B1 = types.Array(types.int8, 1, "A", readonly=True)
+
+
+@jit(inline="always")
+def _element_distance(x, y, parts, e):
+    """Distance of the point ``(x, y)`` to structure element ``e`` (column of ``parts``, the
+    (6, E) rows ``ax, ay, abx, aby, denom, rad``): ``| |p - a - u ab| - rad |`` with
+    ``u = clip((p - a).ab / denom, 0, 1)``; a NaN coordinate gives NaN."""
+    apx = x - parts[0, e]
+    apy = y - parts[1, e]
+    abx = parts[2, e]
+    aby = parts[3, e]
+    u = (apx * abx + apy * aby) / parts[4, e]
+    # comparisons (not min/max) leave a NaN in place, as numpy's maximum/minimum do
+    if u < 0.0:  # noqa: PLR1730
+        u = 0.0
+    if u > 1.0:  # noqa: PLR1730
+        u = 1.0
     dx = apx - u * abx
     dy = apy - u * aby
-    return np.abs(np.sqrt(dx * dx + dy * dy) - rad)
+    return abs(math.sqrt(dx * dx + dy * dy) - parts[5, e])
+
+
+@jit(inline="always")
+def _point_distance(x, y, parts):
+    """Least :func:`_element_distance` over every element (+inf for none; NaN if any is)."""
+    best = math.inf
+    for e in range(parts.shape[1]):
+        d = _element_distance(x, y, parts, e)
+        if math.isnan(d):
+            return d
+        best = min(best, d)
+    return best
+
+
+@jit(signature_or_function=types.float64[::1](_RO_F1, _RO_F1, _RO_F2))
+def distance_kernel(x, y, parts):
+    """(n,) distance of each point ``(x[i], y[i])`` to the structure ``parts`` (see
+    :func:`_element_distance`), m."""
+    out = np.empty(len(x))
+    for i in range(len(x)):
+        out[i] = _point_distance(x[i], y[i], parts)
+    return out
+
+
+@jit(signature_or_function=types.boolean[::1](_RO_F1, _RO_F1, types.float64, _RO_B1, _RO_F1, _RO_F2))
+def on_structure_kernel(x, y, margin, code, grid, parts):
+    """(n,) bool ``distance <= margin`` of the points ``(x[i], y[i])``, from the arrays of
+    :meth:`StaticMap.filter_arrays`: the cell code of each point's cell (``grid`` is
+    ``[x0, y0, 1 / h, last x index, last y index, ny]``, points outside clamped into the outer
+    ``_FAR`` ring, a NaN coordinate to index 0), the exact distance for straddling cells. An
+    empty ``code`` (no grid) means exact distances for every point."""
+    n = len(x)
+    out = np.empty(n, np.bool_)
+    if len(code) == 0:
+        for i in range(n):
+            out[i] = _point_distance(x[i], y[i], parts) <= margin
+        return out
+    x0, y0, inv, ux, uy = grid[0], grid[1], grid[2], grid[3], grid[4]
+    ny = np.int64(grid[5])
+    for i in range(n):
+        fx = (x[i] - x0) * inv
+        fy = (y[i] - y0) * inv
+        if not fx >= 0.0:  # fmax(f, 0): NaN -> 0
+            fx = 0.0
+        if not fy >= 0.0:
+            fy = 0.0
+        fx = min(fx, ux)
+        fy = min(fy, uy)
+        c = code[np.int64(fx) * ny + np.int64(fy)]
+        if c == _STRADDLE:
+            out[i] = _point_distance(x[i], y[i], parts) <= margin
+        else:
+            out[i] = c == _ON
+    return out
+
+
+@jit(signature_or_function=types.UniTuple(types.float64[::1], 2)(
+    _RO_I1, _RO_I1, _RO_I1, _RO_I1, types.float64, types.float64, types.float64, _RO_F2,
+    types.int64))  # fmt: skip
+def _cell_distances(ix, iy, pc, pe, x0, y0, h, parts, n_cells):
+    """For the (cell, element) pairs ``(pc[k], pe[k])`` of :meth:`_Grid.build`: the distance
+    of cell ``pc[k]``'s centre ``(x0 + (ix + 0.5) h, y0 + (iy + 0.5) h)`` to element ``pe[k]``,
+    and per cell (``n_cells``) the least of its pairs' (+inf for a cell without pairs)."""
+    d_pair = np.empty(len(pc))
+    d = np.full(n_cells, np.inf)
+    for k in range(len(pc)):
+        c = pc[k]
+        v = _element_distance(x0 + (ix[c] + 0.5) * h, y0 + (iy[c] + 0.5) * h, parts, pe[k])
+        d_pair[k] = v
+        d[c] = min(d[c], v)
+    return d_pair, d
 
 
 class _Grid:
@@ -193,12 +252,14 @@ class _Grid:
     a decided cell inherit its code), down to the final cell size.
     """
 
-    __slots__ = ("code", "inv", "ny", "origin", "upper")
+    __slots__ = ("code", "params")
 
     def __init__(self, code, x0: float, y0: float, inv: float, nx: int, ny: int) -> None:
-        self.code, self.inv, self.ny = code, inv, ny
-        self.origin = np.array([x0, y0])
-        self.upper = np.array([nx - 1, ny - 1], np.float64)  # last cell index per axis
+        # code: (nx * ny,) int8, or empty for "no grid" (exact distances everywhere)
+        self.code = np.zeros(0, np.int8) if code is None else code
+        self.params = np.array([x0, y0, inv, nx - 1, ny - 1, ny], np.float64)
+        self.code.flags.writeable = False
+        self.params.flags.writeable = False
 
     @classmethod
     def build(cls, smap: StaticMap, margin: float) -> _Grid:
@@ -236,14 +297,7 @@ class _Grid:
         pe = np.tile(np.arange(n_el), len(ix))
         hl = h0
         for level in range(levels + 1):
-            d_pair = np.empty(len(pc))
-            for s in range(0, len(pc), _CHUNK):  # chunks bound the temporaries
-                q = pc[s : s + _CHUNK]
-                d_pair[s : s + _CHUNK] = _element_distance(
-                    smap, x0 + (ix[q] + 0.5) * hl, y0 + (iy[q] + 0.5) * hl, pe[s : s + _CHUNK]
-                )
-            d = np.full(len(ix), np.inf)
-            np.minimum.at(d, pc, d_pair)
+            d_pair, d = _cell_distances(ix, iy, pc, pe, x0, y0, hl, smap._parts, len(ix))
             half_diag = hl * math.sqrt(0.5)
             c = np.where(d < margin - half_diag - tol, _ON, _FAR).astype(np.int8)
             c[(d >= margin - half_diag - tol) & (d <= margin + half_diag + tol)] = _STRADDLE
@@ -266,15 +320,3 @@ class _Grid:
             ix = (sx[:, None] + np.array([0, 0, 1, 1])).reshape(-1)
             iy = (sy[:, None] + np.array([0, 1, 0, 1])).reshape(-1)
         return cls(code.reshape(-1), float(x0), float(y0), 1.0 / hl, nx, ny)
-
-    def lookup(self, p: np.ndarray) -> np.ndarray:
-        """(n,) int8 codes of the cells of the points ``p`` ((n, 2) float64); a non-finite
-        coordinate lands in the outer ring (``_FAR``), as ``distance`` is then NaN or inf."""
-        f = p - self.origin
-        f *= self.inv
-        np.fmax(f, 0.0, out=f)
-        np.fmin(f, self.upper, out=f)
-        i = f.astype(np.intp)
-        key = i[:, 0] * self.ny
-        key += i[:, 1]
-        return self.code[key]
