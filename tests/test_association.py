@@ -1,4 +1,4 @@
-"""GNN association against brute force, Mahalanobis cost against its definition."""
+"""GNN association against brute force and scipy, Mahalanobis cost against its definition."""
 
 import itertools
 
@@ -7,9 +7,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
-from trackers.association import assign, associate, gate_threshold, gnn, mahalanobis_cost
+from trackers.association import (
+    assign,
+    associate,
+    gate_threshold,
+    gnn,
+    mahalanobis_cost,
+    solve_lsap,
+)
 
 
 def brute_force(cost, gate, preferred):
@@ -103,3 +111,72 @@ def test_associate_geometry():
     np.testing.assert_array_equal(a.matches, [[0, 2], [1, 0]])
     np.testing.assert_array_equal(a.unmatched_cols, [1])
     assert len(a.unmatched_rows) == 0
+
+
+# ---------------------------------------------------------------- compiled solver vs scipy
+tie_values = st.one_of(st.integers(0, 3).map(float), st.floats(0, 10, allow_nan=False))
+
+
+@settings(max_examples=400, deadline=None)
+@given(cost=arrays(np.float64, st.tuples(st.integers(1, 7), st.integers(1, 7)),
+                   elements=tie_values))
+def test_solve_lsap_is_scipys_answer_ties_included(cost):
+    """Small integer costs make many optima: the port must pick scipy's, pair for pair."""
+    r, c = solve_lsap(cost)
+    r0, c0 = linear_sum_assignment(cost)
+    np.testing.assert_array_equal(r, r0)
+    np.testing.assert_array_equal(c, c0)
+
+
+def test_solve_lsap_edge_cases():
+    for shape in [(0, 3), (3, 0), (0, 0)]:
+        r, c = solve_lsap(np.zeros(shape))
+        assert len(r) == len(c) == 0
+    np.testing.assert_array_equal(np.stack(solve_lsap(np.ones((4, 4)))), [range(4)] * 2)
+    np.testing.assert_array_equal(np.stack(solve_lsap(np.array([[2.0, 1.0, 1.0]]))), [[0], [1]])
+    np.testing.assert_array_equal(np.stack(solve_lsap(np.array([[1.0], [1.0]]))), [[0], [0]])
+    inf_ok = np.array([[np.inf, 1.0], [2.0, np.inf]])  # feasible despite inf entries
+    np.testing.assert_array_equal(np.stack(solve_lsap(inf_ok)),
+                                  np.stack(linear_sum_assignment(inf_ok)))
+    for bad in (np.array([[np.nan, 1.0]]), np.array([[-np.inf, 1.0]]),
+                np.array([[np.inf, np.inf], [1.0, 2.0]])):
+        with pytest.raises(ValueError):
+            linear_sum_assignment(bad)
+        with pytest.raises(ValueError):
+            solve_lsap(bad)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    cost=arrays(np.float64, st.tuples(st.integers(1, 6), st.integers(1, 6)),
+                elements=st.one_of(tie_values, st.just(np.inf), st.just(np.nan))),
+    gate=st.sampled_from([0.5, 2.0, 3.0, 100.0]),
+    pref_bits=st.integers(0, 63),
+    use_pref=st.booleans(),
+)
+def test_assign_equals_scipy_on_the_documented_weighted_matrix(cost, gate, pref_bits, use_pref):
+    """assign() is the documented construction solved by scipy, exactly (same pairs on ties)."""
+    n, k = cost.shape
+    preferred = np.array([(pref_bits >> i) & 1 == 1 for i in range(n)])
+    valid = cost <= gate
+    m = min(n, k)
+    w = gate * m + 1.0
+    if use_pref:
+        weighted = np.where(valid, cost + np.where(preferred, 0.0, w * m)[:, None], w * (m + 1))
+    else:
+        weighted = np.where(valid, cost, w)
+    r0, c0 = linear_sum_assignment(weighted)
+    keep = valid[r0, c0]
+    r, c = assign(cost, gate, preferred if use_pref else None)
+    np.testing.assert_array_equal(r, r0[keep])
+    np.testing.assert_array_equal(c, c0[keep])
+
+
+def test_assign_one_element_and_nothing_admissible():
+    r, c = assign(np.array([[1.0]]), 2.0)
+    assert r.tolist() == [0] and c.tolist() == [0]
+    for cost in (np.array([[3.0]]), np.full((2, 3), np.nan), np.full((3, 2), 9.0)):
+        r, c = assign(cost, 2.0, np.ones(len(cost), bool))
+        assert len(r) == len(c) == 0
+    assert mahalanobis_cost(np.zeros((0, 4)), np.zeros((0, 4, 4)), np.zeros((2, 2)),
+                            np.zeros((2, 2, 2))).shape == (0, 2)

@@ -108,3 +108,24 @@ def test_closed_form_2x2_inverse_matches_numpy():
     S = 0.5 * (S + S.transpose(0, 2, 1))
     Si = inv_2x2(S)
     np.testing.assert_array_equal(Si, Si.transpose(0, 2, 1))  # exactly symmetric again
+
+
+@pytest.mark.parametrize("n", [0, 1])
+def test_empty_and_single_track_batches_match_filterpy(n):
+    x = np.arange(4.0 * n).reshape(n, 4)
+    P = np.repeat(np.diag([1.0, 2.0, 3.0, 4.0])[None], n, axis=0)
+    F, Q = kalman.transition(0.1), kalman.process_noise(0.1, 2.0)
+    xp, Pp = kalman.predict(x, P, F, Q)
+    z = np.full((n, 2), 0.5)
+    R = np.repeat(np.array([[[0.1, 0.02], [0.02, 0.2]]]), n, axis=0)
+    xu, Pu = kalman.update(xp, Pp, z, R)
+    assert xp.shape == xu.shape == (n, 4) and Pp.shape == Pu.shape == (n, 4, 4)
+    for i in range(n):
+        f = KalmanFilter(dim_x=4, dim_z=2)
+        f.x, f.P, f.F, f.Q, f.H = x[i].reshape(4, 1).copy(), P[i].copy(), F, Q, H.copy()
+        f.predict()
+        np.testing.assert_allclose(xp[i], f.x.ravel(), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(Pp[i], f.P, rtol=1e-12, atol=1e-12)
+        f.update(z[i].reshape(2, 1), R=R[i])
+        np.testing.assert_allclose(xu[i], f.x.ravel(), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(Pu[i], f.P, rtol=1e-12, atol=1e-12)

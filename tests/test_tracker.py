@@ -292,3 +292,50 @@ def test_covariances_symmetric_pd_over_1e5_steps_with_coasting():
                 np.linalg.cholesky(P)
             assert np.isfinite(out.x).all()
     assert len(tr.confirmed()) == 1
+
+
+def test_tie_goes_to_the_track_scipy_picks():
+    """Two tentative tracks born on the same point, then one detection equally far from both:
+    the tracker's assignment is scipy's on that (tied) cost matrix."""
+    from scipy.optimize import linear_sum_assignment
+
+    tr = LocalTracker()
+    z = np.array([[1.0, 2.0], [1.0, 2.0]])
+    tr.step(0.0, z, np.repeat(R1, 2, axis=0))
+    z1 = np.array([[1.01, 2.0]])
+    tr.step(0.1, z1, R1.copy())
+    s = tr.tracks()
+    hit = np.flatnonzero(s.x[:, 0] != 1.0)  # the updated track moved toward the detection
+    rows, _ = linear_sum_assignment(np.array([[1.0], [1.0]]))
+    assert hit.tolist() == rows.tolist() == [0]
+    assert len(s) == 2
+
+
+def test_measured_arrays_are_fresh_on_every_call():
+    tr = LocalTracker()
+    for k in range(4):
+        tr.step(0.1 * k, *one_target(0.1 * k, True))
+    a = tr.measured()
+    b = tr.measured()
+    assert len(a[0]) == 1
+    for u, v in zip(a, b):
+        np.testing.assert_array_equal(u, v)
+        assert not np.shares_memory(u, v)
+    a[1][:] = 99.0
+    np.testing.assert_array_equal(tr.measured()[1], one_target(0.1 * 3, True)[0])
+
+
+def test_set_estimates_validated_equals_set_estimates():
+    streams = make_stream(StreamSpec(duration=3.0, clutter_rate=0.0), np.random.default_rng(3))
+    a, b = LocalTracker(), LocalTracker()
+    run(a, streams)
+    run(b, streams)
+    conf = a.confirmed()
+    assert len(conf) >= 2
+    order = np.arange(len(conf))[::-1]  # any order of ids
+    x = conf.x[order] + 0.25
+    P = conf.P[order] * 1.5
+    a.set_estimates(conf.ids[order], x, P)
+    b.set_estimates_validated(conf.ids[order], x, P)
+    assert_same(snapshot(a), snapshot(b))
+    np.testing.assert_array_equal(a.confirmed().x[order], x)

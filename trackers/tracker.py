@@ -17,9 +17,15 @@ One :meth:`LocalTracker.step` per scan:
 5. every detection left unmatched starts a tentative track at its position with zero velocity,
    position covariance ``R`` and velocity variance ``init_velocity_var`` per axis.
 
-Track ids come from a counter and are never reused. All state lives in a few arrays (no
-per-track Python objects); ids stay sorted ascending because tracks are only appended or
-removed.
+Track ids come from a counter and are never reused. All state lives in a few preallocated
+arrays (no per-track Python objects) that the tracker grows by doubling; ids stay sorted
+ascending because tracks are only appended or removed.
+
+Compiled: steps 1-5 and the output (confirmed tracks, measured tracks) are one numba call
+(:func:`_step_kernel`) on those arrays, with the assignment solved in the same call by
+:func:`trackers.association.solve_lsap`, a port of scipy's solver that gives the same answer
+(ties included). A few tracks and detections per scan are far too small for numpy's per-call
+overhead, which dominated the earlier numpy version.
 """
 
 from __future__ import annotations
@@ -29,8 +35,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from trackers import kalman
-from trackers.association import assign, gate_threshold, mahalanobis_cost
+from trackers.association import assign_core, cost_into, gate_threshold
+from trackers.jit import jit
+from trackers.kalman import predict_track, update_track
 from trackers.tracks import TrackSet
 
 __all__ = ["DEFAULT_TRACKER", "LocalTracker", "TrackerConfig"]
@@ -40,11 +47,11 @@ __all__ = ["DEFAULT_TRACKER", "LocalTracker", "TrackerConfig"]
 _ID, _HIST, _MISS, _CONF = range(4)
 # life-cycle codes of a tentative track's HIST value
 _KEEP, _CONFIRM, _DROP = 0, 1, 2
-_NONE = np.zeros(0, np.intp)
-_NONE.flags.writeable = False
-_NO_MEASURED = (np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2)))
-for _a in _NO_MEASURED:
-    _a.flags.writeable = False
+# entries of LocalTracker._counts (written by the compiled step)
+_NEXT_ID, _BORN, _DELETED, _CONFIRMED = range(4)
+# entries of the float / int parameter vectors handed to the compiled step
+_P_ACCEL, _P_GATE, _P_MAX_VAR, _P_DISP2, _P_VEL_VAR = range(5)
+_I_MASK, _I_MAX_MISSES, _I_BORN_CONFIRMED = range(3)
 
 
 @dataclass(frozen=True)
@@ -133,8 +140,10 @@ def _life_cycle_table(hits_needed: int, window: int) -> np.ndarray:
     return code
 
 
+
 def _check_measurements(z, R) -> tuple[np.ndarray, np.ndarray]:
-    """Copies of ``z`` (k, 2) and ``R`` (k, 2, 2) as float64, or ValueError naming the fault."""
+    """Read-only float64 copies of ``z`` (k, 2) and ``R`` (k, 2, 2), or ValueError naming the
+    fault."""
     z = np.array(z, dtype=np.float64)
     R = np.array(R, dtype=np.float64)
     if z.ndim != 2 or z.shape[1] != 2:
@@ -146,16 +155,228 @@ def _check_measurements(z, R) -> tuple[np.ndarray, np.ndarray]:
             raise ValueError("z and R must be finite")
         if not symmetric_positive_definite_2x2(R):
             raise ValueError("R must be symmetric positive definite")
+    z.flags.writeable = False
+    R.flags.writeable = False
     return z, R
+
+
+@jit
+def _spd_2x2(R) -> bool:
+    for i in range(R.shape[0]):
+        r00 = R[i, 0, 0]
+        r01 = R[i, 0, 1]
+        # NaN (an overflowed minor) fails both comparisons
+        if not (r00 > 0 and r00 * R[i, 1, 1] - r01 * r01 > 0 and r01 == R[i, 1, 0]):
+            return False
+    return True
 
 
 def symmetric_positive_definite_2x2(R: np.ndarray) -> bool:
     """Whether every finite float64 ``R (k, 2, 2)`` is exactly symmetric with positive leading
-    minors (a minor that overflows counts as a failure, quietly)."""
-    r00, r01 = R[:, 0, 0], R[:, 0, 1]
-    with np.errstate(over="ignore", invalid="ignore"):
-        return bool((np.minimum(r00, r00 * R[:, 1, 1] - r01 * r01) > 0).all()
-                    and (r01 == R[:, 1, 0]).all())
+    minors (a minor that overflows to NaN counts as a failure, quietly). Compiled."""
+    return _spd_2x2(R)
+
+
+@jit
+def _step_kernel(x, P, x0, meta, n, z, R, dt, fpar, ipar, code, counts):
+    """Steps 1-5 of the module docstring on the tracker's arrays, in place.
+
+    Args:
+        x (cap, 4), P (cap, 4, 4), x0 (cap, 2), meta (cap, 4) int64: the state, rows ``< n``
+            alive; ``cap >= n + len(z)``.
+        z (k, 2), R (k, 2, 2): the detections; dt: time since the last step (s), 0 for no
+            prediction; fpar, ipar: the ``_P_*`` / ``_I_*`` parameters; code: the life-cycle
+            table; counts (4,) int64: the ``_NEXT_ID, ...`` counters, updated.
+
+    Returns:
+        ``(n_alive, ids, x, P, measured_ids, measured_z, measured_R)``: fresh arrays of the
+        confirmed tracks and of the confirmed tracks a detection updated (ids ascending).
+    """
+    k = z.shape[0]
+    work = np.empty((4, 4))
+    if n > 0 and dt > 0:
+        q = fpar[_P_ACCEL]
+        t2 = dt * dt
+        q11 = q * t2 * t2 / 4.0
+        q12 = q * t2 * dt / 2.0
+        q22 = q * t2
+        F = np.empty((4, 4))
+        Q = np.empty((4, 4))
+        for r in range(4):
+            for c in range(4):
+                F[r, c] = 1.0 if r == c else 0.0
+                Q[r, c] = 0.0
+        F[0, 1] = dt
+        F[2, 3] = dt
+        Q[0, 0] = Q[2, 2] = q11
+        Q[0, 1] = Q[1, 0] = Q[2, 3] = Q[3, 2] = q12
+        Q[1, 1] = Q[3, 3] = q22
+        for i in range(n):
+            predict_track(x, P, i, F, Q, work)
+
+    det_of = np.empty(n, np.int64)  # detection matched to each track, -1 for none
+    det_of[:] = -1
+    used = np.zeros(k, np.bool_)
+    if n > 0 and k > 0:
+        cost = np.empty((n, k))
+        cost_into(x, P, z, R, cost)
+        preferred = np.empty(n, np.bool_)
+        for i in range(n):
+            preferred[i] = meta[i, _CONF] == 1
+        ti, di = assign_core(cost, fpar[_P_GATE], preferred, True)
+        for q in range(len(ti)):
+            update_track(x, P, ti[q], z, R, di[q], work)
+            det_of[ti[q]] = di[q]
+            used[di[q]] = True
+
+    # life cycle
+    mask = ipar[_I_MASK]
+    max_var = fpar[_P_MAX_VAR]
+    disp2 = fpar[_P_DISP2]
+    dead = np.zeros(n, np.bool_)
+    n_new = 0
+    over = False
+    for i in range(n):
+        hit = det_of[i] >= 0
+        hist = ((meta[i, _HIST] << 1) | (1 if hit else 0)) & mask
+        miss = 0 if hit else meta[i, _MISS] + 1
+        c = code[hist]
+        conf = meta[i, _CONF] == 1
+        if c == _CONFIRM and not conf:
+            newly = True
+            if disp2 > 0:  # the moving-object gate
+                d0 = x[i, 0] - x0[i, 0]
+                d1 = x[i, 2] - x0[i, 1]
+                newly = d0 * d0 + d1 * d1 >= disp2
+            if newly:
+                n_new += 1
+                conf = True
+        dead[i] = miss >= ipar[_I_MAX_MISSES] if conf else c == _DROP
+        meta[i, _HIST] = hist
+        meta[i, _MISS] = miss
+        meta[i, _CONF] = 1 if conf else 0
+        over = over or P[i, 0, 0] + P[i, 2, 2] > max_var  # trace >= lambda_max
+    if over:
+        for i in range(n):
+            pa = P[i, 0, 0]
+            pc = P[i, 2, 2]
+            half_diff = 0.5 * (pa - pc)
+            p02 = P[i, 0, 2]
+            if 0.5 * (pa + pc) + np.sqrt(half_diff * half_diff + p02 * p02) > max_var:
+                dead[i] = True
+
+    n_meas = 0
+    for i in range(n):
+        if det_of[i] >= 0 and meta[i, _CONF] == 1 and not dead[i]:
+            n_meas += 1
+    m_ids = np.empty(n_meas, np.int64)
+    m_z = np.empty((n_meas, 2))
+    m_R = np.empty((n_meas, 2, 2))
+    q = 0
+    for i in range(n):
+        if det_of[i] >= 0 and meta[i, _CONF] == 1 and not dead[i]:
+            j = det_of[i]
+            m_ids[q] = meta[i, _ID]
+            m_z[q, 0] = z[j, 0]
+            m_z[q, 1] = z[j, 1]
+            m_R[q, 0, 0] = R[j, 0, 0]
+            m_R[q, 0, 1] = R[j, 0, 1]
+            m_R[q, 1, 0] = R[j, 1, 0]
+            m_R[q, 1, 1] = R[j, 1, 1]
+            q += 1
+
+    # remove the dead (order kept), then append the births in detection order
+    n_keep = 0
+    for i in range(n):
+        if not dead[i]:
+            if n_keep != i:
+                _copy_row(x, P, x0, meta, i, n_keep)
+            n_keep += 1
+    counts[_DELETED] += n - n_keep
+    counts[_CONFIRMED] += n_new
+    n_alive = n_keep
+    vel_var = fpar[_P_VEL_VAR]
+    born_confirmed = ipar[_I_BORN_CONFIRMED]
+    for j in range(k):
+        if used[j]:
+            continue
+        b = n_alive
+        x[b, 0] = z[j, 0]
+        x[b, 1] = 0.0
+        x[b, 2] = z[j, 1]
+        x[b, 3] = 0.0
+        for r in range(4):
+            for c in range(4):
+                P[b, r, c] = 0.0
+        P[b, 0, 0] = R[j, 0, 0]
+        P[b, 0, 2] = R[j, 0, 1]
+        P[b, 2, 0] = R[j, 1, 0]
+        P[b, 2, 2] = R[j, 1, 1]
+        P[b, 1, 1] = vel_var
+        P[b, 3, 3] = vel_var
+        x0[b, 0] = z[j, 0]
+        x0[b, 1] = z[j, 1]
+        meta[b, _ID] = counts[_NEXT_ID]
+        meta[b, _HIST] = 0b11  # sentinel at age 1, one hit
+        meta[b, _MISS] = 0
+        meta[b, _CONF] = born_confirmed
+        counts[_NEXT_ID] += 1
+        counts[_BORN] += 1
+        counts[_CONFIRMED] += born_confirmed
+        n_alive += 1
+    ids, xc, Pc = _gather_confirmed(x, P, meta, n_alive)
+    return n_alive, ids, xc, Pc, m_ids, m_z, m_R
+
+
+@jit
+def _copy_row(x, P, x0, meta, src, dst) -> None:
+    """Row ``src`` of every state array to row ``dst``."""
+    for r in range(4):
+        x[dst, r] = x[src, r]
+        meta[dst, r] = meta[src, r]
+        for c in range(4):
+            P[dst, r, c] = P[src, r, c]
+    x0[dst, 0] = x0[src, 0]
+    x0[dst, 1] = x0[src, 1]
+
+
+@jit
+def _gather_confirmed(x, P, meta, n):
+    """Fresh ``(ids, x, P)`` of the confirmed tracks among rows ``< n``."""
+    m = 0
+    for i in range(n):
+        m += meta[i, _CONF]
+    ids = np.empty(m, np.int64)
+    xc = np.empty((m, 4))
+    Pc = np.empty((m, 4, 4))
+    q = 0
+    for i in range(n):
+        if meta[i, _CONF] == 1:
+            ids[q] = meta[i, _ID]
+            for r in range(4):
+                xc[q, r] = x[i, r]
+                for c in range(4):
+                    Pc[q, r, c] = P[i, r, c]
+            q += 1
+    return ids, xc, Pc
+
+
+@jit
+def _write_estimates(x, P, meta, n, ids, xn, Pn) -> None:
+    """``x[r] = xn[q]``, ``P[r] = Pn[q]`` for the row ``r < n`` holding ``ids[q]`` (every id
+    alive; the id column ascends, so a binary search finds it)."""
+    for q in range(ids.shape[0]):
+        lo, hi = 0, n
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if meta[mid, _ID] < ids[q]:
+                lo = mid + 1
+            else:
+                hi = mid
+        for r in range(4):
+            x[lo, r] = xn[q, r]
+            for c in range(4):
+                P[lo, r, c] = Pn[q, r, c]
 
 
 class LocalTracker:
@@ -170,24 +391,34 @@ class LocalTracker:
                 f"config must be a TrackerConfig, got {type(config).__name__}"
             )
         self.config = config
-        self._gate = gate_threshold(config.gate_probability, 2)
-        self._hist_mask = (1 << (config.confirm_window + 1)) - 1
         self._code = _life_cycle_table(config.confirm_hits, config.confirm_window)
-        self._F = np.eye(4)
-        self._Q = np.zeros((4, 4))
-        self._model_dt: float | None = None
+        fpar = np.zeros(5)
+        fpar[_P_ACCEL] = config.accel_var
+        fpar[_P_GATE] = gate_threshold(config.gate_probability, 2)
+        fpar[_P_MAX_VAR] = config.max_position_var
+        fpar[_P_DISP2] = config.min_confirm_displacement**2
+        fpar[_P_VEL_VAR] = config.init_velocity_var
+        ipar = np.zeros(3, np.int64)
+        ipar[_I_MASK] = (1 << (config.confirm_window + 1)) - 1
+        ipar[_I_MAX_MISSES] = config.max_misses
+        ipar[_I_BORN_CONFIRMED] = int(config.confirm_hits <= 1)
+        self._fpar, self._ipar = fpar, ipar
         self._t: float | None = None
-        self._next_id = 0
-        self._meta = np.zeros((0, 4), np.int64)
-        self._x = np.zeros((0, 4))
-        self._P = np.zeros((0, 4, 4))
-        self._x0 = np.zeros((0, 2))  # birth positions, for the moving-object gate
-        self._measured_src: tuple | None = None
+        self._n = 0  # tracks alive: rows < _n of the arrays below
+        self._alloc(64)
+        self._counts = np.zeros(4, np.int64)
+        self._measured: tuple | None = None  # (ids, z, R) of the last step, private
         self._out: TrackSet | None = TrackSet.empty()
-        self._grow_birth_templates(64)
-        self.born = 0
-        self.deleted = 0
-        self.confirmations = 0
+
+    def _alloc(self, cap: int) -> None:
+        """State arrays of capacity ``cap`` holding the current tracks."""
+        n = self._n
+        x, P, x0, meta = np.zeros((cap, 4)), np.zeros((cap, 4, 4)), np.zeros((cap, 2)), \
+            np.zeros((cap, 4), np.int64)
+        if n:
+            x[:n], P[:n], x0[:n], meta[:n] = self._x[:n], self._P[:n], self._x0[:n], \
+                self._meta[:n]
+        self._x, self._P, self._x0, self._meta = x, P, x0, meta
 
     # ------------------------------------------------------------------ queries
     @property
@@ -195,24 +426,38 @@ class LocalTracker:
         """Time (s) of the last :meth:`step`, None before the first."""
         return self._t
 
+    @property
+    def born(self) -> int:
+        """Tracks born so far."""
+        return int(self._counts[_BORN])
+
+    @property
+    def deleted(self) -> int:
+        """Tracks deleted so far (life cycle and :meth:`delete`)."""
+        return int(self._counts[_DELETED])
+
+    @property
+    def confirmations(self) -> int:
+        """Tracks confirmed so far."""
+        return int(self._counts[_CONFIRMED])
+
     def confirmed(self) -> TrackSet:
         """Confirmed tracks after the last step.
 
         Copies of the state, shared by every call until the next step and therefore read-only
         (copy before modifying).
         """
-        if self._out is None:
-            c = self._meta[:, _CONF].nonzero()[0]
-            ids = self._meta[:, _ID].take(c)
-            x = self._x.take(c, axis=0)
-            P = self._P.take(c, axis=0)
+        out = self._out
+        if out is None:
+            ids, x, P = _gather_confirmed(self._x, self._P, self._meta, self._n)
             ids.flags.writeable = x.flags.writeable = P.flags.writeable = False
-            self._out = TrackSet.trusted(ids, x, P)
-        return self._out
+            out = self._out = TrackSet.trusted(ids, x, P)
+        return out
 
     def tracks(self) -> TrackSet:
         """All tracks, tentative ones included (copies)."""
-        return TrackSet(self._meta[:, _ID].copy(), self._x.copy(), self._P.copy())
+        n = self._n
+        return TrackSet(self._meta[:n, _ID].copy(), self._x[:n].copy(), self._P[:n].copy())
 
     def measured(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Confirmed tracks a detection updated in the last step, with that detection.
@@ -220,11 +465,10 @@ class LocalTracker:
         Returns:
             ``(ids (m,), z (m, 2), R (m, 2, 2))``, ids ascending (fresh arrays).
         """
-        if self._measured_src is None:
+        m = self._measured
+        if m is None:
             return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2))
-        ids, ok, di, z, R = self._measured_src
-        d = di[ok]
-        return ids[ok], z[d], R[d]
+        return m[0].copy(), m[1].copy(), m[2].copy()
 
     @property
     def stats(self) -> dict[str, int]:
@@ -233,7 +477,7 @@ class LocalTracker:
             "tracks_born": self.born,
             "tracks_deleted": self.deleted,
             "tracks_confirmed": self.confirmations,
-            "tracks_alive": len(self._meta),
+            "tracks_alive": self._n,
         }
 
     # ------------------------------------------------------------------ step
@@ -264,117 +508,27 @@ class LocalTracker:
         """:meth:`step` for callers that validated their input (an agent with its own
         detector's output): ``t`` a float not before :attr:`t`, ``z`` (k, 2) finite float64,
         ``R`` (k, 2, 2) finite float64 symmetric positive definite. Nothing is checked here;
-        ``z`` and ``R`` are kept by reference (for :meth:`measured`) and must not be modified
-        afterwards."""
-        cfg = self.config
-        meta, x, P, x0 = self._meta, self._x, self._P, self._x0
-        n = len(meta)
-        k = len(z)
-
-        if n and self._t is not None and t > self._t:
-            self._set_model(t - self._t)
-            x, P = kalman.predict(x, P, self._F, self._Q)
-
-        conf = meta[:, _CONF] == 1
-        ti = di = _NONE
-        if n and k:
-            ti, di = assign(mahalanobis_cost(x, P, z, R), self._gate, conf)
-            if len(ti):
-                if x is self._x:  # no prediction happened: do not write into the old arrays
-                    x, P = x.copy(), P.copy()
-                x[ti], P[ti] = kalman.update(x[ti], P[ti], z[di], R[di])
-
-        # life cycle (nothing below can raise: the state may now be written in place)
-        hist = meta[:, _HIST] << 1
-        hist[ti] |= 1  # the hits
-        hist &= self._hist_mask
-        miss = meta[:, _MISS] + 1
-        miss[ti] = 0
-        code = self._code[hist]
-        newly = (code == _CONFIRM) & ~conf
-        n_new = np.count_nonzero(newly)
-        if cfg.min_confirm_displacement > 0 and n_new:
-            d = x[newly][:, ::2] - self._x0[newly]
-            newly[newly] = (d * d).sum(1) >= cfg.min_confirm_displacement**2
-            n_new = np.count_nonzero(newly)
-        conf |= newly
-        dead = np.where(conf, miss >= cfg.max_misses, code == _DROP)
-        pa = P[:, 0, 0]
-        pc = P[:, 2, 2]
-        if n and np.count_nonzero(pa + pc > cfg.max_position_var):  # trace >= lambda_max
-            half_diff = 0.5 * (pa - pc)
-            lam_max = 0.5 * (pa + pc) + np.sqrt(half_diff * half_diff + P[:, 0, 2] ** 2)
-            dead |= lam_max > cfg.max_position_var
-        meta[:, _HIST] = hist
-        meta[:, _MISS] = miss
-        meta[:, _CONF] = conf
-        # rows of ti ascend (solver order), so the ids of the measured tracks do too
-        self._measured_src = (meta[ti, _ID], conf[ti] & ~dead[ti], di, z, R) if len(ti) else None
-
-        n_dead = np.count_nonzero(dead)
-        if n_dead:
-            keep = ~dead
-            meta, x, P = meta[keep], x[keep], P[keep]
-            x0 = x0[keep]
-            self.deleted += n_dead
-        self.confirmations += n_new
-
-        nb = k - len(di)
-        if nb:
-            if nb > len(self._birth_P):
-                self._grow_birth_templates(nb)
-            free = np.ones(k, bool)
-            free[di] = False
-            zb = z[free]
-            xb = np.zeros((nb, 4))
-            xb[:, ::2] = zb
-            Pb = self._birth_P[:nb].copy()
-            Pb[:, ::2, ::2] = R[free]
-            mb = self._birth_meta[:nb].copy()
-            mb[:, _ID] += self._next_id
-            self._next_id += nb
-            self.born += nb
-            if cfg.confirm_hits <= 1:
-                self.confirmations += nb
-            meta = np.concatenate((meta, mb))
-            x = np.concatenate((x, xb))
-            P = np.concatenate((P, Pb))
-            x0 = np.concatenate((x0, zb))
-
-        self._meta, self._x, self._P, self._x0 = meta, x, P, x0
+        rows of ``z`` and ``R`` are copied (into :meth:`measured`), not kept."""
+        n = self._n
+        if n + len(z) > len(self._x):
+            self._alloc(max(2 * len(self._x), n + len(z)))
+        last = self._t
+        n, ids, x, P, mids, mz, mR = _step_kernel(
+            self._x, self._P, self._x0, self._meta, n, z, R,
+            0.0 if last is None else t - last,
+            self._fpar, self._ipar, self._code, self._counts,
+        )
+        self._n = n
         self._t = t
-        self._out = None
-        return self.confirmed()
-
-    def _grow_birth_templates(self, nb: int) -> None:
-        """Templates for ``nb`` or more new tracks: covariance and metadata rows."""
-        cap = max(64, 1 << (nb - 1).bit_length())
-        Pb = np.zeros((cap, 4, 4))
-        Pb[:, 1, 1] = Pb[:, 3, 3] = self.config.init_velocity_var
-        mb = np.zeros((cap, 4), np.int64)
-        mb[:, _ID] = np.arange(cap)
-        mb[:, _HIST] = 0b11  # sentinel at age 1, one hit
-        mb[:, _CONF] = int(self.config.confirm_hits <= 1)
-        self._birth_P, self._birth_meta = Pb, mb
-
-    def _set_model(self, dt: float) -> None:
-        """Write F and Q for period ``dt`` into the preallocated arrays (no allocation)."""
-        if dt == self._model_dt:
-            return
-        q = self.config.accel_var
-        self._F[0, 1] = self._F[2, 3] = dt
-        t2 = dt * dt
-        q11, q12, q22 = q * t2 * t2 / 4.0, q * t2 * dt / 2.0, q * t2
-        Q = self._Q
-        Q[0, 0] = Q[2, 2] = q11
-        Q[0, 1] = Q[1, 0] = Q[2, 3] = Q[3, 2] = q12
-        Q[1, 1] = Q[3, 3] = q22
-        self._model_dt = dt
+        self._measured = (mids, mz, mR)
+        ids.flags.writeable = x.flags.writeable = P.flags.writeable = False
+        out = self._out = TrackSet.trusted(ids, x, P)
+        return out
 
     # ------------------------------------------------------------------ external edits
     def _index_of(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions of ``ids`` in the (ascending) id column and a mask of those present."""
-        own = self._meta[:, _ID]
+        own = self._meta[: self._n, _ID]
         pos = np.searchsorted(own, ids)
         pos_c = np.minimum(pos, max(len(own) - 1, 0))
         present = (pos < len(own)) & (own[pos_c] == ids) if len(own) else np.zeros(len(ids), bool)
@@ -403,7 +557,7 @@ class LocalTracker:
             return
         if m > 1 and not (ids[1:] > ids[:-1]).all() and len(np.unique(ids)) != m:
             raise ValueError("set_estimates: ids must be unique")
-        pos, present = self._index_of(ids)
+        _pos, present = self._index_of(ids)
         if not present.all():
             raise ValueError(f"set_estimates: unknown track ids {ids[~present].tolist()}")
         if not (np.isfinite(x).all() and np.isfinite(P).all()):
@@ -415,12 +569,7 @@ class LocalTracker:
             np.linalg.cholesky(P)
         except np.linalg.LinAlgError:
             raise ValueError("set_estimates: P must be positive definite") from None
-        xn = self._x.copy()
-        Pn = self._P.copy()
-        xn[pos] = x
-        Pn[pos] = 0.5 * (P + P.swapaxes(-1, -2))
-        self._x, self._P = xn, Pn
-        self._out = None
+        self.set_estimates_validated(ids, np.ascontiguousarray(x), 0.5 * (P + PT))
 
     def set_estimates_validated(self, ids: np.ndarray, x: np.ndarray, P: np.ndarray) -> None:
         """:meth:`set_estimates` for callers that guarantee its preconditions (the fusion
@@ -428,28 +577,27 @@ class LocalTracker:
         tracks alive now (distinct, any order), ``x (m, 4)`` finite float64, ``P (m, 4, 4)``
         finite float64, exactly symmetric and positive definite. Nothing is checked (the
         result is what :meth:`set_estimates` stores for such input)."""
-        pos = np.searchsorted(self._meta[:, _ID], ids)
-        xn = self._x.copy()
-        Pn = self._P.copy()
-        xn[pos] = x
-        Pn[pos] = P
-        self._x, self._P = xn, Pn
+        _write_estimates(self._x, self._P, self._meta, self._n, ids, x, P)
         self._out = None
 
     def delete(self, ids) -> None:
         """Remove the tracks with these ids (ids not alive are ignored); ids are not reused."""
         ids = np.asarray(ids, dtype=np.int64).reshape(-1)
-        if len(ids) == 0 or len(self._meta) == 0:
+        n = self._n
+        if len(ids) == 0 or n == 0:
             return
         pos, present = self._index_of(ids)
         if not present.any():
             return
-        keep = np.ones(len(self._meta), bool)
+        keep = np.ones(n, bool)
         keep[pos[present]] = False
-        self.deleted += int((~keep).sum())
-        self._meta, self._x, self._P = self._meta[keep], self._x[keep], self._P[keep]
-        self._x0 = self._x0[keep]
-        if self._measured_src is not None:
-            mids, ok, di, z, R = self._measured_src
-            self._measured_src = (mids, ok & ~np.isin(mids, ids), di, z, R)
+        n_keep = int(keep.sum())
+        for a in (self._x, self._P, self._x0, self._meta):
+            a[:n_keep] = a[:n][keep]
+        self._n = n_keep
+        self._counts[_DELETED] += n - n_keep
+        if self._measured is not None:
+            mids, mz, mR = self._measured
+            ok = ~np.isin(mids, ids)
+            self._measured = (mids[ok], mz[ok], mR[ok])
         self._out = None
