@@ -13,9 +13,21 @@ from scipy.stats import chi2
 from trackers.alignment import (
     AlignerConfig,
     FrameAligner,
+    _approx_costs,
+    _argsort,
+    _best_hypothesis,
+    _dense_ranks,
+    _disagreement,
+    _even_positions,
+    _hypotheses,
+    _inliers,
+    _instants,
+    _msac_costs,
+    _pairwise_sum,
     _transform_states_and_measurements,
     kabsch_2d,
     rotation,
+    transform_from_two_pairs,
     transform_measurements,
     transform_states,
     wrap_angle,
@@ -320,9 +332,7 @@ def _random_window(rng, n_inst=12, times=None, frame=(0.7, -0.4, 0.3)):
 def _reference_inliers(al, params):
     """The documented inlier rule, written out pair by pair."""
     c = al.config
-    lo, hi = al._lo, al._hi
-    t, a, b = al._bt[lo:hi], al._ba[lo:hi], al._bb[lo:hi]
-    p, q = al._bp[lo:hi], al._bq[lo:hi]
+    t, a, b, p, q, _ = al.window()
     r = p - q @ rotation(params[2]).T - params[:2]
     r2 = (r ** 2).sum(axis=1)
     order = sorted((i for i in range(len(t)) if r2[i] < c.inlier_distance ** 2),
@@ -347,6 +357,27 @@ def _reference_inliers(al, params):
                   if hits[(a[i], b[i])] / total[(a[i], b[i])] >= c.min_pair_support)
 
 
+def _kernel_inliers(al, params):
+    """The compiled inlier search on the aligner's window, prepared as the estimate does."""
+    t, a, b, p, q, _ = al.window()
+    uniq_a, inv_a = _dense_ranks(a)
+    uniq_b, inv_b = _dense_ranks(b)
+    na, nb = len(uniq_a), len(uniq_b)
+    starts, rows, ordered = _instants(t)
+    k_ab = inv_a * nb + inv_b
+    total = np.bincount(k_ab, minlength=na * nb)
+    n = len(t)
+    r2, keep = np.empty(n), np.empty(n, dtype=bool)
+    inl = _inliers(np.asarray(params, dtype=np.float64), p[:, 0].copy(), p[:, 1].copy(),
+                   q[:, 0].copy(), q[:, 1].copy(), inv_a, inv_b, na, nb, starts, rows, ordered,
+                   k_ab, total, al.config.inlier_distance ** 2, al.config.min_pair_support,
+                   r2, keep)
+    np.testing.assert_array_equal(np.flatnonzero(keep), inl)
+    rr = p - q @ rotation(params[2]).T - params[:2]
+    np.testing.assert_allclose(r2, (rr ** 2).sum(axis=1), rtol=1e-12, atol=1e-12)
+    return inl, ordered
+
+
 @pytest.mark.parametrize("order", ["increasing", "shuffled", "repeated"])
 def test_inliers_match_the_rule_written_out(order):
     rng = np.random.default_rng({"increasing": 0, "shuffled": 1, "repeated": 2}[order])
@@ -356,32 +387,99 @@ def test_inliers_match_the_rule_written_out(order):
     elif order == "repeated":
         times = np.concatenate([times, times[::3]])  # a second call at some instants
     al, true = _random_window(rng, times=times)
-    w = al._window()
-    assert w is not None
-    assert (w.times is None) == (order == "increasing")
     for params in (true, true + [0.05, -0.05, 0.01], true + [1.0, 0.5, 0.2]):
-        np.testing.assert_array_equal(al._inliers(params, w), _reference_inliers(al, params))
+        inl, ordered = _kernel_inliers(al, params)
+        assert ordered == (order == "increasing")
+        np.testing.assert_array_equal(inl, _reference_inliers(al, params))
+
+
+def _numpy_costs(h, p, q, d2):
+    """MSAC costs the numpy way (the operations of the residual, np.minimum, .sum())."""
+    out = np.empty(len(h))
+    for k, (tx, ty, th) in enumerate(h):
+        c, s = np.cos(th), np.sin(th)
+        ex = p[:, 0] - ((c * q[:, 0] - s * q[:, 1]) + tx)
+        ey = p[:, 1] - ((s * q[:, 0] + c * q[:, 1]) + ty)
+        out[k] = np.minimum(ex * ex + ey * ey, d2).sum()
+    return out
+
+
+def _window_hypotheses(al):
+    t, a, b, p, q, _ = al.window()
+    starts, rows, _ = _instants(t)
+    c = al.config
+    return _hypotheses(a, b, p[:, 0].copy(), p[:, 1].copy(), q[:, 0].copy(), q[:, 1].copy(),
+                       starts, rows, np.zeros(3), False, c.distance_tolerance, c.min_baseline,
+                       c.hypothesis_instants, c.max_hypotheses)
 
 
 def test_best_hypothesis_is_the_first_least_exact_cost():
-    """The bounded pre-selection returns the argmin of the exact MSAC costs, also with
-    duplicated hypotheses (ties go to the first) and when no pair is an inlier (all tie)."""
+    """The compiled MSAC costs equal numpy's bit for bit (same terms, pairwise summation), and
+    the bounded pre-selection returns their argmin, also with duplicated hypotheses (ties go
+    to the first), when no pair is an inlier (all tie) and for one or two hypotheses."""
     rng = np.random.default_rng(3)
     al, true = _random_window(rng, n_inst=20)
-    w = al._window()
+    _, _, _, p, q, _ = al.window()
+    cols = p[:, 0].copy(), p[:, 1].copy(), q[:, 0].copy(), q[:, 1].copy()
     d2 = al.config.inlier_distance ** 2
-    hyp = al._hypotheses(w)
+    hyp = _window_hypotheses(al)
+    assert len(hyp) > 20
     cases = [hyp, np.vstack([hyp[5:], hyp]), np.vstack([true, true, hyp]),
-             np.array([[50.0, 50.0, 0.0], [60.0, 0.0, 1.0], [-70.0, 0.0, 2.0]])]
+             np.array([[50.0, 50.0, 0.0], [60.0, 0.0, 1.0], [-70.0, 0.0, 2.0]]), hyp[:1],
+             hyp[:2], np.vstack([hyp[3], hyp[3]])]
     for h in cases:
-        exact = al._msac_costs(h, np.cos(h[:, 2:3]), np.sin(h[:, 2:3]), w.p0, w.p1, w.q0,
-                               w.q1, d2)
-        # the exact costs themselves: truncated squared residuals summed directly
-        for k in range(0, len(h), 7):
-            r = w.p - w.q @ rotation(h[k, 2]).T - h[k, :2]
-            np.testing.assert_allclose(exact[k], np.minimum((r ** 2).sum(1), d2).sum(),
-                                       rtol=1e-12)
-        assert al._best_hypothesis(h, w.p0, w.p1, w.q0, w.q1, d2) == int(np.argmin(exact))
+        h = np.ascontiguousarray(h)
+        exact = _msac_costs(h, *cols, d2)
+        np.testing.assert_array_equal(exact, _numpy_costs(h, p, q, d2))
+        assert _best_hypothesis(h, *cols, d2) == int(np.argmin(exact))
+    # the cheaper order stays within its documented bound of the exact costs
+    gamma = (len(p) + 1) * 2.0 ** -53
+    approx, exact = _approx_costs(hyp, *cols, d2), _msac_costs(hyp, *cols, d2)
+    assert np.all(np.abs(approx - exact) <= 2 * gamma * exact)
+
+
+def test_hypotheses_are_the_distance_consistent_minimal_samples():
+    """Hypotheses against a brute-force enumeration: newest picked instant first, pairs in
+    ``triu`` order, distinct objects on both sides, distances consistent, evenly capped."""
+    rng = np.random.default_rng(8)
+    al, _ = _random_window(rng, n_inst=15)
+    c = al.config
+    t, a, b, p, q, _ = al.window()
+    times = np.unique(t)
+    pick = np.arange(len(times))
+    if len(times) > c.hypothesis_instants:
+        pick = np.round(np.linspace(0, len(times) - 1, c.hypothesis_instants)).astype(int)
+    want = []
+    for tau in times[pick[::-1]]:
+        idx = np.flatnonzero(t == tau)
+        for u, v in zip(*np.triu_indices(len(idx), 1)):
+            i, j = idx[u], idx[v]
+            dp, dq = np.linalg.norm(p[j] - p[i]), np.linalg.norm(q[j] - q[i])
+            if (a[i] != a[j] and b[i] != b[j] and abs(dp - dq) < c.distance_tolerance
+                    and dp >= c.min_baseline):
+                want.append(transform_from_two_pairs(np.array([[p[i], p[j]]]),
+                                                     np.array([[q[i], q[j]]]))[0])
+    want = np.array(want)
+    if len(want) > c.max_hypotheses:
+        want = want[np.round(np.linspace(0, len(want) - 1, c.max_hypotheses)).astype(int)]
+    np.testing.assert_array_equal(_window_hypotheses(al), want)
+
+
+def test_two_pair_transform_is_exact_and_matches_the_formula():
+    rng = np.random.default_rng(9)
+    q = rng.uniform(-5, 5, size=(20, 2, 2))
+    true = np.column_stack([rng.uniform(-3, 3, (20, 2)), rng.uniform(-np.pi, np.pi, 20)])
+    p = np.stack([se2_apply(true[k], q[k]) for k in range(20)])
+    est = transform_from_two_pairs(p, q)
+    err = est - true
+    err[:, 2] = wrap_angle(err[:, 2])
+    np.testing.assert_allclose(err, 0.0, atol=1e-9)
+    dp, dq = p[:, 1] - p[:, 0], q[:, 1] - q[:, 0]
+    th = wrap_angle(np.arctan2(dp[:, 1], dp[:, 0]) - np.arctan2(dq[:, 1], dq[:, 0]))
+    np.testing.assert_allclose(est[:, 2], th, rtol=1e-15, atol=1e-15)
+    assert transform_from_two_pairs(np.zeros((0, 2, 2)), np.zeros((0, 2, 2))).shape == (0, 3)
+    with pytest.raises(ValueError):
+        transform_from_two_pairs(np.zeros((3, 2)), np.zeros((3, 2)))
 
 
 def test_window_keeps_the_newest_pairs_within_the_window():
@@ -399,36 +497,94 @@ def test_window_keeps_the_newest_pairs_within_the_window():
         m, n = rng.integers(1, 4), rng.integers(1, 4)
         za, zb = rng.normal(size=(m, 2)), rng.normal(size=(n, 2))
         ia, ib = rng.integers(0, 5, m), rng.integers(0, 5, n)
-        al.add_pairs(tau, ia, za, np.broadcast_to(np.eye(2), (m, 2, 2)), ib, zb,
-                     np.broadcast_to(np.eye(2), (n, 2, 2)))
-        model += [(tau, ia[i], ib[j]) for i in range(m) for j in range(n)]
+        Ra = np.broadcast_to(rng.uniform(0.5, 2) * np.eye(2), (m, 2, 2))
+        Rb = np.broadcast_to(rng.uniform(0.5, 2) * np.eye(2), (n, 2, 2))
+        al.add_pairs(tau, ia, za, Ra, ib, zb, Rb)
+        model += [(tau, ia[i], ib[j], *za[i], *zb[j],
+                   1.0 / (0.5 * ((Ra[i, 0, 0] + Ra[i, 1, 1]) + (Rb[j, 0, 0] + Rb[j, 1, 1]))))
+                  for i in range(m) for j in range(n)]
         if k % 5 == 4:
             al.update(t_now)
             fresh = [x[0] >= t_now - cfg.window for x in model]
             if sum(fresh) > cfg.max_samples:  # the cap counts positions, newest last
                 fresh[:len(model) - cfg.max_samples] = [False] * (len(model) - cfg.max_samples)
             model = [x for x, f in zip(model, fresh) if f]
-            lo, hi = al._lo, al._hi
-            got = list(zip(al._bt[lo:hi], al._ba[lo:hi], al._bb[lo:hi]))
+            t, a, b, p, q, w = al.window()
+            got = [(t[i], a[i], b[i], *p[i], *q[i], w[i]) for i in range(len(t))]
             assert got == model
             assert al.n_samples == len(model)
 
 
-def test_dense_ranks_and_even_positions_match_numpy():
-    from trackers.alignment import _dense_ranks, _even_positions
+def test_buffers_grow_and_keep_the_window():
+    """Many pairs at once (beyond the initial buffers) arrive intact, own-major."""
+    al = FrameAligner(AlignerConfig())
+    rng = np.random.default_rng(10)
+    for k in range(3):
+        za, zb = rng.normal(size=(30, 2)), rng.normal(size=(17, 2))
+        R = np.broadcast_to(np.eye(2), (30, 2, 2))
+        al.add_pairs(0.1 * k, np.arange(30), za, R, np.arange(17) + 50, zb, R[:17])
+    t, a, b, p, q, _ = al.window()
+    assert len(t) == 3 * 30 * 17 == al.n_samples
+    np.testing.assert_array_equal(a[-510:], np.repeat(np.arange(30), 17))
+    np.testing.assert_array_equal(b[-510:], np.tile(np.arange(17) + 50, 30))
+    np.testing.assert_array_equal(p[-510:], np.repeat(za, 17, axis=0))
+    np.testing.assert_array_equal(q[-510:], np.tile(zb, (30, 1)))
+    al.add_pairs(1.0, np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2, 2)), [1], [[0, 0]],
+                 [np.eye(2)])
+    assert al.n_samples == 3 * 30 * 17
+
+
+def test_sort_ranks_instants_and_even_positions_match_numpy():
     rng = np.random.default_rng(5)
     for ids in (rng.integers(0, 30, 500), rng.integers(-10, 10, 7),
-                rng.integers(-2 ** 62, 2 ** 62, 50), np.array([3, 3, 3])):
+                rng.integers(-2 ** 62, 2 ** 62, 50), np.array([3, 3, 3]), np.array([7]),
+                np.array([-2 ** 63, 2 ** 63 - 1, 0]), np.zeros(0, np.int64)):
+        ids = ids.astype(np.int64)
         u, inv = np.unique(ids, return_inverse=True)
-        n, ranks = _dense_ranks(ids.astype(np.int64))
-        assert n == len(u)
-        np.testing.assert_array_equal(ranks, inv)
+        uniq, ranks = _dense_ranks(ids)
+        np.testing.assert_array_equal(uniq, u)
+        np.testing.assert_array_equal(ranks, inv.reshape(-1))
+        np.testing.assert_array_equal(_argsort(ids), np.argsort(ids, kind="stable"))
+    for t in (np.repeat(np.arange(6) * 0.1, 3), rng.permutation(np.repeat(np.arange(9.0), 2)),
+              np.array([0.5]), np.zeros(0), np.array([0.2, 0.1, 0.2, -0.0, 0.0]),
+              rng.normal(size=300)):
+        starts, rows, ordered = _instants(t)
+        u, inv = np.unique(t, return_inverse=True)
+        assert len(starts) - 1 == len(u) and ordered == bool(np.all(np.diff(t) >= 0))
+        for g in range(len(u)):
+            np.testing.assert_array_equal(rows[starts[g]:starts[g + 1]], np.flatnonzero(inv == g))
+        np.testing.assert_array_equal(_argsort(t), np.argsort(t, kind="stable"))
     for n in range(2, 400, 7):
         for num in (1, 2, 8, 150, 1000):
             if n > num:
                 np.testing.assert_array_equal(
                     _even_positions(n, num),
                     np.unique(np.round(np.linspace(0, n - 1, num)).astype(np.int64)))
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 8, 9, 15, 16, 127, 128, 129, 255, 256, 257, 999, 1000,
+                               2171, 3000])
+def test_pairwise_sum_is_numpys_bit_for_bit(n):
+    rng = np.random.default_rng(n)
+    x = rng.exponential(size=n) * 10.0 ** rng.integers(-8, 8, n)
+    assert _pairwise_sum(x, 0, n) == x.sum()
+    y = np.concatenate([rng.normal(size=5), x])  # an offset into a longer array
+    assert _pairwise_sum(y, 5, n) == x.sum()
+
+
+def test_disagreement_is_the_aged_mahalanobis_distance():
+    rng = np.random.default_rng(11)
+    rate = AlignerConfig().drift_cov_rate
+    for _ in range(20):
+        A, B = rng.normal(size=(2, 3, 3)) * 0.1
+        ca, cb = A @ A.T + 1e-3 * np.eye(3), B @ B.T + 1e-3 * np.eye(3)
+        pa, pb = rng.normal(size=(2, 3)) * 2
+        sa, sb, t = 3.0, 4.5, 4.0  # b is newer than t: not aged
+        d = pb - pa
+        d[2] = wrap_angle(d[2])
+        S = ca + (t - sa) * rate + cb
+        np.testing.assert_allclose(_disagreement(pa, ca, sa, pb, cb, sb, t, rate),
+                                   d @ np.linalg.solve(S, d), rtol=1e-10)
 
 
 def _numeric_jacobian(f, p, h=1e-6):
@@ -486,3 +642,94 @@ def test_transforms_match_the_first_order_propagation_by_finite_differences():
                                atol=1e-15)
     np.testing.assert_allclose(Ra, transform_measurements(params, None, z, R)[1], rtol=1e-12,
                                atol=1e-15)
+
+
+def test_measurements_map_exactly_like_zero_velocity_states():
+    """The compiled measurement path is the state formula on the position entries, bit for
+    bit; the identity without uncertainty leaves everything unchanged; empty inputs work."""
+    rng = np.random.default_rng(12)
+    params = np.array([1.3, -0.2, -2.9])
+    B = rng.normal(size=(3, 3)) * 0.1
+    for cov in (B @ B.T + 1e-4 * np.eye(3), None):
+        z = rng.normal(size=(6, 2)) * 4.0
+        C = rng.normal(size=(6, 2, 2)) * 0.1
+        R = C @ C.transpose(0, 2, 1) + 0.01 * np.eye(2)
+        x = np.zeros((6, 4))
+        x[:, ::2] = z
+        P = np.zeros((6, 4, 4))
+        P[:, ::2, ::2] = R
+        xo, Po = transform_states(params, cov, x, P)
+        zo, Ro = transform_measurements(params, cov, z, R)
+        np.testing.assert_array_equal(zo, xo[:, ::2])
+        np.testing.assert_array_equal(Ro, Po[:, ::2, ::2])
+    x = rng.normal(size=(3, 4))
+    A = rng.normal(size=(3, 4, 4))
+    P = A @ A.transpose(0, 2, 1)
+    xo, Po, zo, Ro = _transform_states_and_measurements(np.zeros(3), None, x, P, z, R)
+    for got, want in ((xo, x), (Po, P), (zo, z), (Ro, R)):
+        np.testing.assert_array_equal(got, want)
+    xo, Po = transform_states(params, np.eye(3), np.zeros((0, 4)), np.zeros((0, 4, 4)))
+    assert xo.shape == (0, 4) and Po.shape == (0, 4, 4)
+
+
+# ------------------------------------------- cross-robot association kernel: edge cases
+# (the association's behavioural tests are in test_fusion.py)
+
+def _tracks(pos, var=0.04):
+    pos = np.asarray(pos, dtype=float).reshape(-1, 2)
+    x = np.zeros((len(pos), 4))
+    x[:, ::2] = pos
+    return x, np.broadcast_to(var * np.eye(4), (len(pos), 4, 4)).copy()
+
+
+def test_association_of_empty_sides_gives_fresh_global_ids():
+    from trackers.cross_association import CrossAssociator
+    ca = CrossAssociator()
+    x, P = _tracks(np.zeros((0, 2)))
+    r = ca.associate("b", [], x, P, [], np.zeros((0, 2)), np.zeros((0, 2, 2)))
+    assert r.own_gids.shape == r.nbr_gids.shape == r.nbr_to_own.shape == (0,)
+    r = ca.associate("b", [], x, P, [7, 9], np.ones((2, 2)), np.broadcast_to(np.eye(2), (2, 2, 2)))
+    np.testing.assert_array_equal(r.nbr_gids, [0, 1])
+    np.testing.assert_array_equal(r.nbr_to_own, [-1, -1])
+    x, P = _tracks([[5.0, 5.0]])
+    r = ca.associate("b", [3], x, P, [], np.zeros((0, 2)), np.zeros((0, 2, 2)))
+    np.testing.assert_array_equal(r.own_gids, [2])
+    np.testing.assert_array_equal(ca.own_gids(np.array([3, 4])), [2, 3])
+    np.testing.assert_array_equal(ca.own_gids(np.array([4])), [3])  # 3 forgotten
+    np.testing.assert_array_equal(ca.own_gids(np.array([3, 3])), [4, 4])  # 3 is new again
+    assert ca.stats == {"links_created": 2, "links_merged": 0, "mistracks_removed": 0}
+
+
+def test_association_ties_and_contention_follow_scipy():
+    """One own track equidistant to two neighbour tracks takes the first (scipy's tie rule);
+    competing admissible pairs get the optimal gated assignment (scipy on the same costs)."""
+    from scipy.optimize import linear_sum_assignment
+
+    from trackers.cross_association import CrossAssociator, track_distance2
+    ca = CrossAssociator()
+    x, P = _tracks([[0.0, 0.0]])
+    R = np.broadcast_to(0.04 * np.eye(2), (2, 2, 2))
+    r = ca.associate("b", [1], x, P, [10, 11], np.array([[0.1, 0.0], [-0.1, 0.0]]), R)
+    np.testing.assert_array_equal(r.nbr_to_own, [0, -1])
+    rng = np.random.default_rng(13)
+    for _ in range(20):
+        own = rng.uniform(-0.3, 0.3, (3, 2))
+        nbr = rng.uniform(-0.3, 0.3, (3, 2))
+        x, P = _tracks(own)
+        R = np.broadcast_to(0.04 * np.eye(2), (3, 2, 2))
+        ca = CrossAssociator()
+        r = ca.associate("b", [1, 2, 3], x, P, [4, 5, 6], nbr, R)
+        d2 = track_distance2(x, P, nbr, R)
+        gate = ca._gate
+        w = np.where(d2 <= gate, d2, gate * 3 + 1.0)
+        rows, cols = linear_sum_assignment(w)
+        want = np.full(3, -1)
+        for i, k in zip(rows, cols):
+            if d2[i, k] <= gate:
+                want[k] = i
+        np.testing.assert_array_equal(r.nbr_to_own, want)
+        # matched pairs share the global id, the rest are distinct
+        for k in range(3):
+            if want[k] >= 0:
+                assert r.nbr_gids[k] == r.own_gids[want[k]]
+        assert len(set(r.own_gids) | set(r.nbr_gids)) == 6 - np.count_nonzero(want >= 0)

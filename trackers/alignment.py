@@ -42,6 +42,12 @@ objects were seen; a true correspondence holds at (nearly) all of them.
 
 :func:`transform_states` and :func:`transform_measurements` apply a transform to means and
 covariances, adding the alignment uncertainty through the Jacobian w.r.t. (tx, ty, theta).
+
+Compiled (numba, :mod:`trackers.jit`): adding pairs, the whole estimation (trim, hypotheses,
+scoring, refinement, tests, covariance), the consistency test and the transforms are one kernel
+call each, on the aligner's own buffers. The MSAC costs equal numpy's ``np.minimum(r2,
+d2).sum()`` bit for bit (same terms, numpy's pairwise summation order); dot products numpy
+handed to BLAS are plain loops here (equal up to rounding).
 """
 
 from __future__ import annotations
@@ -51,6 +57,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.stats import chi2
+
+from trackers.jit import jit
 
 __all__ = [
     "ALIGNMENT_STATUSES",
@@ -68,6 +76,7 @@ __all__ = [
 #: Outcomes of :meth:`FrameAligner.update` (each counted as ``alignment_<status>``).
 ALIGNMENT_STATUSES = ("accepted", "reset", "few_objects", "few_pairs", "collinear",
                       "inconsistent")
+
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Angle(s) wrapped to (-pi, pi]."""
@@ -98,70 +107,44 @@ def kabsch_2d(p: np.ndarray, q: np.ndarray, w: np.ndarray | None = None
     Returns:
         ``params (3,)`` = (tx, ty, theta) minimising ``sum w |p - R q - t|^2`` over proper
         rotations (det R = +1; in closed form, equal to the SVD solution with the reflection
-        fix up to rounding), and the weighted sum of squared residuals.
+        fix up to rounding), and the weighted sum of squared residuals. Compiled: the
+        aligner's own fit (:func:`_kabsch_fit`).
     """
-    p = np.asarray(p, dtype=np.float64)
-    q = np.asarray(q, dtype=np.float64)
+    p = np.ascontiguousarray(p, dtype=np.float64)
+    q = np.ascontiguousarray(q, dtype=np.float64)
     if p.shape != q.shape or p.ndim != 2 or p.shape[1] != 2 or len(p) < 2:
         raise ValueError(f"p and q must both be (N >= 2, 2), got {p.shape}, {q.shape}")
-    w = np.ones(len(p)) if w is None else np.asarray(w, dtype=np.float64)
+    w = np.ones(len(p)) if w is None else np.ascontiguousarray(w, dtype=np.float64)
     if w.shape != (len(p),) or (w < 0).any() or not w.sum() > 0:
         raise ValueError("w must be (N,) non-negative with a positive sum")
-    params = _kabsch_params(p, q, w)
-    Rm = rotation(params[2])
-    r = p - q @ Rm.T - params[:2]
-    return params, float(w @ np.einsum("ni,ni->n", r, r))
-
-
-def _kabsch_params(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """:func:`kabsch_2d`'s params without validation: ``p, q (N, 2)`` float64, ``w (N,)``
-    valid (the aligner's own arrays)."""
-    X = np.empty((5, len(p)))
-    X[:2] = p.T
-    X[2:4] = q.T
-    X[4] = w
-    return _kabsch_columns(X)[0]
-
-
-def _kabsch_columns(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Weighted 2D Kabsch in closed form on the columns ``X (5, N)`` = (p_x, p_y, q_x, q_y,
-    w): returns ``params (3,)``, the normalised weights ``wn (N,)`` and the weighted
-    centred source coordinates ``wn * (q - q_c)`` as ``(2, N)`` (reused by the caller).
-
-    With ``p', q'`` centred on the weighted centroids, ``sum w |p' - R q'|^2`` is least where
-    ``cos(theta) A + sin(theta) B`` is largest, ``A = sum w p'.q'``, ``B = sum w q' x p'``:
-    ``theta = atan2(B, A)``, the proper rotation the SVD solution with the reflection fix
-    gives (equal up to rounding)."""
-    wt = X[4]
-    wn = wt / wt.sum()
-    cen = X[:4] @ wn
-    D = X[:4] - cen[:, None]
-    Dq = D[2:] * wn
-    (m00, m01), (m10, m11) = (Dq @ D[:2].T).tolist()  # m_ab = sum wn q'_a p'_b
-    theta = math.atan2(m01 - m10, m00 + m11)
-    c, s = math.cos(theta), math.sin(theta)
-    pcx, pcy, qcx, qcy = cen.tolist()
-    return (np.array([pcx - (c * qcx - s * qcy), pcy - (s * qcx + c * qcy), theta]), wn,
-            np.stack((Dq, D[2:])))
+    params, sse = _kabsch_sse(p, q, w)
+    return params, float(sse)
 
 
 def transform_from_two_pairs(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Exact rigid transforms from minimal samples: ``p (K, 2, 2)``, ``q (K, 2, 2)`` hold two
     corresponding points per sample; returns ``params (K, 3)`` mapping the q's onto the p's
-    (rotation from the directions of the two segments, translation through their midpoints)."""
-    dp = p[:, 1] - p[:, 0]
-    dq = q[:, 1] - q[:, 0]
-    theta = np.arctan2(dp[:, 1], dp[:, 0]) - np.arctan2(dq[:, 1], dq[:, 0])
-    theta = wrap_angle(theta)
-    Rm = rotation(theta)
-    t = p.mean(axis=1) - np.einsum("kij,kj->ki", Rm, q.mean(axis=1))
-    return np.column_stack([t, theta])
+    (rotation from the directions of the two segments, translation through their midpoints;
+    the aligner's hypotheses, compiled)."""
+    p = np.ascontiguousarray(p, dtype=np.float64)
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    if p.shape != q.shape or p.ndim != 3 or p.shape[1:] != (2, 2):
+        raise ValueError(f"p and q must both be (K, 2, 2), got {p.shape}, {q.shape}")
+    return _two_pair_transforms(p, q)
 
 
-def _transform_parts(params: np.ndarray) -> tuple[float, float, float, float]:
-    """``(tx, ty, cos theta, sin theta)`` of a transform ``params (3,)`` as Python floats."""
-    tx, ty, th = params.tolist()
-    return tx, ty, math.cos(th), math.sin(th)
+@jit
+def _two_pair_transforms(p, q):
+    out = np.empty((p.shape[0], 3))
+    for k in range(p.shape[0]):
+        out[k, 0], out[k, 1], out[k, 2] = _two_pair_params(
+            p[k, 0, 0], p[k, 0, 1], q[k, 0, 0], q[k, 0, 1], p[k, 1, 0], p[k, 1, 1], q[k, 1, 0],
+            q[k, 1, 1])
+    return out
+
+
+_NO_COV = np.zeros((3, 3))
+_NO_COV.flags.writeable = False
 
 
 def transform_states(params: np.ndarray, cov: np.ndarray | None, x: np.ndarray,
@@ -180,48 +163,33 @@ def transform_states(params: np.ndarray, cov: np.ndarray | None, x: np.ndarray,
     Returns:
         ``x' (n, 4)``, ``P' (n, 4, 4)`` in the own frame (``P'`` exactly symmetric).
     """
-    x = np.asarray(x, dtype=np.float64).reshape(-1, 4)
-    P = np.asarray(P, dtype=np.float64).reshape(-1, 4, 4)
-    tx, ty, c, s = _transform_parts(np.asarray(params, dtype=np.float64))
-    G = np.array([[c, 0.0, -s, 0.0], [0.0, c, 0.0, -s], [s, 0.0, c, 0.0], [0.0, s, 0.0, c]])
-    xo = x @ G.T
-    xo[:, 0] += tx
-    xo[:, 2] += ty
-    W = G @ P @ G.T
-    if cov is not None and len(x):
-        # J = [e_x, e_y, g] with g = dG/dtheta x, so J cov J^T = K0 + g a^T + a g^T
-        # + c22 g g^T (K0: cov's translation block on the position entries, a: its
-        # translation-rotation column there); written as sym(g w^T) + K0, w = 2 a + c22 g.
-        (c00, c01, c02), (_, c11, c12), (_, _, c22) = np.asarray(cov, np.float64).tolist()
-        dG = np.array([[-s, 0.0, -c, 0.0], [0.0, -s, 0.0, -c], [c, 0.0, -s, 0.0],
-                       [0.0, c, 0.0, -s]])
-        g = x @ dG.T
-        w = c22 * g + np.array([2.0 * c02, 0.0, 2.0 * c12, 0.0])
-        W += g[:, :, None] * w[:, None, :]
-        Po = 0.5 * (W + W.transpose(0, 2, 1))
-        Po += np.array([[c00, 0.0, c01, 0.0], [0.0, 0.0, 0.0, 0.0], [c01, 0.0, c11, 0.0],
-                        [0.0, 0.0, 0.0, 0.0]])
-        return xo, Po
-    return xo, 0.5 * (W + W.transpose(0, 2, 1))
+    x = np.ascontiguousarray(np.asarray(x, dtype=np.float64).reshape(-1, 4))
+    P = np.ascontiguousarray(np.asarray(P, dtype=np.float64).reshape(-1, 4, 4))
+    xo, Po, _, _ = _transform_states_and_measurements(
+        np.ascontiguousarray(params, dtype=np.float64),
+        None if cov is None else np.ascontiguousarray(cov, dtype=np.float64), x, P,
+        _NO_Z, _NO_R)
+    return xo, Po
 
 
 def _transform_states_and_measurements(
         params: np.ndarray, cov: np.ndarray | None, x: np.ndarray, P: np.ndarray,
         z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`transform_states` of float64 ``x (n, 4)``, ``P (n, 4, 4)`` and
-    :func:`transform_measurements` of float64 ``z (k, 2)``, ``R (k, 2, 2)`` in one pass: a
-    measurement maps like a state of zero velocity whose covariance is ``R`` on the position
-    entries (the same formulas, up to rounding). Returns ``x' (n, 4)``, ``P' (n, 4, 4)``,
-    ``z' (k, 2)``, ``R' (k, 2, 2)`` (views of shared arrays)."""
-    n = len(x)
-    X = np.zeros((n + len(z), 4))
-    X[:n] = x
-    X[n:, ::2] = z
-    PP = np.zeros((n + len(z), 4, 4))
-    PP[:n] = P
-    PP[n:, ::2, ::2] = R
-    xo, Po = transform_states(params, cov, X, PP)
-    return xo[:n], Po[:n], xo[n:, ::2], Po[n:, ::2, ::2]
+    :func:`transform_measurements` of float64 ``z (k, 2)``, ``R (k, 2, 2)`` in one compiled
+    pass (the fusion agent's per-period call, on its own contiguous arrays): a measurement
+    maps like a state of zero velocity whose covariance is ``R`` on the position entries (the
+    same formulas). Returns new ``x' (n, 4)``, ``P' (n, 4, 4)``, ``z' (k, 2)``,
+    ``R' (k, 2, 2)``."""
+    if cov is None:
+        return _transform_kernel(params, _NO_COV, False, x, P, z, R)
+    return _transform_kernel(params, cov, True, x, P, z, R)
+
+
+_NO_X, _NO_P = np.zeros((0, 4)), np.zeros((0, 4, 4))
+_NO_Z, _NO_R = np.zeros((0, 2)), np.zeros((0, 2, 2))
+for _a in (_NO_X, _NO_P, _NO_Z, _NO_R):
+    _a.flags.writeable = False
 
 
 def transform_measurements(params: np.ndarray, cov: np.ndarray | None, z: np.ndarray,
@@ -231,11 +199,13 @@ def transform_measurements(params: np.ndarray, cov: np.ndarray | None, z: np.nda
     the result exactly symmetric). A measurement maps like a state of zero velocity, so this is
     :func:`transform_states` on those states.
     """
-    z = np.asarray(z, dtype=np.float64).reshape(-1, 2)
-    R = np.asarray(R, dtype=np.float64).reshape(-1, 2, 2)
-    _, _, zo, Ro = _transform_states_and_measurements(params, cov, np.zeros((0, 4)),
-                                                      np.zeros((0, 4, 4)), z, R)
-    return np.ascontiguousarray(zo), np.ascontiguousarray(Ro)
+    z = np.ascontiguousarray(np.asarray(z, dtype=np.float64).reshape(-1, 2))
+    R = np.ascontiguousarray(np.asarray(R, dtype=np.float64).reshape(-1, 2, 2))
+    _, _, zo, Ro = _transform_states_and_measurements(
+        np.ascontiguousarray(params, dtype=np.float64),
+        None if cov is None else np.ascontiguousarray(cov, dtype=np.float64), _NO_X, _NO_P,
+        z, R)
+    return zo, Ro
 
 
 @dataclass(frozen=True)
@@ -369,48 +339,909 @@ class Alignment:
         return out
 
 
-def _even_positions(n: int, num: int) -> np.ndarray:
-    """``np.round(np.linspace(0, n - 1, num)).astype(np.int64)`` (the same operations,
-    without the generic overhead); for ``n > num`` the positions are distinct (spacing
-    > 1), so ``np.unique`` of them would be a no-op."""
+# --------------------------------------------------------------------------- compiled kernels
+# Everything below that is decorated @jit runs as machine code (see trackers.jit): per period
+# the aligner adds a few dozen pairs and the fusion agent transforms a handful of estimates,
+# and every 0.5 s the whole estimation below runs on ~1000 pairs and ~100 hypotheses; as numpy
+# that is a few hundred calls of ~1 us overhead each, compiled it is one call. Sums that numpy
+# computes with ``.sum()`` use the same pairwise order (:func:`_pairwise_sum`), so the MSAC
+# costs equal the numpy ones bit for bit; dot products that numpy hands to BLAS are plain loops
+# here (equal up to rounding).
+
+#: Statuses of :func:`_update_kernel` (indices into _KERNEL_STATUSES).
+_EST, _EST_INV, _FEW_OBJECTS, _FEW_PAIRS, _COLLINEAR = 0, 1, 2, 3, 4
+_KERNEL_STATUSES = ("accepted", "accepted", "few_objects", "few_pairs", "collinear")
+
+# rows of the float window buffer and of the id buffer
+_T, _PX, _PY, _QX, _QY, _W = 0, 1, 2, 3, 4, 5
+_A, _B = 0, 1
+
+# entries of the kernel parameter vectors (floats, ints)
+_CF_WINDOW, _CF_SPREAD, _CF_D2, _CF_TOL, _CF_BASE, _CF_DECOR, _CF_SUPPORT = range(7)
+_CI_MAX_SAMPLES, _CI_MIN_PAIRS, _CI_MIN_OBJECTS, _CI_INSTANTS, _CI_MAX_HYP, _CI_SCORE = range(6)
+
+
+@jit
+def _pairwise_plan(n):
+    """numpy's pairwise summation of ``n`` terms as leaves and a program: ``starts, sizes``
+    of the leaf blocks (<= 128 terms each, left to right) and the post-order program over
+    them (an entry >= 0 pushes that leaf's sum, -1 replaces the top two by their sum). A block
+    of more than 128 terms splits at ``n2 = n // 2 - (n // 2) % 8``, as in numpy."""
+    cap = n // 64 + 2
+    starts, sizes = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    prog = np.empty(2 * cap, np.int64)
+    st_s, st_n = np.empty(256, np.int64), np.empty(256, np.int64)
+    st_done = np.empty(256, np.bool_)
+    st_s[0], st_n[0], st_done[0] = 0, n, False
+    sp, n_leaf, n_prog = 1, 0, 0
+    while sp > 0:
+        sp -= 1
+        s0, m, done = st_s[sp], st_n[sp], st_done[sp]
+        if done:
+            prog[n_prog] = -1
+            n_prog += 1
+        elif m <= 128:
+            starts[n_leaf], sizes[n_leaf] = s0, m
+            prog[n_prog] = n_leaf
+            n_leaf += 1
+            n_prog += 1
+        else:
+            m2 = m // 2
+            m2 -= m2 % 8
+            st_s[sp], st_n[sp], st_done[sp] = s0, m, True
+            st_s[sp + 1], st_n[sp + 1], st_done[sp + 1] = s0 + m2, m - m2, False
+            st_s[sp + 2], st_n[sp + 2], st_done[sp + 2] = s0, m2, False
+            sp += 3
+    return starts[:n_leaf], sizes[:n_leaf], prog[:n_prog]
+
+
+@jit
+def _run_plan(prog, leaf_sums):
+    """Value of a :func:`_pairwise_plan` program on its leaves' sums."""
+    stack = np.empty(len(prog) + 1)
+    sp = 0
+    for op in prog:
+        if op >= 0:
+            stack[sp] = leaf_sums[op]
+            sp += 1
+        else:
+            stack[sp - 2] = stack[sp - 2] + stack[sp - 1]
+            sp -= 1
+    return stack[0]
+
+
+@jit
+def _leaf_sum(x, i0, n):
+    """One leaf of numpy's pairwise summation: ``x[i0:i0 + n]`` (``n <= 128``) summed with
+    eight accumulators (sequentially below 8 terms)."""
+    if n < 8:
+        res = 0.0
+        for i in range(i0, i0 + n):
+            res += x[i]
+        return res
+    r0, r1, r2, r3 = x[i0], x[i0 + 1], x[i0 + 2], x[i0 + 3]
+    r4, r5, r6, r7 = x[i0 + 4], x[i0 + 5], x[i0 + 6], x[i0 + 7]
+    i, stop = i0 + 8, i0 + n - n % 8
+    while i < stop:
+        r0 += x[i]
+        r1 += x[i + 1]
+        r2 += x[i + 2]
+        r3 += x[i + 3]
+        r4 += x[i + 4]
+        r5 += x[i + 5]
+        r6 += x[i + 6]
+        r7 += x[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < i0 + n:
+        res += x[i]
+        i += 1
+    return res
+
+
+@jit
+def _pairwise_sum(a, i0, n):
+    """``a[i0:i0 + n].sum()`` of a float64 array by numpy's pairwise summation: the same
+    additions in the same order, hence the same value bit for bit."""
+    if n <= 128:
+        return _leaf_sum(a, i0, n)
+    starts, sizes, prog = _pairwise_plan(n)
+    sums = np.empty(len(starts))
+    for k in range(len(starts)):
+        sums[k] = _leaf_sum(a, i0 + starts[k], sizes[k])
+    return _run_plan(prog, sums)
+
+
+@jit
+def _residual2(tx, ty, c, s, p0, p1, q0, q1):
+    """Squared distance ``|p - (R q + t)|^2`` of one pair, in a fixed order of operations."""
+    ex = p0 - ((c * q0 - s * q1) + tx)
+    ey = p1 - ((s * q0 + c * q1) + ty)
+    return ex * ex + ey * ey
+
+
+@jit
+def _msac_costs(hyp, p0, p1, q0, q1, d2):
+    """``(K,)`` MSAC costs of the transforms ``hyp (K, 3)`` on the pairs with coordinate
+    columns ``p0, p1, q0, q1 (N,)``: sums of the squared residual distances truncated at
+    ``d2`` (m^2), by numpy's pairwise summation (``np.minimum(r2, d2).sum()``)."""
+    K, n = hyp.shape[0], len(p0)
+    out = np.empty(K)
+    starts, sizes, prog = _pairwise_plan(n)
+    terms = np.empty(n)
+    sums = np.empty(len(starts))
+    for k in range(K):
+        tx, ty, th = hyp[k, 0], hyp[k, 1], hyp[k, 2]
+        c, s = math.cos(th), math.sin(th)
+        for i in range(n):
+            r = _residual2(tx, ty, c, s, p0[i], p1[i], q0[i], q1[i])
+            terms[i] = d2 if r > d2 else r  # noqa: FURB136  (np.minimum: a NaN stays NaN)
+        for b in range(len(starts)):
+            sums[b] = _leaf_sum(terms, starts[b], sizes[b])
+        out[k] = _run_plan(prog, sums)
+    return out
+
+
+@jit
+def _approx_costs(hyp, p0, p1, q0, q1, d2):
+    """:func:`_msac_costs` with the same terms summed in another order (four pairs at a time,
+    vectorised across hypotheses): each differs from the exact cost by at most
+    ``gamma_N`` times the true sum (``gamma_N = N u / (1 - N u)``, terms non-negative)."""
+    K, n = hyp.shape[0], len(p0)
+    C, S, TX, TY = np.empty(K), np.empty(K), np.empty(K), np.empty(K)
+    acc = np.zeros(K)
+    for k in range(K):
+        C[k], S[k] = math.cos(hyp[k, 2]), math.sin(hyp[k, 2])
+        TX[k], TY[k] = hyp[k, 0], hyp[k, 1]
+    n4 = n - n % 4
+    for i in range(0, n4, 4):
+        a0, a1, b0, b1 = p0[i], p1[i], q0[i], q1[i]
+        c0, c1, e0, e1 = p0[i + 1], p1[i + 1], q0[i + 1], q1[i + 1]
+        f0, f1, g0, g1 = p0[i + 2], p1[i + 2], q0[i + 2], q1[i + 2]
+        h0, h1, j0, j1 = p0[i + 3], p1[i + 3], q0[i + 3], q1[i + 3]
+        for k in range(K):
+            c, s, tx, ty = C[k], S[k], TX[k], TY[k]
+            r = _residual2(tx, ty, c, s, a0, a1, b0, b1)
+            t = d2 if r > d2 else r  # noqa: FURB136  (as np.minimum)
+            r = _residual2(tx, ty, c, s, c0, c1, e0, e1)
+            t += d2 if r > d2 else r  # noqa: FURB136
+            r = _residual2(tx, ty, c, s, f0, f1, g0, g1)
+            t += d2 if r > d2 else r  # noqa: FURB136
+            r = _residual2(tx, ty, c, s, h0, h1, j0, j1)
+            t += d2 if r > d2 else r  # noqa: FURB136
+            acc[k] += t
+    for i in range(n4, n):
+        for k in range(K):
+            r = _residual2(TX[k], TY[k], C[k], S[k], p0[i], p1[i], q0[i], q1[i])
+            acc[k] += d2 if r > d2 else r  # noqa: FURB136
+    return acc
+
+
+@jit
+def _first_argmin(costs):
+    """``np.argmin``: the first least entry, or the first NaN."""
+    best = 0
+    for k in range(len(costs)):
+        if np.isnan(costs[k]):
+            return k
+        if costs[k] < costs[best]:
+            best = k
+    return best
+
+
+@jit
+def _best_hypothesis(hyp, p0, p1, q0, q1, d2):
+    """Index of the first hypothesis of least MSAC cost (``np.argmin`` of
+    :func:`_msac_costs`), exactly.
+
+    All costs are first computed in a cheaper order (:func:`_approx_costs`). Both that and
+    the exact pairwise sum of the same ``N`` non-negative terms lie within ``gamma_N`` (relative)
+    of the true sum, so a hypothesis whose approximate cost exceeds the least one by more than
+    the factor ``((1 + gamma) / (1 - gamma))^2`` can neither have the least exact cost nor tie
+    with it; only the others are evaluated exactly, in their original order."""
+    K, n = hyp.shape[0], len(p0)
+    if K <= 2:
+        return _first_argmin(_msac_costs(hyp, p0, p1, q0, q1, d2))
+    approx = _approx_costs(hyp, p0, p1, q0, q1, d2)
+    lo = approx[_first_argmin(approx)]
+    if np.isnan(lo):
+        return _first_argmin(_msac_costs(hyp, p0, p1, q0, q1, d2))
+    nu = (n + 1) * 2.0 ** -53
+    gamma = nu / (1.0 - nu)
+    limit = lo * (1.0 + 8.0 * gamma)  # > lo ((1 + gamma) / (1 - gamma))^2, rounding included
+    cand = np.empty(K, np.int64)
+    m = 0
+    for k in range(K):
+        if approx[k] <= limit:
+            cand[m] = k
+            m += 1
+    if m == 1:
+        return cand[0]
+    sub = np.empty((m, 3))
+    for r in range(m):
+        for j in range(3):
+            sub[r, j] = hyp[cand[r], j]
+    return cand[_first_argmin(_msac_costs(sub, p0, p1, q0, q1, d2))]
+
+
+@jit
+def _even_positions(n, num):
+    """``np.round(np.linspace(0, n - 1, num)).astype(np.int64)`` (the same operations); for
+    ``n > num`` the positions are distinct (spacing > 1)."""
+    out = np.zeros(num, np.int64)
     if num == 1:
-        return np.zeros(1, np.int64)
-    y = np.arange(num, dtype=np.float64)
-    y *= np.float64(n - 1) / (num - 1)
-    y[-1] = n - 1
-    return np.rint(y).astype(np.int64)
+        return out
+    step = np.float64(n - 1) / (num - 1)
+    for i in range(num - 1):
+        out[i] = np.int64(np.rint(np.float64(i) * step))
+    out[num - 1] = n - 1
+    return out
 
 
-def _dense_ranks(ids: np.ndarray) -> tuple[int, np.ndarray]:
-    """Number of distinct values of the int64 ``ids (n,)`` and each one's rank among them
-    (``np.unique``'s inverse), through a table when their span is small."""
-    if len(ids) == 0:
-        return 0, np.zeros(0, np.int64)
-    lo, hi = int(ids.min()), int(ids.max())
-    if hi - lo > 4 * len(ids) + 4096:
-        u, inv = np.unique(ids, return_inverse=True)
-        return len(u), inv.reshape(-1)
-    rel = ids - lo
-    present = np.zeros(hi - lo + 1, np.int64)
-    present[rel] = 1
-    rank = np.cumsum(present)
-    return int(rank[-1]), rank[rel] - 1
+@jit
+def _argsort(keys):
+    """Stable argsort (bottom-up merge sort) of ``keys (n,)`` (int64 or float64, no NaN)."""
+    n = len(keys)
+    idx = np.arange(n)
+    tmp = np.empty(n, np.int64)
+    width = 1
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid, hi = min(lo + width, n), min(lo + 2 * width, n)
+            i, j, k = lo, mid, lo
+            while i < mid and j < hi:
+                if keys[idx[j]] < keys[idx[i]]:
+                    tmp[k] = idx[j]
+                    j += 1
+                else:
+                    tmp[k] = idx[i]
+                    i += 1
+                k += 1
+            while i < mid:
+                tmp[k] = idx[i]
+                i += 1
+                k += 1
+            while j < hi:
+                tmp[k] = idx[j]
+                j += 1
+                k += 1
+        idx, tmp = tmp, idx
+        width *= 2
+    return idx
 
 
-class _Window:
-    """Arrays of one window state that the estimation derives once and reuses: the pairs,
-    contiguous coordinate columns, dense object indices, instants and grouping keys."""
+@jit
+def _dense_ranks(ids):
+    """Distinct values of the int64 ``ids (n,)`` and each one's rank among them:
+    ``np.unique(ids, return_inverse=True)``, through a table when their span is small."""
+    n = len(ids)
+    ranks = np.empty(n, np.int64)
+    if n == 0:
+        return np.empty(0, np.int64), ranks
+    lo = hi = ids[0]
+    for v in ids:
+        if v < lo:
+            lo = v
+        elif v > hi:
+            hi = v
+    span = np.uint64(hi) - np.uint64(lo)  # exact for any int64 pair with hi >= lo
+    if span > np.uint64(4 * n + 4096):
+        order = _argsort(ids)
+        uniq = np.empty(n, np.int64)
+        r = 0
+        uniq[0], ranks[order[0]] = ids[order[0]], 0
+        for k in range(1, n):
+            if ids[order[k]] != ids[order[k - 1]]:
+                r += 1
+                uniq[r] = ids[order[k]]
+            ranks[order[k]] = r
+        return uniq[:r + 1], ranks
+    present = np.zeros(np.int64(span) + 1, np.int64)
+    for i in range(n):
+        present[ids[i] - lo] = 1
+    for v in range(1, len(present)):
+        present[v] += present[v - 1]
+    uniq = np.empty(present[-1], np.int64)
+    for i in range(n):
+        ranks[i] = present[ids[i] - lo] - 1
+        uniq[ranks[i]] = ids[i]
+    return uniq, ranks
 
-    __slots__ = ("X", "a", "b", "inv_a", "inv_b", "k_ab", "k_ta", "k_tb", "p", "p0",
-                 "p1", "q", "q0", "q1", "s", "starts", "stops", "t", "times", "total_ab")
+
+@jit
+def _instants(t):
+    """The rows ``0..n-1`` of the stamps ``t (n,)`` grouped by instant, instants in increasing
+    time: ``rows[starts[g]:starts[g + 1]]`` are the rows of instant ``g`` (the rows whose stamp
+    has rank ``g`` among the distinct stamps, as ``np.unique``'s inverse), in window order;
+    ``len(starts) - 1`` instants. Also whether the stamps never decrease (then ``rows`` is
+    ``0..n-1``)."""
+    n = len(t)
+    ordered = True
+    n_inst = 1 if n else 0
+    for i in range(1, n):
+        if t[i] < t[i - 1]:
+            ordered = False
+            break
+        if t[i] != t[i - 1]:
+            n_inst += 1
+    if ordered:
+        starts = np.empty(n_inst + 1, np.int64)
+        g = 0
+        for i in range(n):
+            if i == 0 or t[i] != t[i - 1]:
+                starts[g] = i
+                g += 1
+        starts[n_inst] = n
+        return starts, np.arange(n), True
+    inst = np.empty(n, np.int64)
+    order = _argsort(t)
+    r = 0
+    inst[order[0]] = 0
+    for k in range(1, n):
+        if t[order[k]] != t[order[k - 1]]:
+            r += 1
+        inst[order[k]] = r
+    n_inst = r + 1
+    starts = np.zeros(n_inst + 1, np.int64)
+    for i in range(n):
+        starts[inst[i] + 1] += 1
+    for g in range(n_inst):
+        starts[g + 1] += starts[g]
+    fill = starts[:n_inst].copy()
+    rows = np.empty(n, np.int64)
+    for i in range(n):
+        rows[fill[inst[i]]] = i
+        fill[inst[i]] += 1
+    return starts, rows, False
 
 
-_F_SCALE = np.array([-2.0, -2.0, -2.0, -2.0, 2.0, 2.0])  # of the features c, s, t, ...
-_F_SCALE.flags.writeable = False
+@jit
+def _two_pair_params(pi0, pi1, qi0, qi1, pj0, pj1, qj0, qj1):
+    """Exact rigid transform (tx, ty, theta) mapping the two source points ``q_i, q_j`` onto
+    ``p_i, p_j``: rotation from the directions of the segments i -> j, translation through
+    their midpoints."""
+    theta = (math.atan2(pj1 - pi1, pj0 - pi0) - math.atan2(qj1 - qi1, qj0 - qi0))
+    theta = _wrap(theta)
+    c, s = math.cos(theta), math.sin(theta)
+    mpx, mpy = (pi0 + pj0) / 2, (pi1 + pj1) / 2
+    mqx, mqy = (qi0 + qj0) / 2, (qi1 + qj1) / 2
+    return mpx - (c * mqx - s * mqy), mpy - (s * mqx + c * mqy), theta
 
-#: Elements per (hypotheses x pairs) block of the MSAC scoring: small enough that the block's
-#: temporaries stay in cache (the rows are independent, so blocking does not change results).
-_SCORE_BLOCK = 32768
+
+@jit
+def _wrap(a):
+    """``pi - np.mod(pi - a, 2 pi)``: ``a`` wrapped to (-pi, pi] (numpy's float modulo)."""
+    m = np.fmod(np.pi - a, 2.0 * np.pi)
+    if m < 0.0:
+        m += 2.0 * np.pi
+    elif m == 0.0:
+        m = 0.0
+    return np.pi - m
+
+
+@jit
+def _hypotheses(a, b, p0, p1, q0, q1, starts, rows, prev, has_prev, tol, min_baseline,
+                n_pick, max_hyp):
+    """Candidate transforms ``(K, 3)``: ``prev`` first if ``has_prev``, then the minimal-sample
+    transforms of every two pairs of one instant with distinct objects on both sides whose
+    inter-object distances agree within ``tol`` and are at least ``min_baseline``, from
+    ``n_pick`` instants evenly spread over the window (newest instant first, the rows of an
+    instant in ``np.triu_indices`` order); at most ``max_hyp`` of these, evenly spread (the
+    samples are tested first, and only the kept ones turned into transforms)."""
+    n_inst = len(starts) - 1
+    pick = _even_positions(n_inst, n_pick) if n_inst > n_pick else np.arange(n_inst)
+    total = 0
+    for g in pick:
+        m = starts[g + 1] - starts[g]
+        total += m * (m - 1) // 2
+    si, sj = np.empty(total, np.int64), np.empty(total, np.int64)
+    k = 0
+    for gi in range(len(pick) - 1, -1, -1):
+        g = pick[gi]
+        g0, g1 = starts[g], starts[g + 1]
+        for u in range(g0, g1):
+            i = rows[u]
+            for v in range(u + 1, g1):
+                j = rows[v]
+                if a[i] == a[j] or b[i] == b[j]:
+                    continue
+                d0, d1 = p0[j] - p0[i], p1[j] - p1[i]
+                d2, d3 = q0[j] - q0[i], q1[j] - q1[i]
+                dp = math.sqrt(d0 * d0 + d1 * d1)
+                dq = math.sqrt(d2 * d2 + d3 * d3)
+                if abs(dp - dq) < tol and dp >= min_baseline:
+                    si[k], sj[k] = i, j
+                    k += 1
+    sel = _even_positions(k, max_hyp) if k > max_hyp else np.arange(k)
+    off = 1 if has_prev else 0
+    out = np.empty((len(sel) + off, 3))
+    if has_prev:
+        out[0, 0], out[0, 1], out[0, 2] = prev[0], prev[1], prev[2]
+    for r in range(len(sel)):
+        i, j = si[sel[r]], sj[sel[r]]
+        out[r + off, 0], out[r + off, 1], out[r + off, 2] = _two_pair_params(
+            p0[i], p1[i], q0[i], q1[i], p0[j], p1[j], q0[j], q1[j])
+    return out
+
+
+@jit
+def _inliers(params, p0, p1, q0, q1, inv_a, inv_b, na, nb, starts, rows, ordered, k_ab,
+             total_ab, d2, support, r2, keep):
+    """Sorted row indices of the inliers under ``params (3,)``: residual below ``sqrt(d2)``;
+    per instant and object (own side first, then neighbour side) only the one of least
+    residual (ties: the older pair); and a correspondence (own object, neighbour object) only
+    if it is an inlier at no less than the fraction ``support`` of the pairs it forms in the
+    window (``total_ab`` per ``k_ab = inv_a * nb + inv_b``). Instants as from
+    :func:`_instants` (``ordered``: ``rows`` is ``0..N-1``). Writes the squared residuals of
+    all pairs into ``r2 (N,)`` and the inlier mask into ``keep (N,)``."""
+    n = len(p0)
+    th = params[2]
+    c, s = math.cos(th), math.sin(th)
+    tx, ty = params[0], params[1]
+    for i in range(n):
+        r2[i] = _residual2(tx, ty, c, s, p0[i], p1[i], q0[i], q1[i])
+        keep[i] = False
+    # pairs below the distance, instant by instant (rows ascending within one: ties keep the
+    # older); cand[cs[g]:cs[g + 1]] those of instant g
+    n_inst = len(starts) - 1
+    cand = np.empty(n, np.int64)
+    cs = np.empty(n_inst + 1, np.int64)
+    m = 0
+    for g in range(n_inst):
+        cs[g] = m
+        for u in range(starts[g], starts[g + 1]):
+            if r2[rows[u]] < d2:
+                cand[m] = rows[u]
+                m += 1
+    cs[n_inst] = m
+    best_a = np.empty(na, np.int64)
+    seen_a = np.full(na, -1, np.int64)  # instant that wrote best_a[key] last
+    best_b = np.empty(nb, np.int64)
+    seen_b = np.full(nb, -1, np.int64)
+    count = 0
+    for g in range(n_inst):
+        c0, c1 = cs[g], cs[g + 1]
+        for u in range(c0, c1):  # least residual per own object in this instant
+            i = cand[u]
+            key = inv_a[i]
+            if seen_a[key] != g or r2[i] < r2[best_a[key]]:
+                seen_a[key], best_a[key] = g, i
+        for u in range(c0, c1):  # of those, least residual per neighbour object
+            i = cand[u]
+            if best_a[inv_a[i]] == i:
+                key = inv_b[i]
+                if seen_b[key] != g or r2[i] < r2[best_b[key]]:
+                    seen_b[key], best_b[key] = g, i
+        for u in range(c0, c1):
+            i = cand[u]
+            if seen_b[inv_b[i]] == g and best_b[inv_b[i]] == i:
+                keep[i] = True
+                count += 1
+    if support > 0 and count:
+        hits = np.zeros(len(total_ab), np.int64)
+        for u in range(m):
+            if keep[cand[u]]:
+                hits[k_ab[cand[u]]] += 1
+        for u in range(m):
+            i = cand[u]
+            if keep[i] and not (hits[k_ab[i]] / total_ab[k_ab[i]] >= support):
+                keep[i] = False
+                count -= 1
+    out = np.empty(count, np.int64)
+    k = 0
+    if ordered:  # the candidates are in row order
+        for u in range(m):
+            if keep[cand[u]]:
+                out[k] = cand[u]
+                k += 1
+        return out
+    for i in range(n):
+        if keep[i]:
+            out[k] = i
+            k += 1
+    return out
+
+
+@jit
+def _gather(x, idx):
+    out = np.empty(len(idx))
+    for k in range(len(idx)):
+        out[k] = x[idx[k]]
+    return out
+
+
+@jit
+def _dot(x, y):
+    acc = 0.0
+    for k in range(len(x)):
+        acc += x[k] * y[k]
+    return acc
+
+
+@jit
+def _kabsch_fit(p0, p1, q0, q1, w):
+    """Weighted least-squares rigid transform with ``p ~ R q + t`` in closed form, on the
+    coordinate columns ``p0, p1, q0, q1`` and weights ``w (N,)``: returns ``(tx, ty, theta)``
+    and the weighted scatter ``(s00, s01, s11)`` of the source points about their weighted
+    centroid (weights normalised).
+
+    With ``p', q'`` centred on the weighted centroids, ``sum w |p' - R q'|^2`` is least where
+    ``cos(theta) A + sin(theta) B`` is largest, ``A = sum w p'.q'``, ``B = sum w q' x p'``:
+    ``theta = atan2(B, A)``, the proper rotation the SVD solution with the reflection fix
+    gives (equal up to rounding)."""
+    wsum = _pairwise_sum(w, 0, len(w))
+    wn = np.empty(len(w))
+    for k in range(len(w)):
+        wn[k] = w[k] / wsum
+    pcx, pcy, qcx, qcy = _dot(p0, wn), _dot(p1, wn), _dot(q0, wn), _dot(q1, wn)
+    m00 = m01 = m10 = m11 = s00 = s01 = s11 = 0.0
+    for k in range(len(w)):
+        dpx, dpy, dqx, dqy = p0[k] - pcx, p1[k] - pcy, q0[k] - qcx, q1[k] - qcy
+        wx, wy = dqx * wn[k], dqy * wn[k]
+        m00 += wx * dpx
+        m01 += wx * dpy
+        m10 += wy * dpx
+        m11 += wy * dpy
+        s00 += wx * dqx
+        s01 += wx * dqy
+        s11 += wy * dqy
+    theta = math.atan2(m01 - m10, m00 + m11)
+    c, s = math.cos(theta), math.sin(theta)
+    return (pcx - (c * qcx - s * qcy), pcy - (s * qcx + c * qcy), theta), (s00, s01, s11)
+
+
+@jit
+def _kabsch_sse(p, q, w):
+    """:func:`kabsch_2d` on validated float64 ``p, q (N, 2)``, ``w (N,)``: ``params (3,)`` and
+    the weighted sum of squared residuals."""
+    p0, p1 = p[:, 0].copy(), p[:, 1].copy()
+    q0, q1 = q[:, 0].copy(), q[:, 1].copy()
+    (tx, ty, th), _ = _kabsch_fit(p0, p1, q0, q1, w)
+    c, s = math.cos(th), math.sin(th)
+    sse = 0.0
+    for k in range(len(w)):
+        sse += w[k] * _residual2(tx, ty, c, s, p0[k], p1[k], q0[k], q1[k])
+    return np.array([tx, ty, th]), sse
+
+
+@jit
+def _trim(F, I, lo, hi, tmin, max_samples):
+    """Drop the window columns older than ``tmin`` and, beyond ``max_samples``, the oldest
+    insertions; returns the new ``(lo, hi)`` (columns stay in insertion order)."""
+    n = hi - lo
+    if n == 0:
+        return lo, hi
+    keep = np.empty(n, np.bool_)
+    cnt = 0
+    for k in range(n):
+        keep[k] = F[_T, lo + k] >= tmin
+        if keep[k]:
+            cnt += 1
+    if cnt > max_samples:
+        cnt = 0
+        for k in range(n):
+            if k < n - max_samples:
+                keep[k] = False
+            elif keep[k]:
+                cnt += 1
+    if cnt == n:
+        return lo, hi
+    suffix = True
+    for k in range(n - cnt, n):
+        if not keep[k]:
+            suffix = False
+            break
+    if suffix:  # the oldest columns go (always so when t never decreases)
+        return hi - cnt, hi
+    dst = lo
+    for k in range(n):
+        if keep[k]:
+            for r in range(F.shape[0]):
+                F[r, dst] = F[r, lo + k]
+            for r in range(I.shape[0]):
+                I[r, dst] = I[r, lo + k]
+            dst += 1
+    return lo, dst
+
+
+@jit
+def _add_rows(F, I, hi, t, own_ids, own_z, own_R, nbr_ids, nbr_z, nbr_R):
+    """Write every (own, neighbour) detection pair of instant ``t`` into the window buffers
+    from column ``hi`` on (own-major: column ``hi + i k + j`` pairs own ``i`` with neighbour
+    ``j``), weight ``1 / max(mean of the two covariance traces, 1e-12)``; returns the new end
+    column, or ``-(columns needed)`` without writing when the buffers are too short."""
+    m, k = len(own_ids), len(nbr_ids)
+    end = hi + m * k
+    if end > F.shape[1]:
+        return -end
+    col = hi
+    for i in range(m):
+        tr_a = own_R[i, 0, 0] + own_R[i, 1, 1]
+        for j in range(k):
+            s = 0.5 * (tr_a + (nbr_R[j, 0, 0] + nbr_R[j, 1, 1]))
+            if s < 1e-12:  # noqa: PLR1730  (np.maximum: a NaN stays NaN)
+                s = 1e-12
+            F[_T, col] = t
+            F[_PX, col] = own_z[i, 0]
+            F[_PY, col] = own_z[i, 1]
+            F[_QX, col] = nbr_z[j, 0]
+            F[_QY, col] = nbr_z[j, 1]
+            F[_W, col] = 1.0 / s
+            I[_A, col] = own_ids[i]
+            I[_B, col] = nbr_ids[j]
+            col += 1
+    return end
+
+
+@jit
+def _count_distinct(ranks, idx, n_values):
+    """Distinct values among ``ranks[idx]`` (each in ``[0, n_values)``)."""
+    mark = np.zeros(n_values, np.bool_)
+    cnt = 0
+    for i in idx:
+        if not mark[ranks[i]]:
+            mark[ranks[i]] = True
+            cnt += 1
+    return cnt
+
+
+@jit
+def _independent(uniq_a, inv_a, t, starts, rows, inl_mask, decorrelation_time):
+    """Distinct (own object, decorrelation block) pairs among the rows of ``inl_mask``: the
+    block ``floor(t / decorrelation_time)``, the objects compared as float64 (equal ids, and
+    ids above 2^53 that round to the same float). Instants ``g`` ascend in time, so blocks
+    never decrease along them and each pair's rows are met in one run per object."""
+    # float64 classes of the distinct ids (ascending, so equal floats are consecutive)
+    cls = np.empty(len(uniq_a), np.int64)
+    r = 0
+    for u in range(len(uniq_a)):
+        if u and np.float64(uniq_a[u]) != np.float64(uniq_a[u - 1]):
+            r += 1
+        cls[u] = r
+    last = np.full(r + 1, -1, np.int64)  # last block rank met per class
+    blk_rank, prev_blk, cnt = -1, 0.0, 0
+    for g in range(len(starts) - 1):
+        g0, g1 = starts[g], starts[g + 1]
+        if g0 == g1:
+            continue
+        blk = np.floor(t[rows[g0]] / decorrelation_time)
+        if blk_rank < 0 or blk != prev_blk:
+            blk_rank, prev_blk = blk_rank + 1, blk
+        for u in range(g0, g1):
+            i = rows[u]
+            if inl_mask[i]:
+                k = cls[inv_a[i]]
+                if last[k] != blk_rank:
+                    last[k] = blk_rank
+                    cnt += 1
+    return cnt
+
+
+@jit
+def _estimate(F, I, lo, hi, cf, ci, prev, has_prev, out):
+    """One robust estimate from the window columns ``[lo, hi)`` (see the module docstring,
+    steps 1-5 up to the consistency test): returns ``(status, n_pairs, n_objects)`` and, for
+    ``_EST``, ``out[:3]`` the params and ``out[3:12]`` their covariance (row-major); for
+    ``_EST_INV`` (a non-finite or non-positive information determinant) ``out[3:12]`` the
+    information matrix and ``out[12]`` the scale of its inverse."""
+    n = hi - lo
+    a, b = I[_A, lo:hi], I[_B, lo:hi]
+    uniq_a, inv_a = _dense_ranks(a)
+    uniq_b, inv_b = _dense_ranks(b)
+    na, nb = len(uniq_a), len(uniq_b)
+    if min(na, nb) < ci[_CI_MIN_OBJECTS]:
+        return _FEW_OBJECTS, 0, 0
+    t = F[_T, lo:hi]
+    p0, p1, q0, q1, w = F[_PX, lo:hi], F[_PY, lo:hi], F[_QX, lo:hi], F[_QY, lo:hi], F[_W, lo:hi]
+    starts, rows, ordered = _instants(t)
+    hyp = _hypotheses(a, b, p0, p1, q0, q1, starts, rows, prev, has_prev, cf[_CF_TOL],
+                      cf[_CF_BASE], ci[_CI_INSTANTS], ci[_CI_MAX_HYP])
+    if len(hyp) == 0:
+        return _FEW_OBJECTS, 0, 0
+    d2 = cf[_CF_D2]
+    if n <= ci[_CI_SCORE]:
+        best = _best_hypothesis(hyp, p0, p1, q0, q1, d2)
+    else:  # evenly spread pairs (spacing > 1: distinct, increasing)
+        pos = _even_positions(n, ci[_CI_SCORE])
+        best = _best_hypothesis(hyp, _gather(p0, pos), _gather(p1, pos), _gather(q0, pos),
+                                _gather(q1, pos), d2)
+    k_ab = np.empty(n, np.int64)
+    total_ab = np.zeros(na * nb, np.int64)
+    for i in range(n):
+        k_ab[i] = inv_a[i] * nb + inv_b[i]
+        total_ab[k_ab[i]] += 1
+    support = cf[_CF_SUPPORT]
+    r2 = np.empty(n)
+    keep = np.empty(n, np.bool_)
+    params = np.empty(3)
+    for j in range(3):
+        params[j] = hyp[best, j]
+    # three refinements; once the inliers repeat, further ones reproduce them exactly
+    inl = _inliers(params, p0, p1, q0, q1, inv_a, inv_b, na, nb, starts, rows, ordered, k_ab,
+                   total_ab, d2, support, r2, keep)
+    for _ in range(3):
+        if len(inl) < 2:
+            return _FEW_PAIRS, 0, 0
+        fit, _ = _kabsch_fit(_gather(p0, inl), _gather(p1, inl), _gather(q0, inl),
+                             _gather(q1, inl), _gather(w, inl))
+        params[0], params[1], params[2] = fit
+        prev_inl = inl
+        inl = _inliers(params, p0, p1, q0, q1, inv_a, inv_b, na, nb, starts, rows, ordered,
+                       k_ab, total_ab, d2, support, r2, keep)
+        if len(inl) == len(prev_inl):
+            same = True
+            for k in range(len(inl)):
+                if inl[k] != prev_inl[k]:
+                    same = False
+                    break
+            if same:
+                break
+    m = len(inl)
+    n_obj = min(_count_distinct(inv_a, inl, na), _count_distinct(inv_b, inl, nb))
+    if n_obj < ci[_CI_MIN_OBJECTS]:
+        return _FEW_OBJECTS, 0, 0
+    if m < ci[_CI_MIN_PAIRS]:
+        return _FEW_PAIRS, 0, 0
+    q0i, q1i, wi = _gather(q0, inl), _gather(q1, inl), _gather(w, inl)
+    # weighted scatter of the source points; its smaller eigenvalue in closed form
+    _, (s00, s01, s11) = _kabsch_fit(_gather(p0, inl), _gather(p1, inl), q0i, q1i, wi)
+    lam = 0.5 * (s00 + s11) - math.hypot(0.5 * (s00 - s11), s01)
+    if math.sqrt(max(lam, 0.0)) < cf[_CF_SPREAD]:
+        return _COLLINEAR, 0, 0
+    # Gauss-Newton information sum_k w_k J_k^T J_k with J_k = [I, dR/dtheta q_k]: the
+    # rotation column g = R J2 q has sum w g = R J2 sum w q and |g| = |q|
+    S = _pairwise_sum(wi, 0, m)
+    sq0, sq1 = _dot(q0i, wi), _dot(q1i, wi)
+    H = 0.0
+    wr = 0.0  # weighted squared residuals under the final params (the last inlier search)
+    for k in range(m):
+        H += wi[k] * (q0i[k] * q0i[k] + q1i[k] * q1i[k])
+        wr += wi[k] * r2[inl[k]]
+    ct, st = math.cos(params[2]), math.sin(params[2])
+    g0, g1 = -st * sq0 - ct * sq1, ct * sq0 - st * sq1
+    var_factor = wr / max(1, 2 * m - 3)
+    n_indep = _independent(uniq_a, inv_a, t, starts, rows, keep, cf[_CF_DECOR])
+    scale = (var_factor if var_factor > 1.0 else 1.0) * (m / n_indep)  # noqa: FURB136
+    out[0], out[1], out[2] = params[0], params[1], params[2]
+    # inverse of [[S, 0, g0], [0, S, g1], [g0, g1, H]] by its adjugate (exactly symmetric)
+    det = S * (S * H - g0 * g0 - g1 * g1)
+    if not (det > 0 and math.isfinite(det)):
+        out[3], out[4], out[5] = S, 0.0, g0
+        out[6], out[7], out[8] = 0.0, S, g1
+        out[9], out[10], out[11] = g0, g1, H
+        out[12] = scale
+        return _EST_INV, m, n_obj
+    f = scale / det
+    c01, c02, c12 = g0 * g1 * f, -S * g0 * f, -S * g1 * f
+    out[3], out[4], out[5] = (S * H - g1 * g1) * f, c01, c02
+    out[6], out[7], out[8] = c01, (S * H - g0 * g0) * f, c12
+    out[9], out[10], out[11] = c02, c12, S * S * f
+    return _EST, m, n_obj
+
+
+@jit
+def _disagreement(pa, ca, sa, pb, cb, sb, t, rate):
+    """``d^T (C_a + C_b)^-1 d`` of two estimates (params ``(3,)``, covariance ``(3, 3)``,
+    stamp s), each covariance aged to ``t`` by ``max(0, t - stamp) rate``; ``d = p_b - p_a``
+    with the angle wrapped (solved by Gaussian elimination with partial pivoting)."""
+    dta, dtb = max(0.0, t - sa), max(0.0, t - sb)
+    A = np.empty((3, 4))
+    for i in range(3):
+        for j in range(3):
+            A[i, j] = (ca[i, j] + dta * rate[i, j]) + (cb[i, j] + dtb * rate[i, j])
+    d = np.empty(3)
+    for i in range(3):
+        d[i] = pb[i] - pa[i]
+    d[2] = _wrap(d[2])
+    for i in range(3):
+        A[i, 3] = d[i]
+    for j in range(3):
+        piv = j
+        for i in range(j + 1, 3):
+            if abs(A[i, j]) > abs(A[piv, j]):
+                piv = i
+        if piv != j:
+            for k in range(4):
+                A[j, k], A[piv, k] = A[piv, k], A[j, k]
+        for i in range(j + 1, 3):
+            f = A[i, j] / A[j, j]
+            for k in range(j, 4):
+                A[i, k] -= f * A[j, k]
+    y = np.empty(3)
+    for i in range(2, -1, -1):
+        acc = A[i, 3]
+        for k in range(i + 1, 3):
+            acc -= A[i, k] * y[k]
+        y[i] = acc / A[i, i]
+    return d[0] * y[0] + d[1] * y[1] + d[2] * y[2]
+
+
+@jit
+def _update_kernel(F, I, lo, hi, t, cf, ci, prev, has_prev, out):
+    """Trim the window at ``t`` (s) and estimate from it (:func:`_trim`, :func:`_estimate`):
+    returns ``(status, lo, hi, n_pairs, n_objects)``."""
+    lo, hi = _trim(F, I, lo, hi, t - cf[_CF_WINDOW], ci[_CI_MAX_SAMPLES])
+    status, m, n_obj = _estimate(F, I, lo, hi, cf, ci, prev, has_prev, out)
+    return status, lo, hi, m, n_obj
+
+
+@jit
+def _transform_kernel(params, cov, has_cov, x, P, z, R):
+    """:func:`_transform_states_and_measurements` on float64 arrays: returns new ``x' (n, 4)``,
+    ``P' (n, 4, 4)``, ``z' (k, 2)``, ``R' (k, 2, 2)``."""
+    tx, ty, th = params[0], params[1], params[2]
+    c, s = math.cos(th), math.sin(th)
+    c00, c01, c02 = cov[0, 0], cov[0, 1], cov[0, 2]
+    c11, c12, c22 = cov[1, 1], cov[1, 2], cov[2, 2]
+    n, k = x.shape[0], z.shape[0]
+    xo, Po = np.empty((n, 4)), np.empty((n, 4, 4))
+    zo, Ro = np.empty((k, 2)), np.empty((k, 2, 2))
+    GP = np.empty((4, 4))
+    W = np.empty((4, 4))
+    g, wv = np.empty(4), np.empty(4)
+    for r in range(n):
+        x0, x1, x2, x3 = x[r, 0], x[r, 1], x[r, 2], x[r, 3]
+        xo[r, 0] = (c * x0 - s * x2) + tx
+        xo[r, 1] = c * x1 - s * x3
+        xo[r, 2] = (s * x0 + c * x2) + ty
+        xo[r, 3] = s * x1 + c * x3
+        # W = G P G^T, G the rotation acting on [x, vx, y, vy]
+        for j in range(4):
+            GP[0, j] = c * P[r, 0, j] - s * P[r, 2, j]
+            GP[1, j] = c * P[r, 1, j] - s * P[r, 3, j]
+            GP[2, j] = s * P[r, 0, j] + c * P[r, 2, j]
+            GP[3, j] = s * P[r, 1, j] + c * P[r, 3, j]
+        for i in range(4):
+            W[i, 0] = c * GP[i, 0] - s * GP[i, 2]
+            W[i, 1] = c * GP[i, 1] - s * GP[i, 3]
+            W[i, 2] = s * GP[i, 0] + c * GP[i, 2]
+            W[i, 3] = s * GP[i, 1] + c * GP[i, 3]
+        if has_cov:
+            # J = [e_x, e_y, g] with g = dG/dtheta x, so J cov J^T = K0 + g a^T + a g^T
+            # + c22 g g^T (K0: cov's translation block on the position entries, a: its
+            # translation-rotation column there); written as sym(g w^T) + K0, w = 2 a + c22 g
+            g[0], g[1] = -s * x0 - c * x2, -s * x1 - c * x3
+            g[2], g[3] = c * x0 - s * x2, c * x1 - s * x3
+            wv[0], wv[1] = c22 * g[0] + 2.0 * c02, c22 * g[1] + 0.0
+            wv[2], wv[3] = c22 * g[2] + 2.0 * c12, c22 * g[3] + 0.0
+            for i in range(4):
+                for j in range(4):
+                    W[i, j] += g[i] * wv[j]
+        for i in range(4):
+            for j in range(4):
+                Po[r, i, j] = 0.5 * (W[i, j] + W[j, i])
+        if has_cov:
+            Po[r, 0, 0] += c00
+            Po[r, 0, 2] += c01
+            Po[r, 2, 0] += c01
+            Po[r, 2, 2] += c11
+    for r in range(k):
+        # a measurement maps like a state of zero velocity with R on the position entries:
+        # the position entries of the formulas above, in the same order
+        z0, z1 = z[r, 0], z[r, 1]
+        zo[r, 0] = (c * z0 - s * z1) + tx
+        zo[r, 1] = (s * z0 + c * z1) + ty
+        for j in range(2):
+            GP[0, j] = c * R[r, 0, j] - s * R[r, 1, j]
+            GP[1, j] = s * R[r, 0, j] + c * R[r, 1, j]
+        for i in range(2):
+            W[i, 0] = c * GP[i, 0] - s * GP[i, 1]
+            W[i, 1] = s * GP[i, 0] + c * GP[i, 1]
+        if has_cov:
+            g[0], g[1] = -s * z0 - c * z1, c * z0 - s * z1
+            wv[0], wv[1] = c22 * g[0] + 2.0 * c02, c22 * g[1] + 2.0 * c12
+            for i in range(2):
+                for j in range(2):
+                    W[i, j] += g[i] * wv[j]
+        for i in range(2):
+            for j in range(2):
+                Ro[r, i, j] = 0.5 * (W[i, j] + W[j, i])
+        if has_cov:
+            Ro[r, 0, 0] += c00
+            Ro[r, 0, 1] += c01
+            Ro[r, 1, 0] += c01
+            Ro[r, 1, 1] += c11
+    return xo, Po, zo, Ro
 
 
 class FrameAligner:
@@ -419,14 +1250,27 @@ class FrameAligner:
     Use: :meth:`add_pairs` with the detections of both robots at one instant, then
     :meth:`update` (re-estimates when due) and :meth:`current` (the accepted transform with its
     aged covariance, or None before any when the config has no prior).
+
+    The window lives in two preallocated buffers, columns ``[lo, hi)`` in insertion order:
+    floats (stamp, own x, y, neighbour x, y, weight) and ids (own, neighbour); adding pairs and
+    the whole estimation (trim, hypotheses, scoring, refinement, tests, covariance) are one
+    compiled call each.
     """
 
     def __init__(self, config: AlignerConfig = AlignerConfig()):
         self.config = config
-        # window rows [lo, hi) of preallocated buffers, in insertion order (oldest first)
+        c = config
         self._lo = self._hi = 0
-        self._alloc(256)
-        self._triu: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # np.triu_indices(n, 1)
+        self._F = np.empty((6, 256))
+        self._I = np.empty((2, 256), np.int64)
+        cf = np.empty(7)
+        cf[_CF_WINDOW], cf[_CF_SPREAD], cf[_CF_D2] = c.window, c.min_spread, c.inlier_distance ** 2
+        cf[_CF_TOL], cf[_CF_BASE] = c.distance_tolerance, c.min_baseline
+        cf[_CF_DECOR], cf[_CF_SUPPORT] = c.decorrelation_time, c.min_pair_support
+        self._cf = cf
+        self._ci = np.array([c.max_samples, c.min_pairs, c.min_objects, c.hypothesis_instants,
+                             c.max_hypotheses, c.score_samples], dtype=np.int64)
+        self._out = np.empty(13)
         self._gate_m2 = float(chi2.ppf(config.consistency_probability, 3))
         self._rate = config.drift_cov_rate  # computed once: the property builds it anew
         self._accepted: Alignment | None = None
@@ -436,24 +1280,28 @@ class FrameAligner:
         self.stats: dict[str, int] = {f"alignment_{s}": 0 for s in ALIGNMENT_STATUSES}
 
     def _alloc(self, cap: int) -> None:
-        """Move the window rows to the front of fresh buffers of ``cap`` rows."""
+        """Move the window columns to the front of fresh buffers of ``cap`` columns."""
         lo, hi = self._lo, self._hi
-        bufs = []
-        for name, shape, dtype in (("_bt", (), np.float64), ("_ba", (), np.int64),
-                                   ("_bb", (), np.int64), ("_bp", (2,), np.float64),
-                                   ("_bq", (2,), np.float64), ("_bs", (), np.float64)):
-            new = np.empty((cap, *shape), dtype)
-            if hi > lo:
-                new[:hi - lo] = getattr(self, name)[lo:hi]
-            bufs.append((name, new))
-        for name, new in bufs:
-            setattr(self, name, new)
+        F, I = np.empty((6, cap)), np.empty((2, cap), np.int64)
+        F[:, :hi - lo] = self._F[:, lo:hi]
+        I[:, :hi - lo] = self._I[:, lo:hi]
+        self._F, self._I = F, I
         self._lo, self._hi = 0, hi - lo
 
     @property
     def n_samples(self) -> int:
         """Candidate pairs currently in the window."""
         return self._hi - self._lo
+
+    def window(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                              np.ndarray]:
+        """Copies of the window's pairs, oldest insertion first: stamps ``t (N,)`` (s), own and
+        neighbour ids ``a, b (N,)``, own-frame positions ``p (N, 2)``, neighbour-frame
+        positions ``q (N, 2)`` and weights ``w (N,)`` (1 / m^2)."""
+        lo, hi = self._lo, self._hi
+        F, I = self._F[:, lo:hi], self._I[:, lo:hi]
+        return (F[_T].copy(), I[_A].copy(), I[_B].copy(), F[_PX:_PY + 1].T.copy(),
+                F[_QX:_QY + 1].T.copy(), F[_W].copy())
 
     def add_pairs(self, t: float, own_ids: np.ndarray, own_z: np.ndarray, own_R: np.ndarray,
                   nbr_ids: np.ndarray, nbr_z: np.ndarray, nbr_R: np.ndarray) -> None:
@@ -464,12 +1312,12 @@ class FrameAligner:
                 ``(m, 2, 2)`` covariances of the own detections at ``t``.
             nbr_ids, nbr_z, nbr_R: the same for the neighbour's detections (neighbour frame).
         """
-        own_z = np.asarray(own_z, dtype=np.float64).reshape(-1, 2)
-        nbr_z = np.asarray(nbr_z, dtype=np.float64).reshape(-1, 2)
-        own_R = np.asarray(own_R, dtype=np.float64).reshape(-1, 2, 2)
-        nbr_R = np.asarray(nbr_R, dtype=np.float64).reshape(-1, 2, 2)
-        own_ids = np.asarray(own_ids, dtype=np.int64).reshape(-1)
-        nbr_ids = np.asarray(nbr_ids, dtype=np.int64).reshape(-1)
+        own_z = np.ascontiguousarray(np.asarray(own_z, dtype=np.float64).reshape(-1, 2))
+        nbr_z = np.ascontiguousarray(np.asarray(nbr_z, dtype=np.float64).reshape(-1, 2))
+        own_R = np.ascontiguousarray(np.asarray(own_R, dtype=np.float64).reshape(-1, 2, 2))
+        nbr_R = np.ascontiguousarray(np.asarray(nbr_R, dtype=np.float64).reshape(-1, 2, 2))
+        own_ids = np.ascontiguousarray(np.asarray(own_ids, dtype=np.int64).reshape(-1))
+        nbr_ids = np.ascontiguousarray(np.asarray(nbr_ids, dtype=np.int64).reshape(-1))
         if not (len(own_ids) == len(own_z) == len(own_R)) or not (
                 len(nbr_ids) == len(nbr_z) == len(nbr_R)):
             raise ValueError("add_pairs: ids, z and R must have equal lengths")
@@ -480,49 +1328,17 @@ class FrameAligner:
     def _add_pairs_trusted(self, t: float, own_ids: np.ndarray, own_z: np.ndarray,
                            own_R: np.ndarray, nbr_ids: np.ndarray, nbr_z: np.ndarray,
                            nbr_R: np.ndarray) -> None:
-        """:meth:`add_pairs` of arrays its checks would accept unchanged: int64 ids ``(m,)``,
-        ``(k,)``, finite float64 ``(m, 2)``, ``(k, 2)`` positions and ``(m, 2, 2)``,
-        ``(k, 2, 2)`` covariances, finite ``t`` (the fusion agent's own and validated
-        arrays)."""
-        m, k = len(own_ids), len(nbr_ids)
-        if m == 0 or k == 0:
-            return
-        mk = m * k
-        if self._hi + mk > len(self._bt):
-            n = self._hi - self._lo
-            self._alloc(max(256, 2 * (n + mk)))
-        h0, h1 = self._hi, self._hi + mk
-        # own-major order: row i * k + j pairs own detection i with neighbour detection j
-        self._bt[h0:h1] = t
-        self._ba[h0:h1].reshape(m, k)[:] = own_ids[:, None]
-        self._bb[h0:h1].reshape(m, k)[:] = nbr_ids[None, :]
-        self._bp[h0:h1].reshape(m, k, 2)[:] = own_z[:, None, :]
-        self._bq[h0:h1].reshape(m, k, 2)[:] = nbr_z[None, :, :]
-        # mean of the two traces (R_00 + R_11: np.trace's sum of two terms)
-        s = 0.5 * ((own_R[:, 0, 0] + own_R[:, 1, 1])[:, None]
-                   + (nbr_R[:, 0, 0] + nbr_R[:, 1, 1])[None, :])
-        np.maximum(s, 1e-12, out=self._bs[h0:h1].reshape(m, k))
-        self._hi = h1
-
-    def _trim(self, t: float) -> None:
-        lo, hi = self._lo, self._hi
-        n = hi - lo
-        if n == 0:
-            return
-        keep = self._bt[lo:hi] >= t - self.config.window
-        cnt = int(np.count_nonzero(keep))
-        if cnt > self.config.max_samples:
-            keep[:n - self.config.max_samples] = False
-            cnt = int(np.count_nonzero(keep))
-        if cnt == n:
-            return
-        if keep[n - cnt:].all():  # the oldest rows go (always so when t never decreases)
-            self._lo = hi - cnt
-            return
-        for name in ("_bt", "_ba", "_bb", "_bp", "_bq", "_bs"):
-            buf = getattr(self, name)
-            buf[lo:lo + cnt] = buf[lo:hi][keep]
-        self._hi = lo + cnt
+        """:meth:`add_pairs` of arrays its checks would accept unchanged: C-contiguous int64
+        ids ``(m,)``, ``(k,)``, finite float64 ``(m, 2)``, ``(k, 2)`` positions and
+        ``(m, 2, 2)``, ``(k, 2, 2)`` covariances, finite float ``t`` (the fusion agent's own
+        and validated arrays)."""
+        hi = _add_rows(self._F, self._I, self._hi, t, own_ids, own_z, own_R, nbr_ids, nbr_z,
+                       nbr_R)
+        if hi < 0:  # buffers too short: grow (rare), then write
+            self._alloc(max(256, 2 * (-hi - self._lo)))
+            hi = _add_rows(self._F, self._I, self._hi, t, own_ids, own_z, own_R, nbr_ids,
+                           nbr_z, nbr_R)
+        self._hi = hi
 
     def current(self, t: float) -> Alignment | None:
         """The accepted transform with its covariance aged to ``t`` (s); the prior (aged from
@@ -546,24 +1362,31 @@ class FrameAligner:
             also counted in :attr:`stats`.
         """
         self._ensure_prior(t)
-        c = self.config
-        if self._last_update is not None and t - self._last_update < c.update_interval:
+        if self._last_update is not None and t - self._last_update < self.config.update_interval:
             return None
         self._last_update = t
-        self._trim(t)
-        status, est = self._estimate(t)
-        if est is not None:
-            status = self._gate(t, est)
+        prev = self._accepted
+        out = self._out
+        code, self._lo, self._hi, n, n_obj = _update_kernel(
+            self._F, self._I, self._lo, self._hi, float(t), self._cf, self._ci,
+            _NO_PARAMS if prev is None else prev.params, prev is not None, out)
+        if code == _EST:
+            cov = out[3:12].reshape(3, 3).copy()
+        elif code == _EST_INV:  # degenerate information: numpy's inverse, as a fallback
+            cov = np.linalg.inv(out[3:12].reshape(3, 3)) * out[12]
+            cov = 0.5 * (cov + cov.T)
+        else:
+            status = _KERNEL_STATUSES[code]
+            self.stats[f"alignment_{status}"] += 1
+            return status
+        status = self._gate(t, Alignment(out[:3].copy(), cov, float(t), n, n_obj))
         self.stats[f"alignment_{status}"] += 1
         return status
 
     def _consistent(self, a: Alignment, b: Alignment, t: float) -> bool:
         """Whether two estimates agree (chi-square(3) test on their difference, each aged)."""
-        rate = self._rate
-        a, b = a.aged(t, rate), b.aged(t, rate)
-        d = b.params - a.params
-        d[2] = wrap_angle(d[2])
-        m2 = float(d @ np.linalg.solve(a.cov + b.cov, d))
+        m2 = _disagreement(a.params, a.cov, a.stamp, b.params, b.cov, b.stamp, float(t),
+                           self._rate)
         return m2 <= self._gate_m2
 
     def _gate(self, t: float, est: Alignment) -> str:
@@ -585,334 +1408,6 @@ class FrameAligner:
             return "reset"
         return "inconsistent"
 
-    def _window(self) -> _Window | None:
-        """The current window's arrays, or None when it holds fewer than ``min_objects``
-        distinct objects on either side."""
-        lo, hi = self._lo, self._hi
-        w = _Window()
-        w.a, w.b = self._ba[lo:hi], self._bb[lo:hi]
-        na, w.inv_a = _dense_ranks(w.a)
-        nb, w.inv_b = _dense_ranks(w.b)
-        if min(na, nb) < self.config.min_objects:
-            return None
-        t = w.t = self._bt[lo:hi]
-        w.p, w.q, w.s = self._bp[lo:hi], self._bq[lo:hi], self._bs[lo:hi]
-        # contiguous rows p_x, p_y, q_x, q_y, weight 1 / s; object ids a, b
-        X = w.X = np.empty((5, len(t)))
-        X[:2] = w.p.T
-        X[2:4] = w.q.T
-        np.divide(1.0, w.s, out=X[4])
-        w.p0, w.p1, w.q0, w.q1 = X[0], X[1], X[2], X[3]
-        if (t[1:] >= t[:-1]).all():
-            # instants are runs of equal t, already in increasing order
-            new = np.flatnonzero(t[1:] != t[:-1]) + 1
-            w.starts = np.concatenate(([0], new))
-            w.stops = np.concatenate((new, [len(t)]))
-            w.times = None
-            inst = np.zeros(len(t), np.int64)
-            inst[new] = 1
-            np.cumsum(inst, out=inst)
-        else:
-            w.starts = w.stops = None
-            w.times, inst = np.unique(t, return_inverse=True)
-        w.k_ta = inst * na + w.inv_a  # (instant, own object)
-        w.k_tb = inst * nb + w.inv_b  # (instant, neighbour object)
-        w.k_ab = w.inv_a * nb + w.inv_b  # (own object, neighbour object)
-        w.total_ab = np.bincount(w.k_ab, minlength=na * nb)
-        return w
 
-    def _hypotheses(self, w: _Window) -> np.ndarray:
-        """Candidate transforms (K, 3) from distance-consistent minimal samples."""
-        c = self.config
-        n_inst = len(w.starts) if w.times is None else len(w.times)
-        pick = np.arange(n_inst)
-        if n_inst > c.hypothesis_instants:
-            pick = _even_positions(n_inst, c.hypothesis_instants)
-        # candidate pairs of every instant, newest instant first (they survive the cap),
-        # then the tests and the minimal-sample transforms on all of them at once
-        ii, jj = [], []
-        if w.times is None:
-            starts = w.starts[pick[::-1]]
-            offsets, counts = [], []
-            for s0, m in zip(starts.tolist(), (w.stops[pick[::-1]] - starts).tolist()):
-                if m >= 2:
-                    tri = self._triu_indices(m)
-                    ii.append(tri[0])
-                    jj.append(tri[1])
-                    offsets.append(s0)
-                    counts.append(len(tri[0]))
-            if ii:
-                off = np.repeat(offsets, counts)
-                ii, jj = [np.concatenate(ii) + off], [np.concatenate(jj) + off]
-        else:
-            for tau in w.times[pick[::-1]]:
-                idx = np.flatnonzero(w.t == tau)
-                if len(idx) >= 2:
-                    tri = self._triu_indices(len(idx))
-                    ii.append(idx[tri[0]])
-                    jj.append(idx[tri[1]])
-        if not ii:
-            hyp = np.zeros((0, 3))
-        else:
-            i, j = np.concatenate(ii), np.concatenate(jj)
-            ok = (w.a[i] != w.a[j]) & (w.b[i] != w.b[j])  # distinct objects on both sides
-            # (take along axis 1: much cheaper than X[:4, i] on small arrays)
-            X4 = w.X[:4]
-            Xi, Xj = X4.take(i, axis=1), X4.take(j, axis=1)
-            # segment vectors j - i (rows p_x, p_y, q_x, q_y) and their lengths (np.linalg
-            # .norm's sqrt of the sum of squares, same operations)
-            D = Xj - Xi
-            D2 = D * D
-            dp, dq = np.sqrt(D2[0::2] + D2[1::2])
-            ok &= (np.abs(dp - dq) < c.distance_tolerance) & (dp >= c.min_baseline)
-            # transform_from_two_pairs on the passing samples, the same operations per row
-            sel = np.flatnonzero(ok)
-            D = D.take(sel, axis=1)
-            theta = np.arctan2(D[1], D[0]) - np.arctan2(D[3], D[2])
-            theta = np.pi - np.mod(np.pi - theta, 2.0 * np.pi)
-            cs, sn = np.cos(theta), np.sin(theta)
-            mpx, mpy, mqx, mqy = (Xi.take(sel, axis=1) + Xj.take(sel, axis=1)) / 2
-            hyp = np.empty((len(theta), 3))
-            np.subtract(mpx, cs * mqx - sn * mqy, out=hyp[:, 0])
-            np.subtract(mpy, sn * mqx + cs * mqy, out=hyp[:, 1])
-            hyp[:, 2] = theta
-            if len(hyp) > c.max_hypotheses:
-                hyp = hyp[_even_positions(len(hyp), c.max_hypotheses)]
-        if self._accepted is not None:
-            out = np.empty((len(hyp) + 1, 3))
-            out[0] = self._accepted.params
-            out[1:] = hyp
-            hyp = out
-        return hyp
-
-    def _triu_indices(self, m: int) -> tuple[np.ndarray, np.ndarray]:
-        """``np.triu_indices(m, 1)``, cached."""
-        tri = self._triu.get(m)
-        if tri is None:
-            tri = self._triu[m] = np.triu_indices(m, 1)
-        return tri
-
-    @staticmethod
-    def _msac_costs(params: np.ndarray, cs: np.ndarray, sn: np.ndarray, p0: np.ndarray,
-                    p1: np.ndarray, q0: np.ndarray, q1: np.ndarray, d2: float) -> np.ndarray:
-        """``(K,)`` sums over the pairs (coordinate columns ``p0, p1, q0, q1 (N,)``) of the
-        squared residual distance truncated at ``d2`` (m^2), for every transform of
-        ``params (K, 3)`` with ``cs, sn (K, 1)`` the cos and sin of its angle; computed in
-        blocks of hypotheses (rows are independent: blocking does not change them)."""
-        K, N = len(params), len(p0)
-        cost = np.empty(K)
-        rows = max(1, min(K, _SCORE_BLOCK // max(N, 1)))
-        bx, by, bt = np.empty((rows, N)), np.empty((rows, N)), np.empty((rows, N))
-        for k0 in range(0, K, rows):
-            k1 = min(K, k0 + rows)
-            c, s = cs[k0:k1], sn[k0:k1]
-            ex, ey, tmp = bx[:k1 - k0], by[:k1 - k0], bt[:k1 - k0]
-            # ex = p_x - (c q_x - s q_y + t_x), ey = p_y - (s q_x + c q_y + t_y): the
-            # operations and their order of _residuals2
-            np.multiply(c, q0, out=ex)
-            np.multiply(s, q1, out=tmp)
-            ex -= tmp
-            ex += params[k0:k1, 0:1]
-            np.subtract(p0, ex, out=ex)
-            np.multiply(s, q0, out=ey)
-            np.multiply(c, q1, out=tmp)
-            ey += tmp
-            ey += params[k0:k1, 1:2]
-            np.subtract(p1, ey, out=ey)
-            ex *= ex
-            ey *= ey
-            ex += ey
-            np.minimum(ex, d2, out=ex)
-            ex.sum(axis=1, out=cost[k0:k1])
-        return cost
-
-    @classmethod
-    def _best_hypothesis(cls, params: np.ndarray, p0: np.ndarray, p1: np.ndarray,
-                         q0: np.ndarray, q1: np.ndarray, d2: float) -> int:
-        """Index of the first hypothesis of least MSAC cost (:meth:`_msac_costs`), exactly.
-
-        The costs of all hypotheses are first bounded cheaply: the squared residual is a
-        bilinear form ``F_k . G_i`` of 8 hypothesis and 8 pair features (one matrix
-        product). Its error against the exact-arithmetic value is at most ``a u S^2`` per
-        pair (``u`` the unit round-off, ``S`` a bound on |p| + |q| + |t|, ``a`` = 64 covers
-        the product and the features), that of the reference evaluation is smaller where
-        either is below ``d2`` and 0 where both are clipped, and each sum adds at most
-        ``N u N d2``. With ``B`` the sum of those, only hypotheses within ``2 B`` of the
-        least bounded cost can have the least exact cost (or tie with it); only they are
-        evaluated exactly, in their original order, so the result is the argmin of
-        :meth:`_msac_costs` over all of them.
-        """
-        cs = np.cos(params[:, 2:3])
-        sn = np.sin(params[:, 2:3])
-        K, N = len(params), len(p0)
-        if K <= 2:
-            return int(np.argmin(cls._msac_costs(params, cs, sn, p0, p1, q0, q1, d2)))
-        tx, ty, c, s = params[:, 0], params[:, 1], cs[:, 0], sn[:, 0]
-        # |p - R q - t|^2 = |p|^2 + |q|^2 + |t|^2 - 2 p.(R q) - 2 p.t + 2 t.(R q)
-        F = np.empty((K, 8))
-        F[:, 0] = 1.0
-        F[:, 1] = tx * tx + ty * ty
-        F[:, 2] = c
-        F[:, 3] = s
-        F[:, 4:6] = params[:, :2]
-        F[:, 6] = c * tx + s * ty
-        F[:, 7] = c * ty - s * tx
-        F[:, 2:] *= _F_SCALE  # powers of two: exact
-        G = np.empty((8, N))
-        G[4], G[5], G[6], G[7] = p0, p1, q0, q1
-        sq = G[4:] * G[4:]
-        G[0] = sq[0] + sq[1] + sq[2] + sq[3]
-        G[1] = 1.0
-        G[2] = p0 * q0 + p1 * q1
-        G[3] = p1 * q0 - p0 * q1
-        approx = np.empty(K)
-        rows = max(1, min(K, _SCORE_BLOCK // max(N, 1)))
-        buf = np.empty((rows, N))
-        for k0 in range(0, K, rows):
-            k1 = min(K, k0 + rows)
-            r2 = np.matmul(F[k0:k1], G, out=buf[:k1 - k0])
-            np.minimum(r2, d2, out=r2).sum(axis=1, out=approx[k0:k1])
-        ab = np.abs(G[4:])
-        S = (float((ab[0] + ab[1]).max()) + float((ab[2] + ab[3]).max())
-             + float(np.max(np.abs(tx) + np.abs(ty))) + 1.0)
-        u = 2.0 ** -53
-        bound = N * (64.0 * u * S * S) + 2.0 * N * N * u * d2
-        if not math.isfinite(bound + float(approx.min())):
-            return int(np.argmin(cls._msac_costs(params, cs, sn, p0, p1, q0, q1, d2)))
-        cand = np.flatnonzero(approx <= float(approx.min()) + 4.0 * bound)
-        if len(cand) == 1:  # the only hypothesis that can have the least exact cost
-            return int(cand[0])
-        exact = cls._msac_costs(params[cand], cs[cand], sn[cand], p0, p1, q0, q1, d2)
-        return int(cand[int(np.argmin(exact))])
-
-    @staticmethod
-    def _residuals2(params: np.ndarray, w: _Window) -> np.ndarray:
-        """``(N,)`` squared residual distances of the window's pairs under ``params (3,)``."""
-        c = np.cos(params[2:3])
-        s = np.sin(params[2:3])
-        ex = np.multiply(c, w.q0)
-        tmp = np.multiply(s, w.q1)
-        ex -= tmp
-        ex += params[0:1]
-        np.subtract(w.p0, ex, out=ex)
-        ey = np.multiply(s, w.q0, out=tmp)
-        ey += np.multiply(c, w.q1)
-        ey += params[1:2]
-        np.subtract(w.p1, ey, out=ey)
-        ex *= ex
-        ey *= ey
-        ex += ey
-        return ex
-
-    @staticmethod
-    def _first_per_key(idx: np.ndarray, key: np.ndarray) -> np.ndarray:
-        """The entries of ``idx`` whose ``key`` value occurs first in ``idx``, in order."""
-        kk = key[idx]
-        o = np.argsort(kk, kind="stable")
-        ks = kk[o]
-        head = np.empty(len(ks), dtype=bool)
-        head[:1] = True
-        np.not_equal(ks[1:], ks[:-1], out=head[1:])
-        return idx[np.sort(o[head])]
-
-    def _inliers(self, params: np.ndarray, w: _Window) -> np.ndarray:
-        return self._inliers_r2(params, w)[0]
-
-    def _inliers_r2(self, params: np.ndarray, w: _Window) -> tuple[np.ndarray, np.ndarray]:
-        """Sorted window indices of the inliers under ``params (3,)``: residual below
-        ``inlier_distance``; per instant and object (own side first, then neighbour side)
-        only the one of least residual (ties: the older pair); and a correspondence (own
-        object, neighbour object) only if it is an inlier at no less than
-        ``min_pair_support`` of the pairs it forms in the window. (``_inliers_r2`` also
-        returns the squared residuals ``(N,)`` of all pairs.)"""
-        c = self.config
-        r = self._residuals2(params, w)
-        idx = np.flatnonzero(r < c.inlier_distance ** 2)
-        idx = idx[np.argsort(r[idx], kind="stable")]
-        idx = self._first_per_key(idx, w.k_ta)
-        idx = self._first_per_key(idx, w.k_tb)
-        if c.min_pair_support > 0 and len(idx):
-            key = w.k_ab[idx]
-            hits = np.bincount(key, minlength=len(w.total_ab))
-            idx = idx[hits[key] / w.total_ab[key] >= c.min_pair_support]
-        idx.sort()
-        return idx, r
-
-    def _estimate(self, t: float) -> tuple[str, Alignment | None]:
-        c = self.config
-        w = self._window()
-        if w is None:
-            return "few_objects", None
-        hyp = self._hypotheses(w)
-        if len(hyp) == 0:
-            return "few_objects", None
-        d2 = c.inlier_distance ** 2
-        n = len(w.t)
-        if n <= c.score_samples:
-            best = self._best_hypothesis(hyp, w.p0, w.p1, w.q0, w.q1, d2)
-        else:  # evenly spread pairs (spacing > 1: distinct, increasing)
-            score = _even_positions(n, c.score_samples)
-            Xs = w.X[:4].take(score, axis=1)
-            best = self._best_hypothesis(hyp, Xs[0], Xs[1], Xs[2], Xs[3], d2)
-        params = hyp[best]
-        # three refinements; once the inliers repeat, further ones reproduce them exactly
-        inl, r2 = self._inliers_r2(params, w)
-        fit = None  # (inliers, normalised weights, (2, 2, n) weighted / centred q) of params
-        for _ in range(3):
-            if len(inl) < 2:
-                return "few_pairs", None
-            params, wn, dq = _kabsch_columns(w.X.take(inl, axis=1))
-            fit = (inl, wn, dq)
-            prev, (inl, r2) = inl, self._inliers_r2(params, w)
-            if np.array_equal(inl, prev):
-                break
-        n = len(inl)
-        n_obj = min(np.count_nonzero(np.bincount(w.inv_a[inl])),
-                    np.count_nonzero(np.bincount(w.inv_b[inl])))
-        if n_obj < c.min_objects:
-            return "few_objects", None
-        if n < c.min_pairs:
-            return "few_pairs", None
-        Xi = w.X.take(inl, axis=1)
-        if fit[0] is not inl and not np.array_equal(fit[0], inl):
-            wt = Xi[4]
-            wn = wt / wt.sum()
-            Dq = Xi[2:4] - (Xi[2:4] @ wn)[:, None]
-            dq = np.stack((Dq * wn, Dq))
-        else:
-            wn, dq = fit[1], fit[2]
-        # weighted scatter of the source points; its smaller eigenvalue in closed form
-        (s00, s01), (_, s11) = (dq[0] @ dq[1].T).tolist()
-        lam = 0.5 * (s00 + s11) - math.hypot(0.5 * (s00 - s11), s01)
-        if math.sqrt(max(lam, 0.0)) < c.min_spread:
-            return "collinear", None
-        # Gauss-Newton information sum_k w_k J_k^T J_k with J_k = [I, dR/dtheta q_k]: the
-        # rotation column g = R J2 q has sum w g = R J2 sum w q and |g| = |q|
-        wt = Xi[4]
-        S = float(wt.sum())
-        sq0, sq1 = (Xi[2:4] @ wt).tolist()
-        H = float(wt @ (Xi[2] * Xi[2] + Xi[3] * Xi[3]))
-        ct, st = math.cos(params[2]), math.sin(params[2])
-        g0, g1 = -st * sq0 - ct * sq1, ct * sq0 - st * sq1
-        # r2: the squared residuals under the final params (the last inlier search)
-        var_factor = float(wt @ r2[inl]) / max(1, 2 * n - 3)
-        # distinct (own object, decorrelation block) rows, compared as float64 like a
-        # column_stack of the two
-        obj = w.a[inl].astype(np.float64)
-        blk = np.floor(w.t[inl] / c.decorrelation_time)
-        o = np.lexsort((blk, obj))
-        obj, blk = obj[o], blk[o]
-        n_indep = 1 + int(np.count_nonzero((obj[1:] != obj[:-1]) | (blk[1:] != blk[:-1])))
-        scale = max(1.0, var_factor) * (n / n_indep)
-        # inverse of [[S, 0, g0], [0, S, g1], [g0, g1, H]] by its adjugate (exactly symmetric)
-        det = S * (S * H - g0 * g0 - g1 * g1)
-        if not (det > 0 and math.isfinite(det)):
-            info = np.array([[S, 0.0, g0], [0.0, S, g1], [g0, g1, H]])
-            cov = np.linalg.inv(info) * scale
-            cov = 0.5 * (cov + cov.T)
-        else:
-            f = scale / det
-            c01, c02, c12 = g0 * g1 * f, -S * g0 * f, -S * g1 * f
-            cov = np.array([[(S * H - g1 * g1) * f, c01, c02], [c01, (S * H - g0 * g0) * f, c12],
-                            [c02, c12, S * S * f]])
-        return "accepted", Alignment(params, cov, float(t), n, n_obj)
+_NO_PARAMS = np.zeros(3)
+_NO_PARAMS.flags.writeable = False

@@ -22,16 +22,21 @@ into the own frame (aligned, and their covariances include the alignment uncerta
    track's global id otherwise (``links_merged``);
 3. neighbour tracks still unmatched get a neighbour-only link with a fresh global id; own tracks
    still without a global id get a fresh one.
+
+The state is kept in small int64 arrays (own track id -> global id; per sender the links'
+neighbour ids, global ids and failure counts, in creation order) and each call is one compiled
+kernel (:func:`_associate`, :func:`_own_gids`): for a handful of tracks per period, Python
+dicts and numpy calls cost far more than the arithmetic.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from trackers.association import assign, gate_threshold, mahalanobis_cost
+from trackers.association import assign_core, cost_into, gate_threshold, mahalanobis_cost
+from trackers.jit import jit
 
 __all__ = ["AssociationResult", "CrossAssociationConfig", "CrossAssociator", "track_distance2"]
 
@@ -86,6 +91,223 @@ def track_distance2(own_x: np.ndarray, own_P: np.ndarray, nbr_pos: np.ndarray,
     return mahalanobis_cost(own_x, own_P, nbr_pos, nbr_cov)
 
 
+_NO_PREF = np.zeros(0, np.bool_)
+_NO_PREF.flags.writeable = False
+
+
+@jit
+def _lookup(keys, values, key):
+    """``values[j]`` for the last ``j`` with ``keys[j] == key``, or -1."""
+    for j in range(len(keys) - 1, -1, -1):
+        if keys[j] == key:
+            return values[j]
+    return -1
+
+
+@jit
+def _own_gids(ids, table, next_gid):
+    """:meth:`CrossAssociator.own_gids` on the own table ``table (2, T)`` (own track ids, their
+    global ids): returns the global ids of ``ids``, the new table (entries of gone tracks
+    dropped, new tracks appended with fresh global ids in ``ids`` order) and the next free
+    global id."""
+    og_ids, og_g = table[0], table[1]
+    n, t = len(ids), len(og_ids)
+    out = np.empty(n, np.int64)
+    keep = np.zeros(t, np.bool_)
+    new_ids, new_g = np.empty(n, np.int64), np.empty(n, np.int64)
+    n_new = 0
+    for i in range(n):
+        g = -1
+        for j in range(t):
+            if og_ids[j] == ids[i]:
+                g = og_g[j]
+                keep[j] = True
+                break
+        if g < 0:
+            for j in range(n_new):
+                if new_ids[j] == ids[i]:
+                    g = new_g[j]
+                    break
+        if g < 0:
+            g = next_gid
+            next_gid += 1
+            new_ids[n_new], new_g[n_new] = ids[i], g
+            n_new += 1
+        out[i] = g
+    n_keep = 0
+    for j in range(t):
+        n_keep += keep[j]
+    new = np.empty((2, n_keep + n_new), np.int64)
+    q = 0
+    for j in range(t):
+        if keep[j]:
+            new[0, q], new[1, q] = og_ids[j], og_g[j]
+            q += 1
+    for j in range(n_new):
+        new[0, q], new[1, q] = new_ids[j], new_g[j]
+        q += 1
+    return out, new, next_gid
+
+
+@jit
+def _associate(own_ids, own_x, own_P, nbr_ids, nbr_pos, nbr_cov, table, links, next_gid, gate,
+               recheck, patience):
+    """One :meth:`CrossAssociator.associate` on the own table ``table (2, T)`` (own track ids,
+    global ids) and the sender's links ``links (3, L)`` (neighbour track ids, global ids,
+    consecutive failed re-checks; in creation order), see the module docstring. Returns
+    ``res`` = [own global ids (n), neighbour global ids (m), nbr_to_own (m), links created,
+    links merged, mistracks removed, next free global id], the new links and the new own
+    table."""
+    og_ids, og_g = table[0], table[1]
+    l_ids, l_gid, l_fail = links[0], links[1], links[2]
+    n, m = len(own_ids), len(nbr_ids)
+    # links of neighbour tracks still reported, in creation order; k: the track's row (the
+    # last row with that id, as a dict of the rows would give)
+    L = len(l_ids)
+    cap = L + m
+    li, lg, lf = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+    lk = np.empty(cap, np.int64)
+    nl = 0
+    for u in range(L):
+        k = -1
+        for j in range(m - 1, -1, -1):
+            if nbr_ids[j] == l_ids[u]:
+                k = j
+                break
+        if k >= 0:
+            li[nl], lg[nl], lf[nl], lk[nl] = l_ids[u], l_gid[u], l_fail[u], k
+            nl += 1
+    # own tracks seen for the first time get their global id only after matching
+    own_gid = np.empty(n, np.int64)
+    for i in range(n):
+        own_gid[i] = _lookup(og_ids, og_g, own_ids[i])
+    d2 = np.zeros((n, m))
+    if n and m:
+        cost_into(own_x, own_P, nbr_pos, nbr_cov, d2)
+    nbr_to_own = np.full(m, -1, np.int64)
+    forbid = np.zeros((n, m), np.bool_)
+    mistracks = 0
+    u = 0
+    while u < nl:
+        k = lk[u]
+        i = -1  # the own track holding the link's global id (the last one, as a dict)
+        for j in range(n - 1, -1, -1):
+            if own_gid[j] >= 0 and own_gid[j] == lg[u]:
+                i = j
+                break
+        if i < 0:  # neighbour-only link
+            u += 1
+            continue
+        if d2[i, k] <= recheck:
+            lf[u] = 0
+            nbr_to_own[k] = i
+            u += 1
+            continue
+        lf[u] += 1
+        if lf[u] >= patience:  # mistrack: remove the link, keep the order of the others
+            for v in range(u, nl - 1):
+                li[v], lg[v], lf[v], lk[v] = li[v + 1], lg[v + 1], lf[v + 1], lk[v + 1]
+            nl -= 1
+            forbid[i, k] = True
+            mistracks += 1
+        else:
+            nbr_to_own[k] = i  # still trusted until patience runs out
+            u += 1
+    taken = np.zeros(n, np.bool_)
+    for k in range(m):
+        if nbr_to_own[k] >= 0:
+            taken[nbr_to_own[k]] = True
+    rows = np.empty(n, np.int64)
+    cols = np.empty(m, np.int64)
+    nr = nc = 0
+    for i in range(n):
+        if not taken[i]:
+            rows[nr] = i
+            nr += 1
+    for k in range(m):
+        if nbr_to_own[k] < 0:
+            cols[nc] = k
+            nc += 1
+    created = merged = 0
+    if nr and nc:
+        cost = np.empty((nr, nc))
+        for ri in range(nr):
+            for ci in range(nc):
+                i, k = rows[ri], cols[ci]
+                cost[ri, ci] = np.inf if forbid[i, k] else d2[i, k]
+        r_match, c_match = assign_core(cost, gate, _NO_PREF, False)
+        for q in range(len(r_match)):
+            i, k = rows[r_match[q]], cols[c_match[q]]
+            nbr_to_own[k] = i
+            u = -1
+            for v in range(nl):
+                if li[v] == nbr_ids[k]:
+                    u = v
+                    break
+            if u < 0:
+                g = own_gid[i]
+                if g < 0:
+                    g = next_gid
+                    next_gid += 1
+                li[nl], lg[nl], lf[nl], lk[nl] = nbr_ids[k], g, 0, k
+                u = nl
+                nl += 1
+                created += 1
+            elif own_gid[i] >= 0 and lg[u] != own_gid[i]:
+                lg[u], lf[u] = own_gid[i], 0
+                merged += 1
+            else:
+                lf[u] = 0
+            if own_gid[i] < 0:
+                own_gid[i] = lg[u]
+    for k in range(m):
+        if nbr_to_own[k] < 0:
+            known = False
+            for v in range(nl):
+                if li[v] == nbr_ids[k]:
+                    known = True
+                    break
+            if not known:
+                li[nl], lg[nl], lf[nl], lk[nl] = nbr_ids[k], next_gid, 0, k
+                next_gid += 1
+                nl += 1
+                created += 1
+    # own tracks that got a global id now (matched, or fresh) join the own table
+    n_add = 0
+    add_i = np.empty(n, np.int64)
+    for i in range(n):
+        if _lookup(og_ids, og_g, own_ids[i]) < 0:
+            if own_gid[i] < 0:
+                own_gid[i] = next_gid
+                next_gid += 1
+            add_i[n_add] = i
+            n_add += 1
+    t = len(og_ids)
+    new_table = np.empty((2, t + n_add), np.int64)
+    for j in range(t):
+        new_table[0, j], new_table[1, j] = og_ids[j], og_g[j]
+    for q in range(n_add):
+        new_table[0, t + q], new_table[1, t + q] = own_ids[add_i[q]], own_gid[add_i[q]]
+    new_links = np.empty((3, nl), np.int64)
+    for v in range(nl):
+        new_links[0, v], new_links[1, v], new_links[2, v] = li[v], lg[v], lf[v]
+    res = np.empty(n + 2 * m + 4, np.int64)
+    for i in range(n):
+        res[i] = own_gid[i]
+    for k in range(m):
+        res[n + k] = _lookup(li[:nl], lg[:nl], nbr_ids[k])
+        res[n + m + k] = nbr_to_own[k]
+    res[n + 2 * m], res[n + 2 * m + 1] = created, merged
+    res[n + 2 * m + 2], res[n + 2 * m + 3] = mistracks, next_gid
+    return res, new_links, new_table
+
+
+_NO_TABLE = np.zeros((2, 0), np.int64)
+_NO_LINKS = np.zeros((3, 0), np.int64)
+for _a in (_NO_TABLE, _NO_LINKS):
+    _a.flags.writeable = False
+
+
 class CrossAssociator:
     """Global ids and persistent cross-robot links of one agent (see the module docstring)."""
 
@@ -93,31 +315,20 @@ class CrossAssociator:
         self.config = config
         self._gate = gate_threshold(config.gate_probability, 2)
         self._recheck = gate_threshold(config.recheck_probability, 2)
-        self._own_gid: dict[int, int] = {}
-        # sender -> neighbour track id -> [global id, consecutive failed re-checks]
-        self._links: dict[str, dict[int, list[int]]] = {}
+        # own track id -> global id: rows (ids, global ids)
+        self._table = _NO_TABLE
+        # sender -> rows (neighbour track ids, global ids, consecutive failed re-checks)
+        self._links: dict[str, np.ndarray] = {}
         self._next_gid = 0
         self.stats: dict[str, int] = {"links_created": 0, "links_merged": 0,
                                       "mistracks_removed": 0}
 
-    def _new_gid(self) -> int:
-        g = self._next_gid
-        self._next_gid += 1
-        return g
-
     def own_gids(self, own_ids: np.ndarray) -> np.ndarray:
         """Global ids of own tracks ``own_ids (n,)``, assigning fresh ones to new tracks and
         forgetting tracks that are gone (their neighbour links keep the global id)."""
-        ids = np.asarray(own_ids, dtype=np.int64).reshape(-1).tolist()
-        gid = self._own_gid
-        if gid.keys() != set(ids):  # some track is new or gone
-            live = set(ids)
-            for i in [i for i in gid if i not in live]:
-                del gid[i]
-            for i in ids:
-                if i not in gid:
-                    gid[i] = self._new_gid()
-        return np.array([gid[i] for i in ids], dtype=np.int64)
+        ids = np.ascontiguousarray(own_ids, dtype=np.int64).reshape(-1)
+        out, self._table, self._next_gid = _own_gids(ids, self._table, self._next_gid)
+        return out
 
     def forget_sender(self, sender: str) -> None:
         """Drop every link to ``sender``."""
@@ -138,80 +349,16 @@ class CrossAssociator:
         own_ids = np.asarray(own_ids, dtype=np.int64).reshape(-1)
         nbr_ids = np.asarray(nbr_ids, dtype=np.int64).reshape(-1)
         n, m = len(own_ids), len(nbr_ids)
-        # Small sets: Python lists and dicts are much cheaper than numpy calls here.
-        own_l, nbr_l = own_ids.tolist(), nbr_ids.tolist()
-        links = self._links.setdefault(sender, {})
-        live_nbr = {b: k for k, b in enumerate(nbr_l)}
-        for b in [b for b in links if b not in live_nbr]:
-            del links[b]
-        # Own tracks seen for the first time get their global id only after matching, so an
-        # object the neighbour reported first keeps its global id.
-        own_gid = [self._own_gid.get(i, -1) for i in own_l]
-        d2 = track_distance2(own_x, own_P, nbr_pos, nbr_cov) if n and m else np.zeros((n, m))
-        d2l = d2.tolist()
-
-        nbr_to_own = [-1] * m
-        forbidden: list[tuple[int, int]] = []
-        gid_to_own = {g: k for k, g in enumerate(own_gid) if g >= 0}
-        for b, link in list(links.items()):
-            k = live_nbr[b]
-            i = gid_to_own.get(link[0])
-            if i is None:
-                continue  # neighbour-only link
-            if d2l[i][k] <= self._recheck:
-                link[1] = 0
-                nbr_to_own[k] = i
-                continue
-            link[1] += 1
-            if link[1] >= self.config.mistrack_patience:
-                del links[b]
-                forbidden.append((i, k))
-                self.stats["mistracks_removed"] += 1
-            else:
-                nbr_to_own[k] = i  # still trusted until patience runs out
-
-        own_taken = set(nbr_to_own)
-        rows = [i for i in range(n) if i not in own_taken]
-        cols = [k for k in range(m) if nbr_to_own[k] < 0]
-        if rows and cols:
-            forbid = set(forbidden)
-            cost = [[math.inf if (i, k) in forbid else d2l[i][k] for k in cols] for i in rows]
-            gate = self._gate
-            adm = [(ri, ci) for ri, row in enumerate(cost) for ci, c in enumerate(row)
-                   if c <= gate]
-            if len({ri for ri, _ in adm}) == len(adm) == len({ci for _, ci in adm}):
-                # no admissible pair competes for a row or column: each is in every optimal
-                # assignment, which is what assign() returns then too (rows ascending)
-                matches = adm
-            else:
-                r_match, c_match = assign(np.array(cost), gate)
-                matches = list(zip(r_match.tolist(), c_match.tolist()))
-            for ri, ci in matches:
-                i, k = rows[ri], cols[ci]
-                b = nbr_l[k]
-                nbr_to_own[k] = i
-                link = links.get(b)
-                if link is None:
-                    g = own_gid[i] if own_gid[i] >= 0 else self._new_gid()
-                    links[b] = [g, 0]
-                    self.stats["links_created"] += 1
-                elif own_gid[i] >= 0 and link[0] != own_gid[i]:
-                    links[b] = [own_gid[i], 0]
-                    self.stats["links_merged"] += 1
-                else:
-                    link[1] = 0
-                if own_gid[i] < 0:
-                    own_gid[i] = links[b][0]
-                    self._own_gid[own_l[i]] = own_gid[i]
-
-        for k in range(m):
-            if nbr_to_own[k] < 0 and nbr_l[k] not in links:
-                links[nbr_l[k]] = [self._new_gid(), 0]
-                self.stats["links_created"] += 1
-        for i in range(n):
-            if own_gid[i] < 0:
-                own_gid[i] = self._new_gid()
-                self._own_gid[own_l[i]] = own_gid[i]
-        return AssociationResult(np.array(own_gid, dtype=np.int64),
-                                 np.array([links[b][0] for b in nbr_l], dtype=np.int64),
-                                 np.array(nbr_to_own, dtype=np.int64))
+        res, self._links[sender], self._table = _associate(
+            own_ids, np.asarray(own_x, np.float64), np.asarray(own_P, np.float64), nbr_ids,
+            np.asarray(nbr_pos, np.float64), np.asarray(nbr_cov, np.float64), self._table,
+            self._links.get(sender, _NO_LINKS), self._next_gid, self._gate, self._recheck,
+            self.config.mistrack_patience)
+        created, merged, mistracks, self._next_gid = res[n + 2 * m:].tolist()
+        st = self.stats
+        st["links_created"] += created
+        st["links_merged"] += merged
+        st["mistracks_removed"] += mistracks
+        out = object.__new__(AssociationResult)  # the frozen dataclass's fields, as __init__
+        out.__dict__.update(own_gids=res[:n], nbr_gids=res[n:n + m], nbr_to_own=res[n + m:n + 2 * m])
+        return out
