@@ -8,6 +8,7 @@ import pytest
 from filterpy.kalman import KalmanFilter
 
 from trackers import consensus as cs
+from trackers import weights as wt
 from trackers.kalman import predict, process_noise, transition
 from trackers.tracks import H
 
@@ -205,8 +206,10 @@ def test_weighted_information_by_hand():
 
 
 def _folded_case(seed):
-    """Random rows, two neighbours, measurements of 0, 1 or 2 sources per row; returns the
-    folded form and the information form (y, Y summed with np.linalg.inv) of the same data."""
+    """Random rows, two neighbours, measurements of 0, 1 or 2 sources per row (a neighbour's
+    measurement of a track it has no estimate of, ``mask`` False, does not count: a message
+    carries information only for its tracks); returns the folded form and the information
+    form (y, Y summed with np.linalg.inv) of the same data."""
     rng = np.random.default_rng(seed)
     n, J = 7, 2  # row 6 gets no measurement
     A = rng.normal(size=(n, 4, 4)) * 0.3
@@ -216,35 +219,211 @@ def _folded_case(seed):
     xn = x[:, None] + rng.normal(0, 0.2, size=(n, J, 4))
     mask = rng.random((n, J)) < 0.8
     folds, y, Y = [], np.zeros((n, 4)), np.zeros((n, 4, 4))
-    for rows in (np.array([0, 2, 3, 5]), np.array([4, 2, 1])):  # rows 2: two sources
+    mask[2] = True  # row 2: two sources
+    for j, rows in enumerate((np.array([0, 2, 3, 5]), np.array([4, 2, 1]))):
         B = rng.normal(size=(len(rows), 2, 2)) * 0.2
         R = B @ B.transpose(0, 2, 1) + 0.01 * np.eye(2)
         z = x[rows][:, ::2] + rng.normal(0, 0.1, size=(len(rows), 2))
         folds.append((rows, z, R))
         for q, row in enumerate(rows):
-            Ri = np.linalg.inv(R[q])
-            y[row] += H.T @ Ri @ z[q]
-            Y[row] += H.T @ Ri @ H
+            if mask[row, j]:
+                Ri = np.linalg.inv(R[q])
+                y[row] += H.T @ Ri @ z[q]
+                Y[row] += H.T @ Ri @ H
     return x, P, folds, y, Y, xn, mask
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_folded_measurements_equal_the_information_form(seed):
-    """The agent's fast path (sequential Kalman folds with closed-form 2x2 inverses) gives the
-    paper's M = (P^-1 + Y)^-1 and x + M (y - Y x) + consensus term to rounding (rtol 1e-9)."""
-    x, P, folds, y, Y, xn, mask = _folded_case(seed)
-    ref = cs.dkcf(x, P, y, Y, xn, mask)
-    out = cs._dkcf_folded(x, P, folds, xn, mask)
-    np.testing.assert_allclose(out.M, ref.M, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(out.x, ref.x, rtol=1e-9, atol=1e-12)
-    np.testing.assert_array_equal(out.M, out.M.transpose(0, 2, 1))  # exactly symmetric
-    w = np.random.default_rng(seed + 10).random(mask.shape) * 0.5
-    ref = cs.adaptive_dkcf(x, P, y, Y, xn, mask, w)
-    out = cs._dkcf_folded(x, P, folds, xn, mask, w)
-    np.testing.assert_allclose(out.M, ref.M, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(out.x, ref.x, rtol=1e-9, atol=1e-12)
-    # rows without information keep M = P exactly
-    np.testing.assert_array_equal(out.M[6], P[6])
-    no_info = cs._dkcf_folded(x, P, [], xn, mask, w)
-    np.testing.assert_array_equal(no_info.M, P)
+def _kernel_inputs(x, P, folds, xn, mask, sigma=None):
+    """The arguments of ``cs.fuse_paired`` for own tracks ``x``, ``P``, neighbour estimates
+    ``xn (n, J, 4)`` available where ``mask (n, J)``, and per neighbour the measurements
+    ``folds[j] = (rows, z, R)`` of its tracks paired with the own ``rows``. Neighbour j's
+    track list holds its paired tracks in reverse own order (as a neighbour's ids need not
+    follow the own ones) plus one unpaired track."""
+    n, J = mask.shape
+    xs, Ps, to_own, info_rows, zs, Rs, nb_off, info_off = [], [], [], [], [], [], [0], [0]
+    rng = np.random.default_rng(99)
+    for j in range(J):
+        own_rows = np.flatnonzero(mask[:, j])[::-1]
+        local = {int(i): q for q, i in enumerate(own_rows)}
+        xs += [xn[own_rows, j], rng.normal(size=(1, 4))]
+        Ps += [np.broadcast_to(np.eye(4), (len(own_rows) + 1, 4, 4))]
+        to_own += [own_rows, [-1]]
+        nb_off.append(nb_off[-1] + len(own_rows) + 1)
+        rows, z, R = folds[j] if j < len(folds) else (np.zeros(0, int), np.zeros((0, 2)),
+                                                      np.zeros((0, 2, 2)))
+        keep = [q for q, i in enumerate(rows) if int(i) in local]
+        info_rows += [local[int(rows[q])] for q in keep]
+        zs.append(z[keep])
+        Rs.append(R[keep])
+        info_off.append(info_off[-1] + len(keep))
+    sigma = np.full(J + 1, 0.1) if sigma is None else np.asarray(sigma, float)
+    return (np.arange(n, dtype=np.int64) * 10, x, P, np.concatenate(xs),
+            np.ascontiguousarray(np.concatenate(Ps)), np.concatenate(to_own).astype(np.int64),
+            np.array(nb_off + info_off), sigma, np.array(info_rows, dtype=np.int64),
+            np.concatenate(zs).reshape(-1, 2), np.concatenate(Rs).reshape(-1, 2, 2))
 
+
+def _fuse(args, rule=cs.STANDARD, tau=0.05, weight_information=False):
+    n = len(args[1])
+    out = np.empty(n, np.int64), np.empty((n, 4)), np.empty((n, 4, 4))
+    r, q, mean, status = cs.fuse_paired(*args, rule, tau, weight_information, *out)
+    return r, q, mean, status, out[0][:q], out[1][:q], out[2][:q]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fused_kernel_equals_the_information_form(seed):
+    """The agent's compiled path (sequential Kalman folds with closed-form 2x2 inverses) gives
+    the paper's M = (P^-1 + Y)^-1 and x + M (y - Y x) + consensus term to rounding (rtol 1e-9)
+    for every own track paired with some neighbour, and leaves out the unpaired ones."""
+    x, P, folds, y, Y, xn, mask = _folded_case(seed)
+    args = _kernel_inputs(x, P, folds, xn, mask)
+    paired = np.flatnonzero(mask.any(axis=1))
+    r, q, mean, status, ids, xo, Mo = _fuse(args)
+    assert (r, q, status, mean) == (len(paired), len(paired), 0, 0.0)
+    np.testing.assert_array_equal(ids, paired * 10)
+    ref = cs.dkcf(x, P, y, Y, xn, mask)
+    np.testing.assert_allclose(Mo, ref.M[paired], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(xo, ref.x[paired], rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(Mo, Mo.transpose(0, 2, 1))  # exactly symmetric
+    # adaptive: inverse-sigma weights over self and the paired neighbours of each track
+    sigma = np.array([0.1, 0.05, 0.4])
+    r, q, mean, status, ids, xo, Mo = _fuse(_kernel_inputs(x, P, folds, xn, mask, sigma),
+                                           rule=wt.INVERSE_SIGMA)
+    full = np.ones((len(x), 3), bool)
+    full[:, 1:] = mask
+    w = wt.inverse_sigma_weights(np.broadcast_to(sigma, full.shape), full)
+    ref = cs.adaptive_dkcf(x, P, y, Y, xn, mask, w[:, 1:])
+    np.testing.assert_allclose(Mo, ref.M[paired], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(xo, ref.x[paired], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(mean, w[paired][:, 1:][mask[paired]].mean(), rtol=1e-12)
+    # rows without information keep M = P exactly (before the consensus term)
+    no_info = _fuse(_kernel_inputs(x, P, [], xn, mask, sigma), rule=wt.INVERSE_SIGMA)
+    np.testing.assert_array_equal(no_info[6], P[paired])
+
+
+def test_fused_kernel_weighted_information_and_trace_rules():
+    """The weighted-information extension and the trace-based weights against the public
+    functions (two neighbours, some tracks seen by one of them only)."""
+    x, P, folds, y, Y, xn, mask = _folded_case(4)
+    paired = np.flatnonzero(mask.any(axis=1))
+    n = len(x)
+    Pn = np.broadcast_to(np.eye(4), (n, 2, 4, 4)).copy()
+    args = list(_kernel_inputs(x, P, folds, xn, mask, [0.1, 0.3, 0.02]))
+    # the kernel's neighbour covariances: rows in _kernel_inputs' order
+    args[4] = args[4].copy()
+    k = 0
+    rng = np.random.default_rng(5)
+    for j in range(2):
+        for i in np.flatnonzero(mask[:, j])[::-1]:
+            A = rng.normal(size=(4, 4)) * 0.3
+            Pn[i, j] = A @ A.T + 0.1 * np.eye(4)
+            args[4][k] = Pn[i, j]
+            k += 1
+        k += 1  # the unpaired track
+    full = np.ones((n, 3), bool)
+    full[:, 1:] = mask
+    allP = np.concatenate([P[:, None], Pn], axis=1)
+    for rule, w in ((wt.INVERSE_TRACE, wt.inverse_trace_weights(allP, full)),
+                    (wt.EXPONENTIAL, wt.exponential_weights(allP, full, tau=0.3))):
+        *_, xo, Mo = _fuse(tuple(args), rule=rule, tau=0.3)
+        ref = cs.adaptive_dkcf(x, P, y, Y, xn, mask, w[:, 1:])
+        np.testing.assert_allclose(xo, ref.x[paired], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(Mo, ref.M[paired], rtol=1e-9, atol=1e-12)
+    # weighted information with inverse-sigma weights: y, Y of the measurements per source
+    sigma = np.array([0.1, 0.3, 0.02])
+    w = wt.inverse_sigma_weights(np.broadcast_to(sigma, full.shape), full)
+    u = np.zeros((n, 2, 4))
+    U = np.zeros((n, 2, 4, 4))
+    info = np.zeros((n, 2), bool)
+    for j, (rows, z, R) in enumerate(folds):
+        for q_, i in enumerate(rows):
+            Ri = np.linalg.inv(R[q_])
+            u[i, j], U[i, j], info[i, j] = H.T @ Ri @ z[q_], H.T @ Ri @ H, mask[i, j]
+    ref = cs.adaptive_dkcf_weighted_information(x, P, u, U, info, xn, mask, w)
+    *_, xo, Mo = _fuse(_kernel_inputs(x, P, folds, xn, mask, sigma),
+                                           rule=wt.INVERSE_SIGMA, weight_information=True)
+    np.testing.assert_allclose(xo, ref.x[paired], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(Mo, ref.M[paired], rtol=1e-9, atol=1e-12)
+
+
+def test_fused_kernel_edge_cases():
+    """No own tracks, no pairs, one pair; a non-finite result is left out and counted in
+    ``n_rows`` only; an invalid weight score is reported (status 1, nothing fused)."""
+    x, P, folds, _, _, xn, _ = _folded_case(1)
+    none = np.zeros((len(x), 1), bool)
+    r, q, mean, status, *_ = _fuse(_kernel_inputs(x, P, [], xn[:, :1], none))
+    assert (r, q, mean, status) == (0, 0, 0.0, 0)
+    empty = _kernel_inputs(x[:0], P[:0], [], xn[:0, :1], none[:0])
+    assert _fuse(empty, rule=wt.INVERSE_SIGMA)[:4] == (0, 0, 0.0, 0)
+    one = np.zeros((len(x), 1), bool)
+    one[3, 0] = True
+    r, q, mean, status, ids, *_ = _fuse(_kernel_inputs(x, P, folds[:1], xn[:, :1], one,
+                                                       [0.2, 0.1]), rule=wt.INVERSE_SIGMA)
+    assert (r, q, status, ids.tolist()) == (1, 1, 0, [30])
+    assert mean == (1 / 0.1) / (1 / 0.2 + 1 / 0.1)
+    bad = xn.copy()
+    bad[3, 0, 1] = np.nan
+    r, q, *_ = _fuse(_kernel_inputs(x, P, folds[:1], bad[:, :1], one))
+    assert (r, q) == (1, 0)
+    r, q, mean, status, *_ = _fuse(_kernel_inputs(x, P, folds[:1], xn[:, :1], one, [0.0, 0.1]),
+                                   rule=wt.INVERSE_SIGMA)
+    assert (r, q, status) == (1, 0, 1)
+
+
+def test_fold_measurement_is_the_kalman_update_of_filterpy():
+    """One fold = filterpy's KalmanFilter.update with H and R (standard form), and a scaled
+    fold is the update with R / scale."""
+    rng = np.random.default_rng(8)
+    for scale in (1.0, 0.25):
+        A = rng.normal(size=(4, 4)) * 0.4
+        M = A @ A.T + 0.05 * np.eye(4)
+        M = 0.5 * (M + M.T)
+        B = rng.normal(size=(2, 2)) * 0.2
+        R = B @ B.T + 0.01 * np.eye(2)
+        x, z = rng.normal(size=4), rng.normal(size=2)
+        kf = KalmanFilter(dim_x=4, dim_z=2)
+        kf.x, kf.P, kf.H, kf.R = x[:, None].copy(), M.copy(), H, R / scale
+        kf.update(z[:, None])
+        xo, Mo = x.copy(), M.copy()
+        cs.fold_measurement(xo, Mo, z, R, scale, np.empty((4, 4)))
+        np.testing.assert_allclose(xo, kf.x[:, 0], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(0.5 * (Mo + Mo.T), kf.P, rtol=1e-9, atol=1e-12)
+
+
+def test_cholesky_and_usable_estimates_agree_with_numpy():
+    """``cholesky_succeeds`` / ``usable_rows`` accept exactly what np.linalg.cholesky accepts on
+    clearly definite, indefinite (large and small negative eigenvalues) and non-finite
+    matrices (exactly singular ones may go either way at rounding level, in both)."""
+    rng = np.random.default_rng(3)
+    Q, _ = np.linalg.qr(rng.normal(size=(60, 4, 4)))
+    ev = rng.uniform(0.1, 2.0, (60, 4))
+    ev[::3, 0] *= -1.0  # indefinite
+    ev[1::6, 2] = -1e-4  # slightly indefinite
+    M = np.einsum("nij,nj,nkj->nik", Q, ev, Q)
+    M = 0.5 * (M + M.transpose(0, 2, 1))
+    M[5, 1, 1] = np.nan
+    x = rng.normal(size=(60, 4))
+    x[7, 2] = np.inf
+
+    def numpy_ok(i):
+        if not (np.isfinite(M[i]).all() and np.isfinite(x[i]).all()):
+            return False
+        try:
+            np.linalg.cholesky(M[i])
+        except np.linalg.LinAlgError:
+            return False
+        return True
+
+    ok = cs.usable_rows(x, M)
+    assert ok.tolist() == [numpy_ok(i) for i in range(60)]
+    assert ok.any() and not ok.all()
+    assert cs.cholesky_succeeds(np.diag([2.0, 3.0]), 1.9, np.empty((2, 2)))
+    assert not cs.cholesky_succeeds(np.diag([2.0, 3.0]), 2.0, np.empty((2, 2)))
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 8, 9, 15, 16, 17, 100, 128, 129, 300, 1000])
+def test_pairwise_sum_is_numpys(n):
+    """The gauge's mean sums as np.add.reduce of a contiguous float64 array does."""
+    a = np.random.default_rng(n).normal(size=n) * 10.0 ** np.random.default_rng(n).uniform(
+        -8, 8, size=n)
+    assert cs._pairwise_sum(a) == np.add.reduce(a)

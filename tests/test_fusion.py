@@ -491,3 +491,80 @@ def test_adaptive_extension_leaves_out_an_untrusted_neighbour():
     assert ada_ext[0] > 50 and ada_rej[0] == 0  # the drifting robot: anchored to its neighbour
     with pytest.raises(ValueError, match="extension_min_weight"):
         ConsensusConfig(extension_min_weight=1.5)
+
+
+@pytest.mark.parametrize("variant", ["dkcf-adaptive", "dkcf"])
+def test_agent_fusion_with_two_neighbours_is_the_paper_rule(variant):
+    """One fuse() of two messages (identity frames): every own track gets the rule of the
+    neighbours that see it (both, one, or none: untouched) with the summed information of
+    those neighbours and inverse-sigma weights over self and them."""
+    a, b, c = _agents(variant, 3, aligner=None)
+    objs = np.array([[1.0, 2.0], [4.0, -1.0], [-3.0, 0.5], [0.0, -4.0]])
+    vel = np.array([[1.0, 0.0], [0.0, -1.0], [-0.7, 0.7], [0.5, 0.5]])
+    R = np.array([[[0.02, 0.004], [0.004, 0.03]]] * 4)
+    sig = {"a": 0.05, "b": 0.2, "c": 0.1}
+    seen = {"b": [0, 1, 3], "c": [1, 2, 3]}
+    rng = np.random.default_rng(5)
+    for k in range(8):
+        t = 0.1 * k
+        pos = objs + t * vel
+        a.observe_detections(t, pos[:3] + rng.normal(0, 0.05, (3, 2)), R[:3], sig["a"])
+        for agent, key in ((b, "b"), (c, "c")):
+            s = seen[key]
+            agent.observe_detections(t, pos[s] + rng.normal(0, 0.05, (len(s), 2)), R[s],
+                                     sig[key])
+    own = a.local_tracks()
+    x0, P0 = own.x.copy(), own.P.copy()
+    msgs = [b.outbox(t), c.outbox(t)]
+    a.fuse(msgs, t)
+    fused = a.local_tracks()
+    assert len(own) == 3
+    xn = np.zeros((3, 2, 4))
+    mask = np.zeros((3, 2), bool)
+    y, Y = np.zeros((3, 4)), np.zeros((3, 4, 4))
+    for j, m in enumerate(msgs):
+        d = np.linalg.norm(x0[:, None, ::2] - m.x[None, :, ::2], axis=2)
+        info = {int(g): q for q, g in enumerate(m.info_ids)}
+        for i in range(3):
+            col = int(d[i].argmin())
+            if d[i, col] < 0.5:
+                xn[i, j], mask[i, j] = m.x[col], True
+                y[i] += m.u[info[int(m.ids[col])]]
+                Y[i] += m.U[info[int(m.ids[col])]]
+    assert mask.tolist() == [[True, False], [True, True], [False, True]]
+    if variant == "dkcf":
+        ref = cs.dkcf(x0, P0, y, Y, xn, mask)
+    else:
+        inv = np.array([1 / sig["a"], 1 / sig["b"], 1 / sig["c"]])
+        full = np.concatenate([np.ones((3, 1), bool), mask], axis=1)
+        w = np.where(full, inv, 0.0) / np.where(full, inv, 0.0).sum(axis=1, keepdims=True)
+        ref = cs.adaptive_dkcf(x0, P0, y, Y, xn, mask, w[:, 1:])
+        assert a.stats["neighbour_weight_mean"] == pytest.approx(w[:, 1:][mask].mean(),
+                                                                 rel=1e-12)
+    np.testing.assert_allclose(fused.x, ref.x, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fused.P, ref.M, rtol=1e-9, atol=1e-12)
+    assert a.stats["tracks_fused"] == 3 and a.stats["messages_accepted"] == 2
+
+
+@pytest.mark.parametrize("variant", ["dkcf", "dkcf-adaptive"])
+def test_without_information_only_the_consensus_term_moves_the_estimate(variant):
+    """``use_information=False``: the rule with y = Y = 0 (M = P, the consensus term alone)."""
+    a, b = _agents(variant, 2, aligner=None, consensus__use_information=False)
+    z = np.array([[1.0, 1.0], [3.0, -1.0]])
+    R = np.broadcast_to(0.01 * np.eye(2), (2, 2, 2))
+    for k in range(10):
+        t = 0.1 * k
+        a.observe_detections(t, z + [0.6 * t, 0.0], R, 0.05)
+        b.observe_detections(t, z + [0.6 * t + 0.01, 0.0], R, 0.1)
+    own = a.local_tracks()
+    x0, P0 = own.x.copy(), own.P.copy()
+    m = b.outbox(t)
+    assert len(own) == len(m.ids) == 2 and len(m.info_ids) == 2
+    a.fuse([m], t)
+    args = (x0, P0, np.zeros((2, 4)), np.zeros((2, 4, 4)), m.x[:, None], np.ones((2, 1), bool))
+    if variant == "dkcf":
+        ref = cs.dkcf(*args)
+    else:
+        ref = cs.adaptive_dkcf(*args, np.full((2, 1), (1 / 0.1) / (1 / 0.05 + 1 / 0.1)))
+    np.testing.assert_allclose(a.local_tracks().x, ref.x, rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(a.local_tracks().P, P0)

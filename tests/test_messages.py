@@ -4,6 +4,7 @@ counted by the agent, and harmless (hypothesis fuzzing of the contents)."""
 from __future__ import annotations
 
 import dataclasses
+import pickle
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from trackers.messages import (
     measurements_from_information,
     position_sigma,
     validate_message,
+    validated,
 )
 from trackers.tracks import H, TrackSet
 
@@ -379,3 +381,103 @@ def test_validated_arrays_are_independent_private_copies():
                 np.testing.assert_array_equal(getattr(v, g), value)
         np.testing.assert_array_equal(getattr(m, f), before[f])
         getattr(v, f)[...] = before[f]
+
+
+def _many(n, k, seed=3):
+    """A valid message with n tracks (ids in shuffled order) and k of them with information."""
+    rng = np.random.default_rng(seed)
+    ids = rng.permutation(n) * 7 + 3
+    x = rng.normal(0, 3, size=(n, 4))
+    A = rng.normal(size=(n, 4, 4)) * 0.2
+    P = A @ np.swapaxes(A, 1, 2) + 0.01 * np.eye(4)
+    tr = TrackSet(ids, x, 0.5 * (P + np.swapaxes(P, 1, 2)))
+    info = rng.choice(ids, size=k, replace=False)
+    z = rng.normal(size=(k, 2))
+    R = np.broadcast_to(np.array([[0.02, 0.003], [0.003, 0.01]]), (k, 2, 2))
+    return make_message("robot_1", NOW - 0.1, 0.05, tr, info, z, R)
+
+
+@pytest.mark.parametrize("n,k", [(1, 1), (5, 3), (40, 0), (40, 33), (300, 120)])
+def test_info_rows_and_id_checks_for_small_and_large_messages(n, k):
+    """Both id-check paths of the kernel (pairwise comparisons for a handful of tracks,
+    sorting beyond 32): the info rows are the brute-force positions, and a repeated id or an
+    info id that is no track id is rejected as ``ids``."""
+    m = _many(n, k)
+    v = validated(m, receiver="robot_0", now=NOW, limits=LIMITS)
+    ids = m.ids.tolist()
+    assert v.info_rows.tolist() == [ids.index(i) for i in m.info_ids.tolist()]
+    np.testing.assert_array_equal(v.u, m.u)
+    np.testing.assert_array_equal(v.U, m.U)
+    z, R = measurements_from_information(m.u, m.U)
+    np.testing.assert_array_equal(v.z, z)
+    np.testing.assert_array_equal(v.R, R)
+    if n > 1:
+        dup = m.ids.copy()
+        dup[-1] = dup[0]
+        with pytest.raises(MessageRejected) as e:
+            validate_message(_replace(m, ids=dup), receiver="robot_0", now=NOW, limits=LIMITS)
+        assert e.value.reason == "ids"
+    if k:
+        info = m.info_ids.copy()
+        info[-1] = m.ids.max() + 1
+        with pytest.raises(MessageRejected) as e:
+            validate_message(_replace(m, info_ids=info), receiver="robot_0", now=NOW,
+                             limits=LIMITS)
+        assert e.value.reason == "ids"
+    if k > 1:
+        info = m.info_ids.copy()
+        info[-1] = info[0]
+        with pytest.raises(MessageRejected) as e:
+            validate_message(_replace(m, info_ids=info), receiver="robot_0", now=NOW,
+                             limits=LIMITS)
+        assert e.value.reason == "ids"
+
+
+def test_other_array_types_give_the_same_validated_message():
+    """Arrays of other integer / float types, unpickled arrays (whose dtype is an equal copy
+    of numpy's) and non-contiguous views are converted: the result is the float64 one."""
+    m = _message()
+    ref = validate_message(m, receiver="robot_0", now=NOW, limits=LIMITS)
+    variants = [
+        _replace(m, ids=m.ids.astype(np.int32), info_ids=m.info_ids.astype(np.uint16)),
+        _replace(m, x=np.asfortranarray(m.x), P=m.P.transpose(0, 2, 1).copy().transpose(0, 2, 1)),
+        pickle.loads(pickle.dumps(m)),
+    ]
+    for payload in variants:
+        v = validate_message(payload, receiver="robot_0", now=NOW, limits=LIMITS)
+        for f in ("ids", "x", "P", "info_ids", "u", "U"):
+            np.testing.assert_array_equal(getattr(v, f), getattr(ref, f))
+            assert getattr(v, f).dtype == getattr(ref, f).dtype
+    big = _replace(m, ids=m.ids.astype(np.uint64) + np.uint64(2 ** 63))
+    with pytest.raises(MessageRejected) as e:
+        validate_message(big, receiver="robot_0", now=NOW, limits=LIMITS)
+    assert e.value.reason == "out_of_range"
+
+
+def test_too_many_tracks_are_rejected_as_shape():
+    m = _many(12, 2)
+    with pytest.raises(MessageRejected) as e:
+        validate_message(m, receiver="robot_0", now=NOW,
+                         limits=dataclasses.replace(LIMITS, max_tracks=11))
+    assert e.value.reason == "shape" and "max_tracks" in str(e.value)
+    validate_message(m, receiver="robot_0", now=NOW,
+                     limits=dataclasses.replace(LIMITS, max_tracks=12))
+
+
+def test_barely_positive_definite_is_decided_by_the_eigenvalue_test():
+    """A P whose smallest eigenvalue lies between pd_rtol and pd_rtol + the fast proof's
+    margin (relative to the largest) fails the fast proof and passes the exact test; just
+    below pd_rtol it is rejected."""
+    limits = MessageLimits(pd_rtol=1e-12)
+    Q, _ = np.linalg.qr(np.random.default_rng(2).normal(size=(4, 4)))
+    m = _message(n=1)
+    for lam, ok in ((5e-11, True), (5e-13, False)):
+        P = (Q * np.array([lam, 1.0, 1.0, 1.0])) @ Q.T
+        P = 0.5 * (P + P.T)
+        payload = _replace(m, P=P[None], info_ids=m.info_ids[:0], u=m.u[:0], U=m.U[:0])
+        if ok:
+            validate_message(payload, receiver="robot_0", now=NOW, limits=limits)
+        else:
+            with pytest.raises(MessageRejected) as e:
+                validate_message(payload, receiver="robot_0", now=NOW, limits=limits)
+            assert e.value.reason == "not_pd"

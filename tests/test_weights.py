@@ -85,3 +85,22 @@ def test_invalid_inputs_raise():
         wt.inverse_sigma_weights(np.array([0.1, 0.2]), np.array([False, True]))
     with pytest.raises(ValueError, match="tau"):
         wt.exponential_weights(np.stack([np.eye(4)]), tau=0.0)
+
+
+def test_row_kernel_edge_cases():
+    """One entry (self only) weighs 1; equal scores tie exactly; an invalid available score
+    is refused (False) while an unavailable one is not read."""
+    out = np.empty(1)
+    for rule in (wt.INVERSE_SIGMA, wt.INVERSE_TRACE, wt.EXPONENTIAL):
+        assert wt.row_weights(rule, np.array([0.3]), np.array([True]), 0.1, out)
+        assert out[0] == 1.0
+    out = np.empty(3)
+    assert wt.row_weights(wt.INVERSE_SIGMA, np.array([0.2, 0.2, 0.2]), np.ones(3, bool), 1.0,
+                          out)
+    assert out[0] == out[1] == out[2] == 1.0 / 3.0
+    assert wt.row_weights(wt.EXPONENTIAL, np.array([0.0, 0.0, np.nan]),
+                          np.array([True, True, False]), 1.0, out)
+    assert out.tolist() == [0.5, 0.5, 0.0]
+    for rule, bad in ((wt.INVERSE_SIGMA, 0.0), (wt.INVERSE_TRACE, -1.0), (wt.EXPONENTIAL, -1e-9),
+                      (wt.INVERSE_SIGMA, np.inf), (wt.EXPONENTIAL, np.nan)):
+        assert not wt.row_weights(rule, np.array([0.1, bad]), np.ones(2, bool), 1.0, out[:2])

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 
 from trackers.detection import DEFAULT_DETECTOR, Detections, DetectorConfig, detect_validated
+from trackers.jit import jit
 from trackers.messages import Message  # re-export: the protocol's message type
 from trackers.tracker import (
     DEFAULT_TRACKER,
@@ -91,6 +92,14 @@ def parse_observation(
     Raises:
         ValueError: naming the agent and the field at fault.
     """
+    return _parse_observation(obs, n_beams, agent)[:3]
+
+
+def _parse_observation(
+    obs: Mapping[str, Any], n_beams: int, agent: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """:func:`parse_observation` and the position variance ``(c00 + c11) / 2`` (m^2) of the
+    pose covariance as given (before any clipping)."""
     if not isinstance(obs, Mapping):
         raise ValueError(  # noqa: TRY004 - the team contract: bad input raises ValueError
             f"agent {agent!r}: observation must be a mapping, got {type(obs).__name__}"
@@ -100,46 +109,87 @@ def parse_observation(
             raise ValueError(f"agent {agent!r}: observation lacks field {key!r}")
     try:
         scan = np.asarray(obs["scan"], dtype=np.float64)
-        pose = np.asarray(obs["pose"], dtype=np.float64)
-        cov = np.asarray(obs["pose_cov"], dtype=np.float64)
+        pose = np.ascontiguousarray(obs["pose"], dtype=np.float64)
+        cov = np.ascontiguousarray(obs["pose_cov"], dtype=np.float64)
     except (TypeError, ValueError) as e:
         raise ValueError(f"agent {agent!r}: observation field is not numeric: {e}") from None
     if scan.shape != (n_beams,):
         raise ValueError(
             f"agent {agent!r}: obs['scan'] must have shape ({n_beams},), got {scan.shape}"
         )
-    if pose.shape != (3,) or not all(map(math.isfinite, pose.tolist())):
-        raise ValueError(f"agent {agent!r}: obs['pose'] must be 3 finite numbers, got {pose!r}")
+    bad_pose = f"agent {agent!r}: obs['pose'] must be 3 finite numbers, got {{!r}}"
+    if pose.shape != (3,):
+        raise ValueError(bad_pose.format(pose))
     if cov.shape != (3, 3):
+        if not all(map(math.isfinite, pose.tolist())):
+            raise ValueError(bad_pose.format(pose))
         raise ValueError(f"agent {agent!r}: obs['pose_cov'] must be a finite (3, 3) array")
-    c00, c01, c02, c10, c11, c12, c20, c21, c22 = cov.ravel().tolist()
-    if not all(map(math.isfinite, (c00, c01, c02, c10, c11, c12, c20, c21, c22))):
+    out = np.empty((3, 3))
+    code, var = _pose_checks(pose, cov, out)
+    if code == _BAD_POSE:
+        raise ValueError(bad_pose.format(pose))
+    if code == _BAD_COV:
         raise ValueError(f"agent {agent!r}: obs['pose_cov'] must be a finite (3, 3) array")
-    scale = max(abs(c00), abs(c01), abs(c02), abs(c10), abs(c11), abs(c12), abs(c20), abs(c21),
-                abs(c22), 1e-300)  # fmt: skip
-    if max(abs(c01 - c10), abs(c02 - c20), abs(c12 - c21)) > 1e-6 * scale:
+    if code == _ASYMMETRIC_COV:
         raise ValueError(f"agent {agent!r}: obs['pose_cov'] is not symmetric")
-    # symmetrised (0.5 (a + a) == a exactly, so the diagonal is kept as it is)
-    s01, s02, s12 = 0.5 * (c01 + c10), 0.5 * (c02 + c20), 0.5 * (c12 + c21)
-    cov = np.array([[c00, s01, s02], [s01, c11, s12], [s02, s12, c22]])
-    if not _clearly_positive_definite(c00, s01, s02, c11, s12, c22, scale):
-        w, v = np.linalg.eigh(cov)
+    if code == _UNDECIDED_COV:
+        scale = max(float(np.abs(cov).max()), 1e-300)
+        w, v = np.linalg.eigh(out)
         if w[0] < -1e-6 * scale:
             raise ValueError(
                 f"agent {agent!r}: obs['pose_cov'] is not positive semi-definite "
                 f"(eigenvalue {w[0]:g})"
             )
         if w[0] < 0:
-            cov = (v * np.maximum(w, 0.0)) @ v.T
-    return scan, pose, cov
+            out = (v * np.maximum(w, 0.0)) @ v.T
+    return scan, pose, out, var
 
 
+_BAD_POSE, _BAD_COV, _ASYMMETRIC_COV, _UNDECIDED_COV = 1, 2, 3, 4
+
+
+@jit
+def _pose_checks(pose: np.ndarray, cov: np.ndarray, out: np.ndarray) -> tuple[int, float]:
+    """The value checks of :func:`parse_observation` on float64 ``pose (3,)`` and
+    ``cov (3, 3)``, compiled: ``(code, var)`` with ``code`` 0 (``cov`` symmetric and clearly
+    positive definite: :func:`_clearly_positive_definite`), ``_BAD_POSE`` (not finite),
+    ``_BAD_COV`` (not finite), ``_ASYMMETRIC_COV`` (beyond 1e-6 of its largest entry) or
+    ``_UNDECIDED_COV`` (symmetric, positive definiteness for the eigenvalue test to decide);
+    ``out`` receives the symmetrised ``cov`` (0.5 (a + a) == a exactly, so the diagonal is
+    kept as it is) unless the code is one of the first three, and ``var`` is
+    ``(cov[0, 0] + cov[1, 1]) / 2``."""
+    for i in range(3):
+        if not math.isfinite(pose[i]):
+            return _BAD_POSE, 0.0
+    scale = 1e-300
+    for i in range(3):
+        for j in range(3):
+            if not math.isfinite(cov[i, j]):
+                return _BAD_COV, 0.0
+            scale = max(scale, abs(cov[i, j]))
+    c00, c01, c02 = cov[0, 0], cov[0, 1], cov[0, 2]
+    c10, c11, c12 = cov[1, 0], cov[1, 1], cov[1, 2]
+    c20, c21, c22 = cov[2, 0], cov[2, 1], cov[2, 2]
+    if max(abs(c01 - c10), abs(c02 - c20), abs(c12 - c21)) > 1e-6 * scale:
+        return _ASYMMETRIC_COV, 0.0
+    s01, s02, s12 = 0.5 * (c01 + c10), 0.5 * (c02 + c20), 0.5 * (c12 + c21)
+    out[0, 0], out[0, 1], out[0, 2] = c00, s01, s02
+    out[1, 0], out[1, 1], out[1, 2] = s01, c11, s12
+    out[2, 0], out[2, 1], out[2, 2] = s02, s12, c22
+    var = 0.5 * (c00 + c11)
+    if not _clearly_positive_definite(c00, s01, s02, c11, s12, c22, scale):
+        return _UNDECIDED_COV, var
+    return 0, var
+
+
+@jit
 def _clearly_positive_definite(
     a: float, b: float, c: float, d: float, e: float, f: float, scale: float
 ) -> bool:
     """Whether the symmetric 3x3 matrix ``[[a, b, c], [b, d, e], [c, e, f]]`` is positive
-    definite with its smallest eigenvalue above ~1e-8 ``scale`` (``scale`` = its largest absolute entry), so far above rounding that an
-    eigendecomposition cannot find a negative one; False means "undecided", not "indefinite".
+    definite with its smallest eigenvalue above ~1e-8 ``scale`` (``scale`` = its largest
+    absolute entry), so far above rounding that an eigendecomposition cannot find a negative
+    one; False means "undecided", not "indefinite".
 
     Sylvester's criterion with margins far above the rounding of the minors makes it positive
     definite, and then ``lambda_min = det / (lambda_2 lambda_3) >= 4 det / trace^2``.
@@ -153,15 +203,25 @@ def _clearly_positive_definite(
     return a > 1e-8 and minor2 > 1e-8 and det > 1e-8 and 4.0 * det > 1e-8 * tr * tr
 
 
+@jit
+def _finite_sums(z: np.ndarray, R: np.ndarray) -> bool:
+    """Whether the sums of all entries of ``z`` and of ``R`` are finite (so every entry is,
+    and no sum overflows)."""
+    sz, sr = 0.0, 0.0
+    for v in z.ravel():
+        sz += v
+    for v in R.ravel():
+        sr += v
+    return math.isfinite(sz) and math.isfinite(sr)
+
+
 def _check_detections(z: np.ndarray, R: np.ndarray, agent: str) -> None:
     """ValueError unless the detector's ``z`` (k, 2) is finite and ``R`` (k, 2, 2) finite,
     symmetric positive definite: a valid but extreme ``pose_cov`` (e.g. a yaw variance of
     1e307) can push R out of range, and the tracker's trusted path would not notice."""
     if len(z) == 0:
         return
-    with np.errstate(over="ignore", invalid="ignore"):  # a sum that overflows is not finite
-        finite = math.isfinite(float(z.sum())) and math.isfinite(float(R.sum()))
-    if not (finite and symmetric_positive_definite_2x2(R)):
+    if not (_finite_sums(z, R) and symmetric_positive_definite_2x2(R)):
         raise ValueError(
             f"agent {agent!r}: obs['pose_cov'] makes the detections' covariances R non-finite "
             "or not positive definite (is the pose covariance absurdly large?)"
@@ -205,6 +265,9 @@ class LocalAgent:
         self._detections: Detections | None = None
         self._replayed: tuple[np.ndarray, np.ndarray] | None = None
         self._local = TrackSet.empty()
+        #: ``(pose_cov[0, 0] + pose_cov[1, 1]) / 2`` (m^2) of the last observe()'s observation
+        #: as given (NaN before the first)
+        self.position_variance = math.nan
         self._counts = {
             "scans": 0,
             "detections": 0,
@@ -235,7 +298,7 @@ class LocalAgent:
         last = self.tracker.t
         if not math.isfinite(t) or (last is not None and t < last):
             raise ValueError(f"agent {self.name!r}: t must be finite and not decrease, got {t!r}")
-        scan, pose, cov = parse_observation(obs, len(self.beam_angles), self.name)
+        scan, pose, cov, var = _parse_observation(obs, len(self.beam_angles), self.name)
         # the inputs are validated (here and in __init__), the detections are ours: skip the
         # public entry points' checks; z and R are shared with the tracker, so read-only
         det = detect_validated(scan, self.beam_angles, pose, cov, self.detector_config)
@@ -244,6 +307,7 @@ class LocalAgent:
         det.R.flags.writeable = False
         self._local = self.tracker.step_validated(t, det.z, det.R)
         self._detections = det
+        self.position_variance = var
         c = self._counts
         c["scans"] += 1
         c["detections"] += len(det.z)

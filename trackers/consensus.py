@@ -26,6 +26,15 @@ paper's adaptive rule), :func:`covariance_intersection` (baseline), and the exte
 :func:`adaptive_dkcf_weighted_information`, whose weights also discount the information of
 neighbours trusted less than oneself.
 
+The agent's per-period path is compiled (numba, :mod:`trackers.jit`): :func:`fuse_paired`
+applies the DKCF rules to every paired track in one call, folding the measurement information
+with :func:`fold_measurement` (the algebraically equal Kalman form) and checking each result;
+its products and sums round as the earlier numpy version's did (numpy's matrix products and
+einsum, with ``fma`` where BLAS used one), so its results are that version's bit for bit. The
+public functions here are the paper's information form in numpy, the reference the tests
+compare the fast path with; covariance intersection stays numpy (a baseline, not per period
+in the default variants).
+
 The covariance update ``P_i(k) = A M_i(k) A^T + Q(k)`` of the paper is the prediction to the
 next period; :func:`predict_covariance` states it, and the agent realises it by writing
 ``M`` back into its local tracker, whose next step predicts with the same A (= F) and Q.
@@ -33,11 +42,13 @@ next period; :func:`predict_covariance` states it, and the agent realises it by 
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 
-from trackers.kalman import inv_2x2
+from trackers.jit import fma, jit
+from trackers.weights import INVERSE_SIGMA, row_weights
 
 __all__ = [
     "Fused",
@@ -144,27 +155,6 @@ def _gain(P: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return _sym(np.linalg.solve(np.eye(4) + P @ Y, P))
 
 
-def _fold_measurements(x: np.ndarray, M: np.ndarray, rows: np.ndarray, z: np.ndarray,
-                       R: np.ndarray) -> None:
-    """Fold one position measurement per row into an estimate, in place (information form).
-
-    For the rows ``rows (q,)`` (distinct indices into ``x (r, 4)``, ``M (r, 4, 4)``) with
-    measurements ``z (q, 2)``, ``R (q, 2, 2)`` (SPD, same frame as ``x``), this computes
-    ``M' = (M^-1 + H^T R^-1 H)^-1`` and ``x' = x + M' H^T R^-1 (z - H x)`` -- the paper's
-    ``M_i = (P^-1 + Y)^-1`` and ``x + M_i (y - Y x)`` for ``y = H^T R^-1 z``,
-    ``Y = H^T R^-1 H`` -- as the algebraically equal Kalman update
-    ``K = M H^T (H M H^T + R)^-1``, ``x' = x + K (z - H x)``, ``M' = M - K H M``: one
-    closed-form 2x2 inverse instead of a 4x4 solve. Folding the measurements of several
-    sources one after the other gives ``(P^-1 + sum_j Y_j)^-1`` and the summed information
-    term (the information form is additive). ``M`` is not symmetrised here.
-    """
-    xs, Ms = x[rows], M[rows]
-    B = Ms[:, :, ::2]  # M H^T
-    K = B @ inv_2x2(Ms[:, ::2, ::2] + R)
-    x[rows] = xs + (K @ (z - xs[:, ::2])[:, :, None])[:, :, 0]
-    M[rows] = Ms - K @ B.swapaxes(1, 2)
-
-
 def no_consensus(x_plus: np.ndarray, P_plus: np.ndarray) -> Fused:
     """The ``none`` rule: local estimates unchanged (copies), ``M = P_plus``."""
     x = _states("x_plus", x_plus)
@@ -214,24 +204,303 @@ def _dkcf(x: np.ndarray, P: np.ndarray, y: np.ndarray, Y: np.ndarray, xn: np.nda
     return Fused(_innovation_step(x, M, y, Y) + np.einsum("nij,nj->ni", gain, diff), M)
 
 
-def _dkcf_folded(x: np.ndarray, P: np.ndarray,
-                 folds: list[tuple[np.ndarray, np.ndarray, np.ndarray]], xn: np.ndarray,
-                 m: np.ndarray, w: np.ndarray | None = None) -> Fused:
-    """:func:`dkcf` (``w`` None) or :func:`adaptive_dkcf` (neighbour weights ``w (n, J)``) of
-    validated inputs whose information is given as position measurements: ``folds`` lists
-    ``(rows (q,), z (q, 2), R (q, 2, 2))`` per source, distinct rows per source, and stands
-    for ``y = sum H^T R^-1 z``, ``Y = sum H^T R^-1 H`` over the rows (see
-    :func:`_fold_measurements`; equal to the information form up to rounding)."""
-    xi, M = x.copy(), P.copy()
-    for rows, z, R in folds:
-        if len(rows):
-            _fold_measurements(xi, M, rows, z, R)
-    M = _sym(M)
-    coef = m.astype(np.float64) if w is None else np.where(m, w, 0.0)
-    diff = (coef[:, None, :] @ (xn - x[:, None, :]))[:, 0]  # sum_j c_j (x_j - x_i)
-    if w is None:
-        diff = diff / (1.0 + frobenius_norm(M))[:, None]
-    return Fused(xi + (M @ diff[:, :, None])[:, :, 0], M)
+@jit
+def inv_2x2_parts(a: float, b: float, c: float, d: float) -> tuple[float, float, float, float]:
+    """Closed-form inverse of ``[[a, b], [c, d]]`` (compiled code): the adjugate
+    ``[[d, -b], [-c, a]]`` over ``det = a d - b c``, as ``(i00, i01, i10, i11)``; the same
+    operations as :func:`trackers.kalman.inv_2x2` (inf / nan for a singular matrix)."""
+    det = a * d - b * c
+    return d / det, -b / det, -c / det, a / det
+
+
+@jit
+def cholesky_succeeds(A: np.ndarray, shift: float, L: np.ndarray) -> bool:
+    """Whether ``A - shift I`` (symmetric ``(d, d)``, only its lower triangle read) has a
+    Cholesky factorisation: every pivot > 0 (False for NaN). Compiled; the test of
+    ``np.linalg.cholesky`` (LAPACK's potrf) up to rounding of the pivots. ``L`` is a
+    ``(d, d)`` scratch array (its lower triangle receives the factor)."""
+    d = A.shape[0]
+    for j in range(d):
+        s = A[j, j] - shift
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        L[j, j] = math.sqrt(s)
+        for i in range(j + 1, d):
+            v = A[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / L[j, j]
+    return True
+
+
+@jit
+def fold_measurement(x: np.ndarray, M: np.ndarray, z: np.ndarray, R: np.ndarray,
+                     scale: float, work: np.ndarray) -> None:
+    """Fold one position measurement into one estimate, in place (information form).
+
+    For ``x (4,)``, ``M (4, 4)`` and a measurement ``z (2,)`` with covariance ``R / scale``
+    (``R (2, 2)`` SPD, same frame as ``x``; ``scale`` > 0, 1 for the measurement as it is)
+    this computes ``M' = (M^-1 + H^T R^-1 H)^-1`` and ``x' = x + M' H^T R^-1 (z - H x)`` --
+    the paper's ``M_i = (P^-1 + Y)^-1`` and ``x + M_i (y - Y x)`` for ``y = H^T R^-1 z``,
+    ``Y = H^T R^-1 H`` -- as the algebraically equal Kalman update
+    ``K = M H^T (H M H^T + R)^-1``, ``x' = x + K (z - H x)``, ``M' = M - K H M``: one
+    closed-form 2x2 inverse instead of a 4x4 solve. Folding the measurements of several
+    sources one after the other gives ``(P^-1 + sum_j Y_j)^-1`` and the summed information
+    term (the information form is additive). ``M`` is not symmetrised here. ``work`` is a
+    (4, 4) scratch array.
+    """
+    r00, r01, r10, r11 = R[0, 0], R[0, 1], R[1, 0], R[1, 1]
+    if scale != 1.0:
+        r00, r01, r10, r11 = r00 / scale, r01 / scale, r10 / scale, r11 / scale
+    i00, i01, i10, i11 = inv_2x2_parts(M[0, 0] + r00, M[0, 2] + r01, M[2, 0] + r10,
+                                       M[2, 2] + r11)
+    d0, d1 = z[0] - x[0], z[1] - x[2]
+    B = work[:, :2]  # M H^T
+    K = work[:, 2:]
+    for a in range(4):
+        B[a, 0], B[a, 1] = M[a, 0], M[a, 2]
+    # the products round as numpy's did (see the module docstring)
+    for a in range(4):
+        K[a, 0] = fma(B[a, 1], i10, B[a, 0] * i00)
+        K[a, 1] = fma(B[a, 1], i11, B[a, 0] * i01)
+        x[a] += fma(K[a, 0], d0, K[a, 1] * d1)
+    for a in range(4):
+        for b in range(4):
+            M[a, b] -= fma(K[a, 1], B[b, 1], K[a, 0] * B[b, 0])
+
+
+@jit
+def _weighted_sum(c: np.ndarray, d: np.ndarray) -> float:
+    """``sum_j c_j d_j`` rounded as numpy's ``c @ d`` of the earlier version (J <= 2 exactly)."""
+    if len(c) == 1:
+        return c[0] * d[0]
+    acc = c[len(c) - 1] * d[len(c) - 1]
+    for j in range(len(c) - 2, -1, -1):
+        acc = fma(c[j], d[j], acc)
+    return acc
+
+
+@jit
+def _pairwise_sum(a: np.ndarray) -> float:
+    """``sum(a)`` in numpy's pairwise order (``np.add.reduce`` of a contiguous float64 array):
+    sequential below 8 entries, 8 interleaved partial sums up to 128, halves beyond."""
+    n = len(a)
+    if n < 8:
+        s = 0.0
+        for v in a:
+            s += v
+        return s
+    if n <= 128:
+        r = a[:8].copy()
+        i = 8
+        while i < n - n % 8:
+            for j in range(8):
+                r[j] += a[i + j]
+            i += 8
+        s = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+        for k in range(i, n):
+            s += a[k]
+        return s
+    h = n // 2
+    h -= h % 8
+    return _pairwise_sum(a[:h]) + _pairwise_sum(a[h:])
+
+
+@jit
+def _frobenius2(M: np.ndarray) -> float:
+    """``sum_ab M_ab^2`` of a (4, 4) ``M``, summed as numpy's einsum of the earlier version
+    (two lanes, blocks of eight entries from the last pair down)."""
+    acc0, acc1 = 0.0, 0.0
+    for i in (0, 8):
+        for c in (3, 2, 1, 0):
+            a, b = divmod(i + 2 * c, 4)
+            acc0 = M[a, b] * M[a, b] + acc0
+            acc1 = M[a, b + 1] * M[a, b + 1] + acc1
+    return acc0 + acc1
+
+
+@jit
+def usable_estimate(x: np.ndarray, M: np.ndarray, work: np.ndarray) -> bool:
+    """Whether a fused estimate may be written back: ``x (4,)`` and ``M (4, 4)`` finite and
+    ``M`` (symmetric) positive definite by a Cholesky factorisation (``work``: (4, 4)
+    scratch)."""
+    for a in range(4):
+        if not math.isfinite(x[a]):
+            return False
+        for b in range(4):
+            if not math.isfinite(M[a, b]):
+                return False
+    return cholesky_succeeds(M, 0.0, work)
+
+
+@jit
+def usable_rows(x: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """:func:`usable_estimate` of every row of ``x (r, 4)``, ``M (r, 4, 4)`` -> ``(r,)`` bool."""
+    ok = np.empty(len(x), np.bool_)
+    work = np.empty((4, 4))
+    for i in range(len(x)):
+        ok[i] = usable_estimate(x[i], M[i], work)
+    return ok
+
+
+#: ``weight_rule`` of :func:`fuse_paired` for the standard DKCF (no weights).
+STANDARD = -1
+
+
+@jit
+def fuse_paired(ids: np.ndarray, x: np.ndarray, P: np.ndarray, xn: np.ndarray,
+                Pn: np.ndarray, to_own: np.ndarray, offsets: np.ndarray, sigma: np.ndarray,
+                info_rows: np.ndarray, z: np.ndarray, R: np.ndarray, weight_rule: int,
+                tau: float, weight_information: bool, out_ids: np.ndarray, out_x: np.ndarray,
+                out_M: np.ndarray) -> tuple[int, int, float, int]:
+    """The DKCF rules on the own tracks paired with some neighbour, compiled (the agent's
+    fast path: one call per period for all neighbours).
+
+    :func:`dkcf` (``weight_rule`` = :data:`STANDARD`) or :func:`adaptive_dkcf` with the
+    weights :func:`trackers.weights.row_weights` of rule ``weight_rule`` per track, optionally
+    discounting the information as :func:`adaptive_dkcf_weighted_information`, on inputs whose
+    information is given as position measurements (folded with :func:`fold_measurement`,
+    equal to the information form up to rounding). The result of every track is checked:
+    only finite ``x`` and positive definite ``M`` (a Cholesky factorisation) are returned.
+    Products and sums are rounded as the numpy version of this computation did.
+
+    Args:
+        ids, x, P: ``(n,)``, ``(n, 4)``, ``(n, 4, 4)`` own posterior tracks x_i^+, P_i^+.
+        xn, Pn: ``(m, 4)``, ``(m, 4, 4)`` the J neighbours' tracks in the own frame, one
+            after the other: neighbour j's are rows ``offsets[j]:offsets[j + 1]``.
+        to_own: ``(m,)`` own index of each neighbour track, -1 where it has no partner (an
+            own track has at most one partner per neighbour).
+        offsets: ``(2 J + 2,)``: ``offsets[:J + 1]`` of the neighbours in ``xn``, then
+            ``offsets[J + 1:]`` of their measurements in ``info_rows``.
+        sigma: ``(J + 1,)`` position std of self and the neighbours (inverse-sigma rule).
+        info_rows, z, R: ``(p,)``, ``(p, 2)``, ``(p, 2, 2)`` the neighbours' measurements in
+            the own frame (SPD ``R``) and the rows of their tracks they belong to (neighbour j:
+            entries ``offsets[J + 1 + j]:offsets[J + 2 + j]``, rows relative to its first
+            track, distinct).
+        weight_rule: :data:`STANDARD` or a rule code of :mod:`trackers.weights`.
+        tau: temperature of the exponential rule.
+        weight_information: scale neighbour j's information by ``min(1, w_j / w_i)``
+            (:func:`information_scales`; information with scale 0 is left out).
+        out_ids, out_x, out_M: ``(n,)``, ``(n, 4)``, ``(n, 4, 4)`` receive the fused tracks
+            that pass the check, in their first ``q`` rows (ascending own index).
+
+    Returns:
+        ``(n_rows, q, weight_mean, status)``: the number of paired tracks, of usable results,
+        the mean neighbour weight over the pairs (0 without weights or pairs) and ``status``
+        0, or 1 when some weight score was invalid (nothing fused then).
+    """
+    n, J = len(x), len(sigma) - 1
+    nb_off, info_off = offsets[:J + 1], offsets[J + 1:]
+    iwork = np.empty(n * (2 * J + 1), np.int64)  # one allocation for the index tables
+    for i in range(len(iwork)):  # (loops rather than slice assignments: quicker to compile)
+        iwork[i] = -1
+    pair = iwork[:n * J].reshape(n, J)  # neighbour track of (own row, neighbour)
+    info = iwork[n * J:2 * n * J].reshape(n, J)  # its measurement
+    rows = iwork[2 * n * J:]
+    for j in range(J):
+        for q in range(nb_off[j], nb_off[j + 1]):
+            if to_own[q] >= 0:
+                pair[to_own[q], j] = q
+        for p in range(info_off[j], info_off[j + 1]):
+            o = to_own[nb_off[j] + info_rows[p]]
+            if o >= 0:
+                info[o, j] = p
+    r = 0
+    for i in range(n):
+        for j in range(J):
+            if pair[i, j] >= 0:
+                rows[r] = i
+                r += 1
+                break
+    weighted = weight_rule != STANDARD
+    K1 = J + 1
+    fwork = np.empty(4 * K1 + r * J + 40)  # and one for the scratch vectors and matrices
+    score, w = fwork[:K1], fwork[K1:2 * K1]
+    coef, d = fwork[2 * K1:3 * K1 - 1], fwork[3 * K1:4 * K1 - 1]
+    wlist = fwork[4 * K1:4 * K1 + r * J]  # the neighbour weights of the pairs, for their mean
+    rest = fwork[4 * K1 + r * J:]
+    xi, diff = rest[:4], rest[4:8]
+    M, Ms = rest[8:24].reshape(4, 4), rest[24:40].reshape(4, 4)
+    avail = np.zeros(K1, np.bool_)
+    wcount = 0
+    q_ok = 0
+    for t in range(r):
+        i = rows[t]
+        if weighted:
+            avail[0] = True
+            score[0] = sigma[0] if weight_rule == INVERSE_SIGMA else P[i, 0, 0] + P[i, 2, 2]
+            for j in range(J):
+                q = pair[i, j]
+                avail[j + 1] = q >= 0
+                if q >= 0:
+                    score[j + 1] = sigma[j + 1] if weight_rule == INVERSE_SIGMA else (
+                        Pn[q, 0, 0] + Pn[q, 2, 2])
+            if not row_weights(weight_rule, score, avail, tau, w):
+                return r, 0, 0.0, 1
+            for j in range(J):
+                coef[j] = w[j + 1]
+                if avail[j + 1]:
+                    wlist[wcount] = w[j + 1]
+                    wcount += 1
+        else:
+            for j in range(J):
+                coef[j] = 1.0 if pair[i, j] >= 0 else 0.0
+        for a in range(4):
+            xi[a] = x[i, a]
+            for b in range(4):
+                M[a, b] = P[i, a, b]
+        for j in range(J):
+            p = info[i, j]
+            if p >= 0:
+                scale = 1.0
+                if weight_information:
+                    scale = min(1.0, w[j + 1] / w[0])
+                    if not scale > 0.0:
+                        continue
+                fold_measurement(xi, M, z[p], R[p], scale, Ms)  # Ms: scratch here
+        for a in range(4):
+            for b in range(4):
+                Ms[a, b] = 0.5 * (M[a, b] + M[b, a])
+        for a in range(4):  # sum_j c_j (x_j - x_i); c_j = 0 and x_j = 0 where unpaired
+            for j in range(J):
+                q = pair[i, j]
+                d[j] = (xn[q, a] if q >= 0 else 0.0) - x[i, a]
+            diff[a] = _weighted_sum(coef, d)
+        if not weighted:
+            diff_scale = 1.0 + math.sqrt(_frobenius2(Ms))
+            for a in range(4):
+                diff[a] = diff[a] / diff_scale
+        for a in range(4):
+            out_x[q_ok, a] = xi[a] + ((Ms[a, 0] * diff[0] + Ms[a, 2] * diff[2])
+                                      + (Ms[a, 1] * diff[1] + Ms[a, 3] * diff[3]))
+        # A valid but numerically extreme message must not corrupt the tracker: only finite,
+        # positive definite results are written back.
+        if usable_estimate(out_x[q_ok], Ms, M):  # M: scratch now
+            out_ids[q_ok] = ids[i]
+            for a in range(4):
+                for b in range(4):
+                    out_M[q_ok, a, b] = Ms[a, b]
+            q_ok += 1
+    mean = 0.0
+    if weighted and wcount:
+        if J == 1 and weight_rule == INVERSE_SIGMA:
+            mean = w[1]  # every pair has the same weight: exactly it, not a rounded mean
+        else:
+            if J == 1:  # summed in the neighbour's track order, as numpy's mean was
+                by_track = np.empty(len(xn))
+                for q in range(len(xn)):
+                    by_track[q] = np.nan
+                for t in range(r):
+                    by_track[pair[rows[t], 0]] = wlist[t]
+                c = 0
+                for q in range(len(xn)):
+                    if not np.isnan(by_track[q]):
+                        wlist[c] = by_track[q]
+                        c += 1
+            mean = _pairwise_sum(wlist[:wcount]) / wcount
+    return r, q_ok, mean, 0
 
 
 def adaptive_dkcf(x_plus: np.ndarray, P_plus: np.ndarray, y: np.ndarray, Y: np.ndarray,

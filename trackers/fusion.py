@@ -31,6 +31,11 @@ Where the paper's ``P_i = A M_i A^T + Q`` happens. The fused state and M_i are w
 ``LocalTracker.set_estimates``; the tracker's next step predicts with its F (= A) and Q, which
 is exactly that equation. (For CI the written-back covariance is the intersected one.)
 
+Per-period cost. Message validation (:func:`trackers.messages.validated`), the consensus rules
+(:func:`trackers.consensus.fuse_paired`), the outgoing message's information and the global
+view's stacking are compiled kernels, one call each per message or period; the Python here
+only routes arrays between them and the aligner, transform and association.
+
 Global tracks (:meth:`FusionAgent.global_tracks`): the own confirmed tracks after fusion plus
 the neighbours' tracks that match no own track, brought into the own frame (the field-of-view
 extension), all with global ids from the :class:`~trackers.cross_association.CrossAssociator`.
@@ -56,17 +61,20 @@ from trackers.alignment import (
     FrameAligner,
     _transform_states_and_measurements,
 )
+from trackers.consensus import STANDARD
 from trackers.cross_association import CrossAssociationConfig, CrossAssociator
 from trackers.detection import DetectorConfig
+from trackers.jit import jit
 from trackers.kalman import predict, process_noise, transition
 from trackers.messages import (
     REJECTION_REASONS,
     Message,
     MessageLimits,
     MessageRejected,
-    make_message,
-    position_sigma,
-    validate_message_measurements,
+    Validated,
+    _outgoing_message,
+    sigma_from_variance,
+    validated,
 )
 from trackers.tracker import TrackerConfig
 from trackers.tracks import TrackSet
@@ -174,9 +182,14 @@ class _Neighbour(NamedTuple):
     info_rows: np.ndarray  # (k,) rows of x that carry information
     z: np.ndarray  # (k, 2) their measurements in the own frame (information H^T R^-1 z)
     R: np.ndarray  # (k, 2, 2) and covariances (information H^T R^-1 H)
+    only: list[int]  # rows of x without an own partner (to_own < 0)
 
 
 _IDENTITY = Alignment(np.zeros(3), np.zeros((3, 3)), 0.0)
+
+_WEIGHT_CODES = {"inverse_sigma": weight_rules.INVERSE_SIGMA,
+                 "inverse_trace": weight_rules.INVERSE_TRACE,
+                 "exponential": weight_rules.EXPONENTIAL}
 
 
 class FusionAgent:
@@ -232,6 +245,12 @@ class FusionAgent:
             **{f"messages_rejected_{r}": 0 for r in (*REJECTION_REASONS, "out_of_order")},
         }
         self._rejected = 0  # sum of the messages_rejected_<reason> counters
+        # the configuration as the per-period code reads it (the configs are frozen)
+        self._max_age = consensus.limits.max_age
+        self._time_compensation = consensus.time_compensation
+        self._weight_code = (STANDARD if consensus.rule == "dkcf" else
+                             _WEIGHT_CODES[weights.rule])
+        self._tau = float(weights.tau)
 
     @classmethod
     def from_variant(cls, name: str, variant: VariantConfig, *, beam_angles: np.ndarray,
@@ -258,9 +277,12 @@ class FusionAgent:
                 decreasing ``t`` (nothing is changed then).
         """
         tracks = self._local.observe(obs, t)  # validates obs and t
-        # last_detections() returns fresh copies, which _after_step may keep
-        self._after_step(float(t), position_sigma(np.asarray(obs["pose_cov"], np.float64)),
-                         *self._local.last_detections())
+        # the detections are read-only (the tracker holds them), so they are kept as they are;
+        # the position sigma is messages.position_sigma of obs["pose_cov"] (from its parsed
+        # diagonal)
+        det = self._local.last_detection_result()
+        self._after_step(float(t), sigma_from_variance(self._local.position_variance), det.z,
+                         det.R)
         return tracks
 
     def observe_detections(self, t: float, z: np.ndarray, R: np.ndarray,
@@ -280,14 +302,19 @@ class FusionAgent:
         return self.tracker.confirmed()
 
     def _after_step(self, t: float, sigma: float, z: np.ndarray, R: np.ndarray) -> None:
-        """Keep this period's detections ``z``, ``R`` (private arrays, stored as they are) and
-        build the outgoing message."""
+        """Keep this period's detections ``z``, ``R`` (private or read-only arrays, stored as
+        they are) and build the outgoing message."""
         self._sigma = sigma
         self._det = (z, R)
         ids, zm, Rm = self.tracker.measured()
-        keep = self.consensus.limits.max_age + 1e-6
-        self._history = [h for h in self._history if h[0] >= t - keep] + [(t, ids, zm, Rm)]
-        self._outgoing = make_message(self.name, t, sigma, self.tracker.confirmed(), ids, zm, Rm)
+        oldest = t - (self._max_age + 1e-6)
+        history = self._history  # ascending in time (t never decreases)
+        while history and history[0][0] < oldest:
+            del history[0]
+        history.append((t, ids, zm, Rm))
+        # trusted: the tracker's confirmed tracks and its fresh float64 measurements
+        self._outgoing = _outgoing_message(self.name, t, sigma, self.tracker.confirmed(), ids,
+                                           zm, Rm)
         # Global ids are assigned in fuse(), after association: a new own track may take the
         # global id of a neighbour-only track of the same object.
 
@@ -356,14 +383,15 @@ class FusionAgent:
         t = float(t)
         if self.tracker.t is None:
             raise ValueError(f"agent {self.name!r}: fuse() before the first observe()")
-        newest = self._accept(messages, t)
         own = self.tracker.confirmed()
         nbrs = []
-        for sender in sorted(newest):
-            nb = self._prepare(newest[sender], own, t)
-            if nb is not None:
-                nbrs.append(nb)
-                self._latest[sender] = nb
+        if type(messages) is not list or messages:  # nothing to do for an empty delivery
+            newest = self._accept(messages, t)
+            for sender in sorted(newest) if len(newest) > 1 else newest:
+                nb = self._prepare(newest[sender], own, t)
+                if nb is not None:
+                    nbrs.append(nb)
+                    self._latest[sender] = nb
         gids = self._assoc.own_gids(own.ids)
         if nbrs and len(own) and self.consensus.rule != "none":
             self._consensus(own, nbrs)
@@ -371,254 +399,279 @@ class FusionAgent:
         self._global = self._assemble(t, gids)
         return self._global
 
-    def _accept(self, messages: Sequence[Message], t: float
-                ) -> dict[str, tuple[Message, np.ndarray, np.ndarray]]:
-        """The newest valid message of each sender, with its measurements ``(z, R)``."""
-        newest: dict[str, tuple[Message, np.ndarray, np.ndarray]] = {}
-        try:
-            items = list(messages)
-        except TypeError:
-            items = [messages]
-        for payload in items:
-            self._counters["messages_received"] += 1
+    def _accept(self, messages: Sequence[Message], t: float) -> dict[str, Validated]:
+        """The newest valid message of each sender (validated, with its measurements)."""
+        newest: dict[str, Validated] = {}
+        counters = self._counters
+        if type(messages) is not list:
             try:
-                valid = validate_message_measurements(payload, receiver=self.name, now=t,
-                                                      limits=self.consensus.limits)
+                messages = list(messages)
+            except TypeError:
+                messages = [messages]
+        limits = self.consensus.limits
+        for payload in messages:
+            counters["messages_received"] += 1
+            try:
+                v = validated(payload, receiver=self.name, now=t, limits=limits)
             except MessageRejected as e:
-                self._counters[f"messages_rejected_{e.reason}"] += 1
+                counters[f"messages_rejected_{e.reason}"] += 1
                 self._rejected += 1
                 continue
-            m = valid[0]
-            last = self._last_stamp.get(m.sender)
-            if last is not None and m.stamp <= last:
-                self._counters["messages_rejected_out_of_order"] += 1
+            sender = v.sender
+            last = self._last_stamp.get(sender)
+            if last is not None and v.stamp <= last:
+                counters["messages_rejected_out_of_order"] += 1
                 self._rejected += 1
                 continue
-            prev = newest.get(m.sender)
+            prev = newest.get(sender)
             if prev is not None:
-                self._counters["messages_superseded"] += 1
-                if m.stamp <= prev[0].stamp:
+                counters["messages_superseded"] += 1
+                if v.stamp <= prev.stamp:
                     continue
-            newest[m.sender] = valid
-        for sender, (m, _, _) in newest.items():
-            self._last_stamp[sender] = m.stamp
-            self._counters["messages_accepted"] += 1
+            newest[sender] = v
+        for sender, v in newest.items():
+            self._last_stamp[sender] = v.stamp
+        counters["messages_accepted"] += len(newest)
         return newest
 
     def _own_measurements_at(self, stamp: float):
+        tol = 1e-6 * max(1.0, abs(stamp))
         for ts, ids, z, R in reversed(self._history):
-            if abs(ts - stamp) <= 1e-6 * max(1.0, abs(stamp)):
+            if abs(ts - stamp) <= tol:
                 return ids, z, R
         return None
 
-    def _prepare(self, valid: tuple[Message, np.ndarray, np.ndarray], own: TrackSet,
-                 t: float) -> _Neighbour | None:
-        """Align, time-compensate and associate one validated message (with its measurements
-        ``z = U^-1 u``, ``R = U^-1`` from the validation)."""
-        cfg = self.consensus
-        m, nz, nR = valid
+    def _prepare(self, v: Validated, own: TrackSet, t: float) -> _Neighbour | None:
+        """Align, time-compensate and associate one validated message."""
+        sender, stamp = v.sender, v.stamp
         if self.aligner is not None:
-            aligner = self._aligners.get(m.sender)
+            aligner = self._aligners.get(sender)
             if aligner is None:
-                aligner = self._aligners[m.sender] = FrameAligner(self.aligner)
-            mine = self._own_measurements_at(m.stamp)
+                aligner = self._aligners[sender] = FrameAligner(self.aligner)
+            mine = self._own_measurements_at(stamp)
             if mine is not None:
                 # trusted: the tracker's own measurements and the validated message's
-                aligner._add_pairs_trusted(m.stamp, mine[0], mine[1], mine[2], m.info_ids,
-                                           nz, nR)
+                aligner._add_pairs_trusted(stamp, mine[0], mine[1], mine[2], v.info_ids, v.z,
+                                           v.R)
             aligner.update(t)
-        al = self.alignment(m.sender, t)
-        if al is None:
-            self._counters["messages_unaligned"] += 1
-            return None
-        cov = None if self.aligner is None else al.cov
-        x, P = m.x, m.P
-        dt = t - m.stamp
-        if len(m.info_ids):  # validated: ids distinct, info_ids among them
-            row_of = {i: r for r, i in enumerate(m.ids.tolist())}
-            rows = np.array([row_of[i] for i in m.info_ids.tolist()], dtype=np.int64)
+            al = aligner.current(t)
+            if al is None:
+                self._counters["messages_unaligned"] += 1
+                return None
+            params, cov = al.params, al.cov
         else:
-            rows = np.zeros(0, np.int64)
-        if cfg.time_compensation and dt > 0:
+            params, cov = _IDENTITY.params, None
+        x, P, nz, nR, rows = v.x, v.P, v.z, v.R, v.info_rows
+        dt = t - stamp
+        if self._time_compensation and dt > 0:
             F = transition(dt)
             Q = process_noise(dt, self.tracker.config.accel_var)
             # The measurement moves with the track's velocity; its covariance grows by the
             # process noise and the velocity uncertainty over dt (correlation neglected).
-            v = x[rows][:, [1, 3]]
+            vel = x[rows][:, [1, 3]]
             Pvv = P[rows][:, [1, 3]][:, :, [1, 3]]
-            nz = nz + dt * v
+            nz = nz + dt * vel
             nR = nR + Q[np.ix_(_POS, _POS)] + dt * dt * Pvv
             x, P = predict(x, P, F, Q)
-        xo, Po, zo, Ro = _transform_states_and_measurements(al.params, cov, x, P, nz, nR)
-        res = self._assoc.associate(m.sender, own.ids, own.x, own.P, m.ids, xo[:, ::2],
+        xo, Po, zo, Ro = _transform_states_and_measurements(params, cov, x, P, nz, nR)
+        res = self._assoc.associate(sender, own.ids, own.x, own.P, v.ids, xo[:, ::2],
                                     Po[:, ::2, ::2])
-        t_x = t if cfg.time_compensation else m.stamp
-        return _Neighbour(m.sender, m.stamp, t_x, m.sigma, xo, Po, res.nbr_gids,
-                          res.nbr_to_own, rows, zo, Ro)
+        to_own = res.nbr_to_own
+        # contiguous, as the kernels take them (no copy when they are already)
+        return _Neighbour(sender, stamp, t if self._time_compensation else stamp, v.sigma,
+                          np.ascontiguousarray(xo), np.ascontiguousarray(Po), res.nbr_gids,
+                          to_own, rows, np.ascontiguousarray(zo), np.ascontiguousarray(Ro),
+                          [q for q, o in enumerate(to_own.tolist()) if o < 0])
 
     def _consensus(self, own: TrackSet, nbrs: list[_Neighbour]) -> None:
+        """Apply the consensus rule to the own tracks paired with some neighbour and write the
+        usable results back into the tracker (DKCF rules: one compiled call,
+        :func:`trackers.consensus.fuse_paired`)."""
         cfg = self.consensus
-        n, J = len(own), len(nbrs)
-        # The rows are the own tracks paired with some neighbour; per row and neighbour: its
-        # estimate and mask (0 where absent); per neighbour: the rows its information
-        # (measurements in the own frame) belongs to. Every row is fused on its own, so their
-        # order does not matter: one neighbour's pairs keep its order, several are merged in
-        # ascending own index.
-        need_P = cfg.rule == "ci" or (cfg.rule == "adaptive"
-                                      and self.weights.rule != "inverse_sigma")
-        if J == 1:
-            nb = nbrs[0]
-            k = np.flatnonzero(nb.to_own >= 0)
-            rows = nb.to_own[k]
-            r = len(rows)
-            if not r:
-                return
-            xn = nb.x[k][:, None, :]
-            mask = np.ones((r, 1), dtype=bool)
-            Pn = nb.P[k][:, None] if need_P else None
-        else:
-            pairs = []
-            paired = np.zeros(n, dtype=bool)
-            for nb in nbrs:
-                k = np.flatnonzero(nb.to_own >= 0)
-                i = nb.to_own[k]
-                paired[i] = True
-                pairs.append((k, i))
-            rows = np.flatnonzero(paired)
-            r = len(rows)
-            if not r:
-                return
-        row_of = np.empty(n, dtype=np.int64)
-        row_of[rows] = np.arange(r)
-        if J > 1:
-            xn = np.zeros((r, J, 4))
-            Pn = np.broadcast_to(np.eye(4), (r, J, 4, 4)).copy() if need_P else None
-            mask = np.zeros((r, J), dtype=bool)
-            for j, (nb, (k, i)) in enumerate(zip(nbrs, pairs)):
-                i = row_of[i]
-                xn[i, j], mask[i, j] = nb.x[k], True
-                if need_P:
-                    Pn[i, j] = nb.P[k]
-        info = []  # (neighbour j, rows, z (q, 2), R (q, 2, 2))
-        if cfg.use_information:
-            for j, nb in enumerate(nbrs):
-                if len(nb.info_rows):
-                    to = nb.to_own[nb.info_rows]
-                    with_own = to >= 0
-                    if with_own.all():
-                        info.append((j, row_of[to], nb.z, nb.R))
-                    elif with_own.any():
-                        info.append((j, row_of[to[with_own]], nb.z[with_own],
-                                     nb.R[with_own]))
-        x0, P0 = own.x[rows], own.P[rows]
         if cfg.rule == "ci":
-            out = consensus.covariance_intersection(x0, P0, xn, Pn, mask)
-        elif cfg.rule == "dkcf":
-            out = consensus._dkcf_folded(x0, P0, [f[1:] for f in info], xn, mask)
+            self._consensus_ci(own, nbrs)
+            return
+        if len(nbrs) == 1:
+            nb = nbrs[0]
+            xn, Pn, to_own = nb.x, nb.P, nb.to_own
+            if cfg.use_information:
+                info_rows, z, R = nb.info_rows, nb.z, nb.R
+                offsets = np.array([0, len(to_own), 0, len(info_rows)])
+            else:
+                info_rows, z, R = np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2))
+                offsets = np.array([0, len(to_own), 0, 0])
+            sigma = np.array([self._sigma, nb.sigma])
         else:
-            w = self._weights(P0, Pn, mask, nbrs)
-            folds = [f[1:] for f in info]
-            if cfg.weight_information:
-                # information scaled by c_j = U_j c_j: measurement covariance R_j / c_j
-                c = consensus.information_scales(w)
-                folds = []
-                for j, ii, z, R in info:
-                    cj = c[ii, j]
-                    keep = cj > 0
-                    folds.append((ii[keep], z[keep], R[keep] / cj[keep, None, None]))
-            out = consensus._dkcf_folded(x0, P0, folds, xn, mask, w[:, 1:])
-        # A valid but numerically extreme message must not corrupt the tracker: only finite,
-        # symmetric (the rules symmetrise) positive definite results are written back.
-        ok = None
-        # a sum is finite only if every term is (an overflow just takes the exact path)
-        if math.isfinite(float(out.x.sum()) + float(out.M.sum())):
-            try:
-                np.linalg.cholesky(out.M)
-            except np.linalg.LinAlgError:
-                ok = np.ones(r, dtype=bool)
-        else:
-            ok = np.isfinite(out.x).all(axis=1) & np.isfinite(out.M).all(axis=(1, 2))
-        if ok is not None:
-            for q in np.flatnonzero(ok).tolist():
-                try:
-                    np.linalg.cholesky(out.M[q])
-                except np.linalg.LinAlgError:
-                    ok[q] = False
-            n_ok = int(np.count_nonzero(ok))
-        else:
-            n_ok = r
+            xn = np.concatenate([nb.x for nb in nbrs])
+            Pn = np.concatenate([nb.P for nb in nbrs])
+            to_own = np.concatenate([nb.to_own for nb in nbrs])
+            used = nbrs if cfg.use_information else []
+            info_rows = np.concatenate([np.zeros(0, np.int64)] + [nb.info_rows for nb in used])
+            z = np.concatenate([np.zeros((0, 2))] + [nb.z for nb in used])
+            R = np.concatenate([np.zeros((0, 2, 2))] + [nb.R for nb in used])
+            offsets = np.concatenate([np.cumsum([0] + [len(nb.to_own) for nb in nbrs]),
+                                      np.cumsum([0] + [len(nb.info_rows) for nb in used]
+                                                + [0] * (len(nbrs) - len(used)))])
+            sigma = np.array([self._sigma] + [nb.sigma for nb in nbrs])
+        n = len(own)
+        ids, x, M = np.empty(n, np.int64), np.empty((n, 4)), np.empty((n, 4, 4))
+        r, q, mean, status = consensus.fuse_paired(
+            own.ids, own.x, own.P, xn, Pn, to_own, offsets, sigma, info_rows, z, R,
+            self._weight_code, self._tau, cfg.weight_information, ids, x, M)
+        if status:
+            self._raise_weight_error(own, nbrs, sigma)
+        if not r:
+            return
+        if self._weight_code != STANDARD:
+            self._gauges["neighbour_weight_mean"] = mean
+        counters = self._counters
+        counters["fusion_rejected"] += r - q
+        counters["tracks_fused"] += q
+        if q == n:
+            self.tracker.set_estimates_validated(ids, x, M)
+        elif q:
+            self.tracker.set_estimates_validated(ids[:q], x[:q], M[:q])
+
+    def _paired(self, own: TrackSet, nbrs: list[_Neighbour]
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``rows (r,)``: the own tracks paired with some neighbour (ascending), and per row
+        and neighbour the neighbour's estimate ``xn (r, J, 4)``, ``Pn (r, J, 4, 4)`` and
+        ``mask (r, J)`` (the identity and False where it has none)."""
+        n, J = len(own), len(nbrs)
+        paired = np.zeros(n, dtype=bool)
+        for nb in nbrs:
+            paired[nb.to_own[nb.to_own >= 0]] = True
+        rows = np.flatnonzero(paired)
+        row_of = np.empty(n, dtype=np.int64)
+        row_of[rows] = np.arange(len(rows))
+        xn = np.zeros((len(rows), J, 4))
+        Pn = np.broadcast_to(np.eye(4), (len(rows), J, 4, 4)).copy()
+        mask = np.zeros((len(rows), J), dtype=bool)
+        for j, nb in enumerate(nbrs):
+            k = np.flatnonzero(nb.to_own >= 0)
+            i = row_of[nb.to_own[k]]
+            xn[i, j], Pn[i, j], mask[i, j] = nb.x[k], nb.P[k], True
+        return rows, xn, Pn, mask
+
+    def _consensus_ci(self, own: TrackSet, nbrs: list[_Neighbour]) -> None:
+        """The covariance-intersection baseline (``rule="ci"``): neighbour estimates only."""
+        rows, xn, Pn, mask = self._paired(own, nbrs)
+        r = len(rows)
+        if not r:
+            return
+        out = consensus.covariance_intersection(own.x[rows], own.P[rows], xn, Pn, mask)
+        ok = consensus.usable_rows(np.ascontiguousarray(out.x), np.ascontiguousarray(out.M))
+        n_ok = int(np.count_nonzero(ok))
         self._counters["fusion_rejected"] += r - n_ok
-        if n_ok == r:
-            self.tracker.set_estimates_validated(own.ids[rows], out.x, out.M)
-        elif n_ok:
+        if n_ok:
             self.tracker.set_estimates_validated(own.ids[rows[ok]], out.x[ok], out.M[ok])
         self._counters["tracks_fused"] += n_ok
 
-    def _weights(self, P0: np.ndarray, Pn: np.ndarray | None, mask: np.ndarray,
-                 nbrs: list[_Neighbour]) -> np.ndarray:
-        """Weights ``(n, J + 1)`` over self (column 0) and the neighbours, per track (``Pn``
-        may be None for the inverse-sigma rule, which does not use it)."""
-        rule = self.weights.rule
-        if rule == "inverse_sigma" and len(nbrs) == 1:  # then every row has the neighbour
-            s0, s1 = self._sigma, nbrs[0].sigma  # validated sigma > 0; own NaN before observe
-            if math.isfinite(s0) and s0 > 0:
-                # every row sees self and the one neighbour: one weight pair for all rows,
-                # the same floating-point operations as inverse_sigma_weights
-                i0, i1 = 1.0 / s0, 1.0 / s1
-                w = np.empty((len(mask), 2))
-                w[:, 0] = i0 / (i0 + i1)
-                w[:, 1] = i1 / (i0 + i1)
-                self._gauges["neighbour_weight_mean"] = i1 / (i0 + i1)
-                return w
-        full = np.ones((len(mask), mask.shape[1] + 1), dtype=bool)
+    def _raise_weight_error(self, own: TrackSet, nbrs: list[_Neighbour],
+                            sigma: np.ndarray) -> None:
+        """Raise the ValueError of the weight rule whose scores the consensus kernel refused
+        (the public rule's own check and message)."""
+        rows, _, Pn, mask = self._paired(own, nbrs)
+        full = np.ones((len(rows), len(nbrs) + 1), dtype=bool)
         full[:, 1:] = mask
+        rule = self.weights.rule
         if rule == "inverse_sigma":
-            sig = [self._sigma] + [nb.sigma for nb in nbrs]
-            if all(math.isfinite(v) and v > 0 for v in sig):
-                w = weight_rules._inverse_sigma(np.array(sig), full)
-            else:  # raises, naming the bad sigma
-                w = weight_rules.inverse_sigma_weights(np.broadcast_to(sig, full.shape), full)
-        else:
-            allP = np.concatenate([P0[:, None], Pn], axis=1)
-            if rule == "inverse_trace":
-                w = weight_rules.inverse_trace_weights(allP, full)
-            else:
-                w = weight_rules.exponential_weights(allP, full, tau=self.weights.tau)
-        self._gauges["neighbour_weight_mean"] = float(w[:, 1:][mask].mean()) if mask.any() else 0.0
-        return w
+            weight_rules.inverse_sigma_weights(np.broadcast_to(sigma, full.shape), full)
+        allP = np.concatenate([own.P[rows][:, None], Pn], axis=1)
+        if rule == "inverse_trace":
+            weight_rules.inverse_trace_weights(allP, full)
+        weight_rules.exponential_weights(allP, full, tau=self.weights.tau)
+        raise AssertionError("the consensus kernel refused weights the rule accepts")
 
     def _assemble(self, t: float, gids: np.ndarray) -> TrackSet:
         """Own confirmed tracks (global ids ``gids``) + neighbour-only tracks of recent
         messages."""
         own = self.tracker.confirmed()
-        max_age = self.consensus.limits.max_age
-        for sender in [s for s, nb in self._latest.items() if t - nb.stamp > max_age]:
-            del self._latest[sender]
-        extra = []
-        if self._latest:
-            taken = set(gids.tolist())
+        latest = self._latest
+        extra = []  # (neighbour, its rows that extend the own view)
+        if latest:
+            max_age = self._max_age
+            for nb in latest.values():
+                if t - nb.stamp > max_age:  # some message is stale: drop every stale one
+                    for sender in [s for s, o in latest.items() if t - o.stamp > max_age]:
+                        del latest[sender]
+                    break
             w_min = self.consensus.extension_min_weight
-            inv_total = 1.0 / max(self._sigma, 1e-12) + sum(1.0 / nb.sigma
-                                                            for nb in self._latest.values())
-            for sender in sorted(self._latest):
-                nb = self._latest[sender]
+            if len(latest) == 1 and not self._time_compensation:
+                # one neighbour (two robots): selection and stacking in one compiled call
+                nb = next(iter(latest.values()))
+                if nb.only:
+                    take = w_min <= 0 or (1.0 / nb.sigma) / (
+                        1.0 / max(self._sigma, 1e-12) + 1.0 / nb.sigma) >= w_min
+                    ids, x, P, k = _extend_tracks(gids, own.x, own.P, nb.gids, nb.to_own,
+                                                  nb.x, nb.P, take)
+                    if not take:
+                        self._counters["extension_tracks_rejected"] += k
+                    return TrackSet.trusted(ids, x, P)
+            taken = None
+            for sender in sorted(latest) if len(latest) > 1 else latest:
+                nb = latest[sender]
+                if not nb.only:
+                    continue
+                if taken is None:
+                    taken = set(gids.tolist())
                 gl = nb.gids.tolist()
-                k = [q for q, (o, g) in enumerate(zip(nb.to_own.tolist(), gl))
-                     if o < 0 and g not in taken]
+                k = [q for q in nb.only if gl[q] not in taken]
                 if not k:
                     continue
-                if w_min > 0 and (1.0 / nb.sigma) / inv_total < w_min:
-                    self._counters["extension_tracks_rejected"] += len(k)
-                    continue
-                x, P = nb.x[k], nb.P[k]
-                if self.consensus.time_compensation and t > nb.t_x:
-                    dt = t - nb.t_x
-                    x, P = predict(x, P, transition(dt),
-                                   process_noise(dt, self.tracker.config.accel_var))
-                extra.append((nb.gids[k], x, P))
+                if w_min > 0:
+                    inv_total = 1.0 / max(self._sigma, 1e-12) + sum(
+                        1.0 / other.sigma for other in latest.values())
+                    if (1.0 / nb.sigma) / inv_total < w_min:
+                        self._counters["extension_tracks_rejected"] += len(k)
+                        continue
+                extra.append((nb, k))
                 taken.update(gl[q] for q in k)
         if not extra:
             return TrackSet.trusted(gids, own.x.copy(), own.P.copy())
-        return TrackSet.trusted(np.concatenate([gids, *(e[0] for e in extra)]),
-                                np.concatenate([own.x, *(e[1] for e in extra)]),
-                                np.concatenate([own.P, *(e[2] for e in extra)]))
+        parts = []
+        for nb, k in extra:
+            x, P = nb.x[k], nb.P[k]
+            if self.consensus.time_compensation and t > nb.t_x:
+                dt = t - nb.t_x
+                x, P = predict(x, P, transition(dt),
+                               process_noise(dt, self.tracker.config.accel_var))
+            parts.append((nb.gids[k], x, P))
+        return TrackSet.trusted(np.concatenate([gids, *(e[0] for e in parts)]),
+                                np.concatenate([own.x, *(e[1] for e in parts)]),
+                                np.concatenate([own.P, *(e[2] for e in parts)]))
+
+
+@jit
+def _extend_tracks(ids: np.ndarray, x: np.ndarray, P: np.ndarray, nb_ids: np.ndarray,
+                   nb_to_own: np.ndarray, nb_x: np.ndarray, nb_P: np.ndarray, take: bool
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The global view with one neighbour: new arrays holding the own tracks ``ids (n,)``,
+    ``x (n, 4)``, ``P (n, 4, 4)`` followed, if ``take``, by the neighbour's tracks (``nb_ids
+    (m,)`` global ids, ``nb_x``, ``nb_P``) that have no own partner (``nb_to_own`` < 0) and
+    whose global id is no own one, in their order; and the number of such tracks."""
+    n, m = len(ids), len(nb_ids)
+    rows = np.empty(m, np.int64)
+    k = 0
+    for q in range(m):
+        if nb_to_own[q] < 0:
+            fresh = True
+            for i in range(n):
+                if ids[i] == nb_ids[q]:
+                    fresh = False
+                    break
+            if fresh:
+                rows[k] = q
+                k += 1
+    total = n + k if take else n
+    out_ids = np.empty(total, np.int64)
+    out_x = np.empty((total, 4))
+    out_P = np.empty((total, 4, 4))
+    for i in range(total):  # (loops rather than slice assignments: quicker to compile)
+        src = i if i < n else rows[i - n]
+        out_ids[i] = ids[i] if i < n else nb_ids[src]
+        for a in range(4):
+            out_x[i, a] = x[src, a] if i < n else nb_x[src, a]
+            for b in range(4):
+                out_P[i, a, b] = P[src, a, b] if i < n else nb_P[src, a, b]
+    return out_ids, out_x, out_P, k

@@ -15,16 +15,26 @@ Contents (frames and units as in ``trackers.tracks``):
 * its measurement information for the confirmed tracks it updated this period:
   ``info_ids (m,)`` (a subset of ``ids``), ``u = H^T R^-1 z (m, 4)``, ``U = H^T R^-1 H (m, 4, 4)``
   with ``z``, ``R`` the detection and its covariance in the sender's map frame.
+
+Validation is one compiled pass over the arrays (numba, :mod:`trackers.jit`): the scalar
+fields and the array types are checked in Python, every entry by :func:`_validate_arrays`,
+which also makes the private copies and recovers the measurements; a rejection is named from
+its result, and only the rare message whose positive definiteness the fast proof cannot show
+goes through the exact eigenvalue test. The products round as numpy's did (``fma`` where the
+earlier version's BLAS used one), so the results are the earlier ones bit for bit.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from trackers.kalman import ADJ_SIGN, inv_2x2
+from trackers.consensus import cholesky_succeeds, inv_2x2_parts
+from trackers.jit import fma, jit
 from trackers.tracks import TrackSet
 
 __all__ = [
@@ -32,12 +42,15 @@ __all__ = [
     "Message",
     "MessageLimits",
     "MessageRejected",
+    "Validated",
     "information_from_measurements",
     "make_message",
     "measurements_from_information",
     "position_sigma",
+    "sigma_from_variance",
     "validate_message",
     "validate_message_measurements",
+    "validated",
 ]
 
 #: Every tag :func:`validate_message` can reject with (the agent counts
@@ -58,10 +71,6 @@ REJECTION_REASONS = (
     "not_pd",  # P not positive definite, or U's position block not positive definite
     "info_structure",  # u or U not of the form H^T R^-1 z, H^T R^-1 H
 )
-
-_POS = np.array([0, 2])
-_VEL = np.array([1, 3])
-
 
 class MessageRejected(ValueError):
     """A received payload failed validation; ``reason`` is one of :data:`REJECTION_REASONS`."""
@@ -135,6 +144,15 @@ class MessageLimits:
             raise ValueError(f"MessageLimits.max_tracks must be an int >= 0, got "
                              f"{self.max_tracks!r}")
 
+    @functools.cached_property
+    def _kernel_bounds(self) -> np.ndarray:
+        """The bounds as the validation kernel takes them (read-only float64): max_abs_state,
+        max_abs_cov, max_abs_info, symmetry_rtol, pd_rtol, structure_atol."""
+        b = np.array([self.max_abs_state, self.max_abs_cov, self.max_abs_info,
+                      self.symmetry_rtol, self.pd_rtol, self.structure_atol], dtype=np.float64)
+        b.flags.writeable = False
+        return b
+
 
 def _new_message(sender: str, stamp: float, sigma: float, ids: np.ndarray, x: np.ndarray,
                  P: np.ndarray, info_ids: np.ndarray, u: np.ndarray, U: np.ndarray) -> Message:
@@ -156,60 +174,80 @@ def position_sigma(pose_cov: np.ndarray) -> float:
     c = np.asarray(pose_cov, dtype=np.float64)
     if c.shape != (3, 3) or not np.isfinite(c).all():
         raise ValueError(f"pose_cov must be a finite (3, 3) array, got shape {c.shape}")
-    var = 0.5 * (c[0, 0] + c[1, 1])
+    return sigma_from_variance(float(0.5 * (c[0, 0] + c[1, 1])))
+
+
+def sigma_from_variance(var: float) -> float:
+    """:func:`position_sigma` of a finite pose covariance whose position variance
+    ``(pose_cov[0, 0] + pose_cov[1, 1]) / 2`` is ``var`` (m^2): ``sqrt(var)``; ValueError if
+    ``var < 0``."""
     if var < 0:
         raise ValueError(f"pose_cov has negative position variance {var!r}")
-    return float(math.sqrt(var))
+    return math.sqrt(var)
+
+
+@jit
+def _information(z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`information_from_measurements` of float64 ``z (m, 2)``, ``R (m, 2, 2)``."""
+    m = len(z)
+    u = np.zeros((m, 4))
+    U = np.zeros((m, 4, 4))
+    for q in range(m):
+        r00, r01, r10, r11 = R[q, 0, 0], R[q, 0, 1], R[q, 1, 0], R[q, 1, 1]
+        if r01 != r10:
+            r01 = r10 = 0.5 * (r01 + r10)
+        i00, i01, i10, i11 = inv_2x2_parts(r00, r01, r10, r11)
+        # H only selects, so H^T R^-1 z and H^T R^-1 H are R^-1 z and R^-1 placed at the
+        # position entries and exact zeros elsewhere (their other terms are products with 0).
+        # rounded as numpy's matrix product of the earlier version
+        u[q, 0] = fma(i00, z[q, 0], i01 * z[q, 1])
+        u[q, 2] = fma(i10, z[q, 0], i11 * z[q, 1])
+        U[q, 0, 0], U[q, 0, 2], U[q, 2, 0], U[q, 2, 2] = i00, i01, i10, i11
+    return u, U
 
 
 def information_from_measurements(z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``u = H^T R^-1 z (m, 4)`` and ``U = H^T R^-1 H (m, 4, 4)`` for ``z (m, 2)``, ``R (m, 2, 2)``
-    (R symmetric positive definite; an asymmetry is averaged out first)."""
-    z = np.asarray(z, dtype=np.float64).reshape(-1, 2)
-    R = np.asarray(R, dtype=np.float64).reshape(-1, 2, 2)
-    m = len(z)
-    if m != len(R):
-        raise ValueError(f"z and R disagree in length ({m}, {len(R)})")
-    u = np.zeros((m, 4))
-    U = np.zeros((m, 4, 4))
-    if m:
-        if np.count_nonzero(R[:, 0, 1] - R[:, 1, 0]):
-            R = 0.5 * (R + R.transpose(0, 2, 1))
-        Ri = inv_2x2(R)
-        # H only selects, so H^T R^-1 z and H^T R^-1 H are R^-1 z and R^-1 placed at the
-        # position entries and exact zeros elsewhere (their other terms are products with 0).
-        u[:, ::2] = (Ri @ z[:, :, None])[:, :, 0]
-        U[:, ::2, ::2] = Ri
-    return u, U
+    (R symmetric positive definite; an asymmetry is averaged out first). Compiled: one call
+    per message."""
+    z = np.ascontiguousarray(z, dtype=np.float64).reshape(-1, 2)
+    R = np.ascontiguousarray(R, dtype=np.float64).reshape(-1, 2, 2)
+    if len(z) != len(R):
+        raise ValueError(f"z and R disagree in length ({len(z)}, {len(R)})")
+    return _information(z, R)
 
 
-def _measurements(u: np.ndarray, U: np.ndarray, out: np.ndarray | None = None
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`measurements_from_information` of float64 ``u (m, 4)``, ``U (m, 4, 4)`` with
-    m >= 1 and exactly symmetric position blocks, without converting its inputs; ``out``
-    (6 m,) optionally receives ``R`` (first 4 m entries) and ``z`` (the rest)."""
+@jit
+def _measurement(u: np.ndarray, U: np.ndarray, q: int, z: np.ndarray, R: np.ndarray) -> None:
+    """``z[q] = R[q] u_pos``, ``R[q] = U_pos^-1`` of row ``q`` of ``u (m, 4)``, ``U (m, 4, 4)``
+    (the position block's off-diagonal averaged when it is not exactly symmetric)."""
+    a, b, c, d = U[q, 0, 0], U[q, 0, 2], U[q, 2, 0], U[q, 2, 2]
+    if b != c:
+        b = 0.5 * (b + c)
+    r00, r01, r10, r11 = inv_2x2_parts(a, b, b, d)
+    R[q, 0, 0], R[q, 0, 1], R[q, 1, 0], R[q, 1, 1] = r00, r01, r10, r11
+    z[q, 0] = fma(r00, u[q, 0], r01 * u[q, 2])  # rounded as numpy's matmul was
+    z[q, 1] = fma(r10, u[q, 0], r11 * u[q, 2])
+
+
+@jit
+def _measurements(u: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     m = len(u)
-    if out is None:
-        out = np.empty(6 * m)
-    R = out[:4 * m].reshape(m, 2, 2)
-    z = out[4 * m:].reshape(m, 2, 1)
-    Up = U[:, ::2, ::2]
-    det = Up[:, 0, 0] * Up[:, 1, 1] - Up[:, 0, 1] * Up[:, 0, 1]
-    np.divide(Up[:, ::-1, ::-1] * ADJ_SIGN, det[:, None, None], out=R)
-    np.matmul(R, u[:, ::2, None], out=z)
-    return z[:, :, 0], R
+    z = np.empty((m, 2))
+    R = np.empty((m, 2, 2))
+    for q in range(m):
+        _measurement(u, U, q, z, R)
+    return z, R
 
 
 def measurements_from_information(u: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Inverse of :func:`information_from_measurements`: ``z (m, 2)``, ``R (m, 2, 2)`` from
     ``u (m, 4)`` and ``U (m, 4, 4)`` whose position block is positive definite (and symmetric;
     an asymmetry is averaged out first)."""
-    u = np.asarray(u, dtype=np.float64).reshape(-1, 4)
-    U = np.asarray(U, dtype=np.float64).reshape(-1, 4, 4)
-    if len(u) == 0:
-        return np.zeros((0, 2)), np.zeros((0, 2, 2))
-    if np.count_nonzero(U[:, 0, 2] - U[:, 2, 0]):
-        U = 0.5 * (U + U.transpose(0, 2, 1))
+    u = np.ascontiguousarray(u, dtype=np.float64).reshape(-1, 4)
+    U = np.ascontiguousarray(U, dtype=np.float64).reshape(-1, 4, 4)
+    if len(u) != len(U):
+        raise ValueError(f"u and U disagree in length ({len(u)}, {len(U)})")
     return _measurements(u, U)
 
 
@@ -223,13 +261,27 @@ def make_message(sender: str, stamp: float, sigma: float, tracks: TrackSet,
                         np.array(info_ids, dtype=np.int64).reshape(-1), u, U)
 
 
+def _outgoing_message(sender: str, stamp: float, sigma: float, tracks: TrackSet,
+                      info_ids: np.ndarray, z: np.ndarray, R: np.ndarray) -> Message:
+    """:func:`make_message` of trusted arguments (the fusion agent's own): a str, floats, an
+    int64 ``info_ids (m,)`` and C-contiguous float64 ``z (m, 2)``, ``R (m, 2, 2)``."""
+    u, U = _information(z, R)
+    return _new_message(sender, stamp, sigma, tracks.ids.copy(), tracks.x.copy(),
+                        tracks.P.copy(), info_ids.copy(), u, U)
+
+
 _INT64_MAX = np.iinfo(np.int64).max
+_I64 = np.dtype(np.int64)
+_F64 = np.dtype(np.float64)
+
 
 
 def _check_array(name: str, value: object, shape_tail: tuple[int, ...], n: int | None,
                  kind: str) -> np.ndarray:
-    """``value`` itself if it is a numeric ndarray of shape ``(n, *shape_tail)`` (integer for
-    ``kind == "i"``), else MessageRejected("shape") (``n`` None: any leading length)."""
+    """``value`` as a C-contiguous float64 (int64 for ``kind == "i"``) array, converted only
+    if it is not one already, provided it is a numeric ndarray of shape ``(n, *shape_tail)``
+    (integer for ``kind == "i"``, whose values must fit int64); else MessageRejected("shape")
+    (or "out_of_range" for too large unsigned ids). ``n`` None: any leading length."""
     if not isinstance(value, np.ndarray):
         raise MessageRejected("shape", f"{name} is a {type(value).__name__}, not an ndarray")
     dk = value.dtype.kind
@@ -240,99 +292,251 @@ def _check_array(name: str, value: object, shape_tail: tuple[int, ...], n: int |
             n is not None and shape[0] != n):
         want = ("n" if n is None else str(n),) + tuple(str(s) for s in shape_tail)
         raise MessageRejected("shape", f"{name} has shape {shape}, want ({', '.join(want)})")
-    return value
-
-
-def _int_array(name: str, value: object) -> np.ndarray:
-    """``value (n,)`` as a new int64 array (see :func:`_check_array`)."""
-    v = _check_array(name, value, (), None, "i")
-    if v.dtype.kind == "u" and v.size and v.max() > _INT64_MAX:
-        raise MessageRejected("out_of_range", f"{name} exceeds int64")
-    return v.astype(np.int64, copy=True)
-
-
-def _array(name: str, value: object, shape_tail: tuple[int, ...], n: int | None,
-           kind: str) -> np.ndarray:
-    """``value`` as a float64/int64 array of shape ``(n, *shape_tail)``; MessageRejected("shape")
-    if it is not a numeric array of that shape (``n`` None: any leading length)."""
     if kind == "i":
-        return _int_array(name, value)
-    return _check_array(name, value, shape_tail, n, kind).astype(np.float64, copy=True)
-
-
-def _check_symmetric(name: str, A: np.ndarray, rtol: float) -> np.ndarray:
-    if not len(A):
-        return A
-    D = A - np.swapaxes(A, 1, 2)
-    if not D.any():  # exactly symmetric (the common case): 0.5 (A + A^T) == A
-        return A
-    # every scale is >= 1, so a largest asymmetry below rtol passes every matrix
-    if np.abs(D).max() > rtol:
-        scale = 1.0 + np.abs(A).max(axis=(1, 2))
-        asym = np.abs(D).max(axis=(1, 2))
-        bad = np.flatnonzero(asym > rtol * scale)
-        if len(bad):
-            raise MessageRejected("asymmetric", f"{name}[{bad[0]}] is not symmetric "
-                                  f"(max |A - A^T| = {asym[bad[0]]:.3g})")
-    return 0.5 * (A + np.swapaxes(A, 1, 2))
+        if dk == "u" and value.size and value.max() > _INT64_MAX:
+            raise MessageRejected("out_of_range", f"{name} exceeds int64")
+        return np.ascontiguousarray(value, dtype=np.int64)
+    return np.ascontiguousarray(value, dtype=np.float64)
 
 
 #: Safety margin (relative to the largest eigenvalue) of the fast positive-definiteness
-#: acceptance in :func:`_check_pd`: far above the rounding of either computation.
+#: acceptance of the validation kernel: far above the rounding of either computation.
 _PD_FAST_MARGIN = 1e-9
-_DIAG4 = np.arange(4)
+
+# Outcomes of _validate_arrays (0: valid); "which" names the array of the first failure.
+_OK, _SHAPE, _NONFINITE, _OUT_OF_RANGE, _DUPLICATE_IDS, _INFO_IDS, _ASYMMETRIC, \
+    _PD_UNDECIDED, _INFO_STRUCTURE, _MEASUREMENT_RANGE = range(10)
+_ARRAY_NAMES = ("x", "P", "u", "U")
 
 
-def _clearly_pd(A: np.ndarray, rtol: float) -> bool:
-    """True only if every symmetric ``A (n, d, d)`` has smallest eigenvalue above
-    ``(rtol + margin) * trace`` (trace >= largest eigenvalue of a PSD matrix), proven by a
-    Cholesky factorisation of ``A - c I``: then the eigenvalue test of :func:`_check_pd` passes
-    too. False means "not shown", never "not PD"."""
-    tr = np.trace(A, axis1=1, axis2=2)
-    if not (tr > 0).all():
-        return False
-    c = (rtol + _PD_FAST_MARGIN) * tr
-    if A.shape[1] == 2:  # closed form: lam_min >= det / trace, so det > c * trace suffices
-        a, b, d = A[:, 0, 0], A[:, 0, 1], A[:, 1, 1]
-        return bool(((a > 0) & (a * d - b * b > c * tr)).all())
-    shifted = A - c[:, None, None] * np.eye(A.shape[1])
-    try:
-        np.linalg.cholesky(shifted)
-    except np.linalg.LinAlgError:
-        return False
+@jit
+def _peak(a: np.ndarray) -> tuple[float, bool]:
+    """Largest ``|entry|`` of ``a`` (NaN if one is NaN, as ``np.abs(a).max()``; 0 if empty) and
+    whether every entry is finite."""
+    peak, finite = 0.0, True
+    for v in a.ravel():
+        if not math.isfinite(v):
+            finite = False
+            if math.isnan(v):
+                return math.nan, False
+        peak = max(peak, abs(v))
+    return peak, finite
+
+
+@jit
+def _symmetrise(A: np.ndarray, rtol: float) -> tuple[int, float]:
+    """Check ``A (q, 4, 4)`` for symmetry, ``max |A - A^T| <= rtol (1 + max |A|)`` per matrix,
+    and make it exactly symmetric, ``(A + A^T) / 2``, in place when some entry differs.
+    Returns the first failing matrix and its asymmetry, or ``(-1, 0)``."""
+    exact = True
+    for i in range(len(A)):
+        asym, scale = 0.0, 0.0
+        for a in range(4):
+            for b in range(4):
+                scale = max(scale, abs(A[i, a, b]))
+                asym = max(asym, abs(A[i, a, b] - A[i, b, a]))
+        if asym > rtol * (1.0 + scale):
+            return i, asym
+        exact = exact and asym == 0.0
+    if not exact:
+        for i in range(len(A)):
+            for a in range(4):
+                for b in range(a + 1, 4):
+                    A[i, a, b] = A[i, b, a] = 0.5 * (A[i, a, b] + A[i, b, a])
+            for a in range(4):  # (A + A^T) / 2 on the diagonal too (a + a may overflow)
+                A[i, a, a] = 0.5 * (A[i, a, a] + A[i, a, a])
+    return -1, 0.0
+
+
+@jit
+def _clearly_pd(P: np.ndarray, U: np.ndarray, rtol: float, work: np.ndarray) -> bool:
+    """True only if every symmetric ``P (n, 4, 4)`` and every position block of ``U (k, 4, 4)``
+    has smallest eigenvalue above ``(rtol + margin) * trace`` (trace >= largest eigenvalue of
+    a PSD matrix), proven by a Cholesky factorisation of the matrix minus that multiple of
+    the identity: then the eigenvalue test of :func:`_check_pd_exact` passes too. False means
+    "not shown", never "not PD". ``work``: (4, 4) scratch."""
+    f = rtol + _PD_FAST_MARGIN
+    for i in range(len(P)):
+        tr = P[i, 0, 0] + P[i, 1, 1] + P[i, 2, 2] + P[i, 3, 3]
+        if not (tr > 0.0 and cholesky_succeeds(P[i], f * tr, work)):
+            return False
+    block = work[2:, 2:]
+    L = work[:2, :2]
+    for i in range(len(U)):
+        block[0, 0], block[1, 0], block[1, 1] = U[i, 0, 0], U[i, 2, 0], U[i, 2, 2]
+        tr = U[i, 0, 0] + U[i, 2, 2]
+        if not (tr > 0.0 and cholesky_succeeds(block, f * tr, L)):
+            return False
     return True
 
 
-_POS_BLOCK = np.zeros((4, 4))
-_POS_BLOCK[::2, ::2] = 1.0
-_POS_BLOCK.flags.writeable = False
+@jit
+def _distinct_and_rows(ids: np.ndarray, info_ids: np.ndarray, rows: np.ndarray) -> int:
+    """0 if ``ids`` are distinct, ``info_ids`` distinct and among them (then ``rows`` receives
+    the row of ``ids`` of each), 1 for repeated ``ids``, 2 for bad ``info_ids``."""
+    n, k = len(ids), len(info_ids)
+    if n <= 32 and k <= 32:  # a handful of tracks: pairwise comparisons beat sorting
+        for i in range(n):
+            for j in range(i + 1, n):
+                if ids[i] == ids[j]:
+                    return 1
+        for q in range(k):
+            for p in range(q + 1, k):
+                if info_ids[q] == info_ids[p]:
+                    return 2
+            rows[q] = -1
+            for i in range(n):
+                if ids[i] == info_ids[q]:
+                    rows[q] = i
+                    break
+            if rows[q] < 0:
+                return 2
+        return 0
+    order = _argsort(ids)
+    for i in range(n - 1):
+        if ids[order[i]] == ids[order[i + 1]]:
+            return 1
+    info_order = _argsort(info_ids)
+    for q in range(k - 1):
+        if info_ids[info_order[q]] == info_ids[info_order[q + 1]]:
+            return 2
+    for q in range(k):  # binary search of each info id among the sorted ids
+        v, lo, hi = info_ids[q], 0, n
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if ids[order[mid]] < v:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo >= n or ids[order[lo]] != v:
+            return 2
+        rows[q] = order[lo]
+    return 0
 
 
-def _clearly_pd_pair(PU: np.ndarray, n: int, rtol: float) -> bool:
-    """:func:`_clearly_pd` of the symmetric ``P = PU[:n]`` and of the position blocks
-    ``U[:, ::2, ::2]`` of ``U = PU[n:]`` together (``PU (n + k, 4, 4)``, n + k >= 1), with one
-    Cholesky factorisation: each position block is embedded as ``U_pos - c I`` on the position
-    entries and the identity on the velocity ones, which has a Cholesky factorisation exactly
-    when ``U_pos - c I`` is positive definite."""
-    S = PU.copy()
-    S[n:] *= _POS_BLOCK
-    diag = S.reshape(-1, 16)[:, ::5]  # a view of the diagonals
-    tr = diag.sum(axis=1)  # the position block's trace for the U rows
-    if not tr.min() > 0:
-        return False
-    diag -= ((rtol + _PD_FAST_MARGIN) * tr)[:, None]
-    diag[n:, 1::2] = 1.0
-    try:
-        np.linalg.cholesky(S)
-    except np.linalg.LinAlgError:
-        return False
-    return True
+@jit
+def _argsort(a: np.ndarray) -> np.ndarray:
+    """Indices that sort the int64 ``a`` ascending (heap sort: small to compile, O(n log n);
+    the order of equal values is unspecified)."""
+    n = len(a)
+    order = np.arange(n)
+    for start in range(n // 2 - 1, -1, -1):
+        _sift_down(a, order, start, n)
+    for end in range(n - 1, 0, -1):
+        order[0], order[end] = order[end], order[0]
+        _sift_down(a, order, 0, end)
+    return order
 
 
-def _check_pd(name: str, A: np.ndarray, rtol: float) -> None:
-    if not len(A) or _clearly_pd(A, rtol):
-        return
-    _check_pd_exact(name, A, rtol)
+@jit
+def _sift_down(a: np.ndarray, order: np.ndarray, root: int, end: int) -> None:
+    while 2 * root + 1 < end:
+        child = 2 * root + 1
+        if child + 1 < end and a[order[child]] < a[order[child + 1]]:
+            child += 1
+        if a[order[root]] >= a[order[child]]:
+            return
+        order[root], order[child] = order[child], order[root]
+        root = child
+
+
+@jit
+def _copy(src: np.ndarray, dst: np.ndarray, start: int) -> None:
+    """``dst[start:start + len(src)] = src`` (1-D float64; a loop is quicker to compile)."""
+    for i in range(len(src)):
+        dst[start + i] = src[i]
+
+
+@jit
+def _validate_arrays(ids: np.ndarray, x: np.ndarray, P: np.ndarray, info_ids: np.ndarray,
+                     u: np.ndarray, U: np.ndarray, bounds: np.ndarray, pd_shown: bool,
+                     ints: np.ndarray, floats: np.ndarray) -> int:
+    """The array checks of :func:`validated` in one compiled pass, in the order of
+    :data:`REJECTION_REASONS`, on int64 ``ids (n,)``, ``info_ids (k,)``, float64 ``x (n, 4)``,
+    ``P (n, 4, 4)``, ``u (k, 4)``, ``U (k, 4, 4)`` (those dtypes and dimensions; the lengths are
+    checked here) and ``bounds`` (:attr:`MessageLimits._kernel_bounds`).
+
+    ``ints`` (``n + 2 k + 2``, int64) and ``floats`` (``20 n + 26 k + 17``, float64) receive
+    private copies of ``[ids (n), info_ids (k), rows of info_ids in ids (k)]`` and of
+    ``[P (16 n), U (16 k), x (4 n), u (4 k)]`` (P and U made exactly symmetric) followed by
+    the measurements ``[R = U_pos^-1 (4 k), z = R u_pos (2 k)]`` and scratch.
+
+    Returns 0 (valid) or the first failure: ``_SHAPE`` (a length: the exact checks must name
+    it), ``_NONFINITE`` / ``_OUT_OF_RANGE`` with ``ints[-2]`` the array of
+    :data:`_ARRAY_NAMES`, ``_DUPLICATE_IDS``, ``_INFO_IDS``, ``_ASYMMETRIC`` with ``ints[-2]``
+    0 / 1 for P / U and ``ints[-1]``, ``floats[-1]`` the first asymmetric matrix and its
+    asymmetry, ``_PD_UNDECIDED`` when the fast proof of positive definiteness failed and the
+    exact test must decide (then call again with ``pd_shown``), ``_INFO_STRUCTURE``,
+    ``_MEASUREMENT_RANGE``.
+    """
+    max_state, max_cov, max_info = bounds[0], bounds[1], bounds[2]
+    n, k = len(ids), len(info_ids)
+    ints[-2], ints[-1], floats[-1] = 0, 0, 0.0
+    if (x.shape[0] != n or x.shape[1] != 4 or P.shape[0] != n
+            or P.shape[1] != 4 or P.shape[2] != 4 or u.shape[0] != k or u.shape[1] != 4
+            or U.shape[0] != k or U.shape[1] != 4 or U.shape[2] != 4):
+        return _SHAPE
+    nP, nU = 16 * n, 16 * (n + k)
+    nx, nu = nU + 4 * n, nU + 4 * (n + k)
+    Pc = floats[:nP].reshape(n, 4, 4)
+    Uc = floats[nP:nU].reshape(k, 4, 4)
+    uc = floats[nx:nu].reshape(k, 4)
+    R = floats[nu:nu + 4 * k].reshape(k, 2, 2)
+    z = floats[nu + 4 * k:nu + 6 * k].reshape(k, 2)
+    work = floats[nu + 6 * k:nu + 6 * k + 16].reshape(4, 4)
+    _copy(P.ravel(), floats, 0)
+    _copy(U.ravel(), floats, nP)
+    _copy(x.ravel(), floats, nU)
+    _copy(u.ravel(), floats, nx)
+    for i in range(n):
+        ints[i] = ids[i]
+    for q in range(k):
+        ints[n + q] = info_ids[q]
+
+    peaks = (_peak(x), _peak(P), _peak(u), _peak(U))
+    for a in range(4):
+        if not peaks[a][1]:
+            ints[-2] = a
+            return _NONFINITE
+    for a in range(4):
+        if peaks[a][0] > (max_state, max_cov, max_info, max_cov)[a]:
+            ints[-2] = a
+            return _OUT_OF_RANGE
+
+    bad = _distinct_and_rows(ids, info_ids, ints[n + k:n + 2 * k])
+    if bad:
+        return _DUPLICATE_IDS if bad == 1 else _INFO_IDS
+
+    for a in range(2):
+        i, asym = _symmetrise(Pc if a == 0 else Uc, bounds[3])
+        if i >= 0:
+            ints[-2], ints[-1], floats[-1] = a, i, asym
+            return _ASYMMETRIC
+    if not pd_shown and not _clearly_pd(Pc, Uc, bounds[4], work):
+        return _PD_UNDECIDED
+
+    atol = bounds[5]
+    for q in range(k):
+        # entries that must be 0 usually are exactly 0 (make_message builds them with H)
+        scale_u = max(abs(uc[q, 0]), abs(uc[q, 1]), abs(uc[q, 2]), abs(uc[q, 3]))
+        if max(abs(uc[q, 1]), abs(uc[q, 3])) > atol * scale_u:
+            return _INFO_STRUCTURE
+        scale_U, off = 0.0, 0.0
+        for a in range(4):
+            for b in range(4):
+                v = abs(Uc[q, a, b])
+                scale_U = max(scale_U, v)
+                if a % 2 or b % 2:
+                    off = max(off, v)
+        if off > atol * scale_U:
+            return _INFO_STRUCTURE
+
+    for q in range(k):
+        _measurement(uc, Uc, q, z, R)
+    # NaN fails the comparisons (an infinity passes only an infinite bound)
+    if not (_peak(z)[0] <= max_state and _peak(R)[0] <= max_cov):
+        return _MEASUREMENT_RANGE
+    return _OK
 
 
 def _check_pd_exact(name: str, A: np.ndarray, rtol: float) -> None:
@@ -347,14 +551,36 @@ def _check_pd_exact(name: str, A: np.ndarray, rtol: float) -> None:
                               f"(smallest eigenvalue {eig[bad[0], 0]:.3g})")
 
 
-def _distinct(ids: list[int]) -> bool:
-    """No repeated value in ``ids``."""
-    return len(set(ids)) == len(ids)
+class Validated(NamedTuple):
+    """A received message after validation: private float64 / int64 arrays (``P`` and ``U``
+    exactly symmetric), the measurements ``z = U_pos^-1 u_pos (k, 2)``, ``R = U_pos^-1
+    (k, 2, 2)`` in the sender's frame, and ``info_rows (k,)``: the row of ``ids`` each
+    ``info_ids`` entry is. ``u`` and ``U`` are views of ``buffer`` made on access (the fusion
+    agent needs only the measurements)."""
 
+    sender: str
+    stamp: float
+    sigma: float
+    ids: np.ndarray
+    x: np.ndarray
+    P: np.ndarray
+    info_ids: np.ndarray
+    z: np.ndarray
+    R: np.ndarray
+    info_rows: np.ndarray
+    buffer: np.ndarray  # the float copies, laid out as :func:`_validate_arrays` writes them
 
-def _subset(a: list[int], b: list[int]) -> bool:
-    """Every value of ``a`` occurs in ``b``."""
-    return set(a).issubset(b)
+    @property
+    def u(self) -> np.ndarray:
+        """``(k, 4)`` information vectors."""
+        n, k = len(self.ids), len(self.info_ids)
+        return self.buffer[20 * n + 16 * k:20 * (n + k)].reshape(k, 4)
+
+    @property
+    def U(self) -> np.ndarray:
+        """``(k, 4, 4)`` information matrices."""
+        n, k = len(self.ids), len(self.info_ids)
+        return self.buffer[16 * n:16 * (n + k)].reshape(k, 4, 4)
 
 
 def validate_message(payload: object, *, receiver: str, now: float,
@@ -399,100 +625,118 @@ def validate_message_measurements(payload: object, *, receiver: str, now: float,
         MessageRejected: with ``reason`` in :data:`REJECTION_REASONS`; checks run in the order
         of that tuple and the first failure is reported. Nothing is modified.
     """
-    if not isinstance(payload, Message):
+    v = validated(payload, receiver=receiver, now=now, limits=limits)
+    return _new_message(v.sender, v.stamp, v.sigma, v.ids, v.x, v.P, v.info_ids, v.u,
+                        v.U), v.z, v.R
+
+
+def validated(payload: object, *, receiver: str, now: float, limits: MessageLimits
+              ) -> Validated:
+    """:func:`validate_message_measurements` as a :class:`Validated` record (the fusion
+    agent's entry point). The scalar fields and the array types are checked here, the
+    lengths and every array entry in one compiled pass (:func:`_validate_arrays`); arrays of
+    other types take the exact one-by-one checks and conversions of :func:`_checked_arrays`
+    first, and only a message whose positive definiteness the fast proof cannot show goes
+    through the exact eigenvalue test.
+
+    Raises:
+        MessageRejected: as :func:`validate_message_measurements`.
+    """
+    if type(payload) is not Message and not isinstance(payload, Message):
         raise MessageRejected("not_message", f"payload is a {type(payload).__name__}")
     m = payload
-    if not isinstance(m.sender, str) or not m.sender:
-        raise MessageRejected("sender", f"sender {m.sender!r} is not a non-empty str")
-    if m.sender == receiver:
+    sender, stamp, sigma = m.sender, m.stamp, m.sigma
+    if type(sender) is not str and not isinstance(sender, str) or not sender:
+        raise MessageRejected("sender", f"sender {sender!r} is not a non-empty str")
+    if sender == receiver:
         raise MessageRejected("self", f"message from the receiver {receiver!r} itself")
-    if not _is_real(m.stamp) or not math.isfinite(float(m.stamp)):
-        raise MessageRejected("stamp", f"stamp {m.stamp!r} from {m.sender!r} is not finite")
-    stamp = float(m.stamp)
+    if type(stamp) is not float and not _is_real(stamp) or not math.isfinite(stamp):
+        raise MessageRejected("stamp", f"stamp {stamp!r} from {sender!r} is not finite")
+    stamp = float(stamp)
     if stamp > now + limits.future_tolerance:
-        raise MessageRejected("future", f"stamp {stamp!r} from {m.sender!r} is after now={now!r}")
+        raise MessageRejected("future", f"stamp {stamp!r} from {sender!r} is after now={now!r}")
     if now - stamp > limits.max_age:
-        raise MessageRejected("stale", f"stamp {stamp!r} from {m.sender!r} is "
+        raise MessageRejected("stale", f"stamp {stamp!r} from {sender!r} is "
                               f"{now - stamp:.3g} s old (max_age {limits.max_age})")
-    if not _is_real(m.sigma) or not math.isfinite(float(m.sigma)) or not float(m.sigma) > 0:
-        raise MessageRejected("sigma", f"sigma {m.sigma!r} from {m.sender!r} is not finite > 0")
+    if type(sigma) is not float and not _is_real(sigma) or not (
+            math.isfinite(sigma) and sigma > 0):
+        raise MessageRejected("sigma", f"sigma {sigma!r} from {sender!r} is not finite > 0")
+    sigma = float(sigma)
 
-    ids = _int_array("ids", m.ids)
+    ids, x, P, info_ids, u, U = m.ids, m.x, m.P, m.info_ids, m.u, m.U
+    if not (type(ids) is np.ndarray and type(x) is np.ndarray and type(P) is np.ndarray
+            and type(info_ids) is np.ndarray and type(u) is np.ndarray
+            and type(U) is np.ndarray and ids.ndim == 1 and info_ids.ndim == 1
+            and x.ndim == 2 and u.ndim == 2 and P.ndim == 3 and U.ndim == 3
+            and (ids.dtype is _I64 or ids.dtype == _I64)
+            and (info_ids.dtype is _I64 or info_ids.dtype == _I64)
+            and (x.dtype is _F64 or x.dtype == _F64) and (P.dtype is _F64 or P.dtype == _F64)
+            and (u.dtype is _F64 or u.dtype == _F64) and (U.dtype is _F64 or U.dtype == _F64)):
+        ids, x, P, info_ids, u, U = _checked_arrays(m, limits)
+    n, k = len(ids), len(info_ids)
+    if n > limits.max_tracks:  # before allocating for them
+        _checked_arrays(m, limits)  # raises, naming the limit
+    ints = np.empty(n + 2 * k + 2, np.int64)
+    floats = np.empty(20 * n + 26 * k + 17)
+    code = _validate_arrays(ids, x, P, info_ids, u, U, limits._kernel_bounds, False, ints,
+                            floats)
+    nP, nU = 16 * n, 16 * (n + k)
+    if code:
+        if code == _SHAPE:
+            _checked_arrays(m, limits)  # raises, naming the array
+            raise AssertionError("the validation kernel and _checked_arrays disagree")
+        if code == _PD_UNDECIDED:
+            _check_pd_exact("P", floats[:nP].reshape(n, 4, 4), limits.pd_rtol)
+            _check_pd_exact("U[pos]", floats[nP:nU].reshape(k, 4, 4)[:, ::2, ::2],
+                            limits.pd_rtol)
+            code = _validate_arrays(ids, x, P, info_ids, u, U, limits._kernel_bounds, True,
+                                    ints, floats)
+        if code:
+            _reject(code, int(ints[-2]), int(ints[-1]), float(floats[-1]), sender, limits)
+    nu = nU + 4 * (n + k)
+    return Validated(sender, stamp, sigma, ints[:n], floats[nU:nU + 4 * n].reshape(n, 4),
+                     floats[:nP].reshape(n, 4, 4), ints[n:n + k],
+                     floats[nu + 4 * k:nu + 6 * k].reshape(k, 2),
+                     floats[nu:nu + 4 * k].reshape(k, 2, 2), ints[n + k:n + 2 * k], floats)
+
+
+def _checked_arrays(m: Message, limits: MessageLimits) -> tuple[np.ndarray, ...]:
+    """The array fields of ``m`` checked one by one in the documented order and converted
+    to C-contiguous int64 / float64 (MessageRejected on the first failure): the path of
+    payloads whose arrays are not already of the kernel's types, and of the exact error."""
+    ids = _check_array("ids", m.ids, (), None, "i")
     n = len(ids)
     if n > limits.max_tracks:
         raise MessageRejected("shape", f"{n} tracks exceed max_tracks={limits.max_tracks}")
     x = _check_array("x", m.x, (4,), n, "f")
     P = _check_array("P", m.P, (4, 4), n, "f")
-    info_ids = _int_array("info_ids", m.info_ids)
+    info_ids = _check_array("info_ids", m.info_ids, (), None, "i")
     k = len(info_ids)
-    u = _check_array("u", m.u, (4,), k, "f")
-    U = _check_array("U", m.U, (4, 4), k, "f")
-    # One float64 buffer holds private copies of P, U, x, u (in this order, so P and U form
-    # one stack of 4x4 matrices for the checks below).
-    nU, nx = 16 * (n + k), 16 * (n + k) + 4 * n
-    buf = np.concatenate((P.reshape(-1), U.reshape(-1), x.reshape(-1), u.reshape(-1)),
-                         dtype=np.float64)
-    PU = buf[:nU].reshape(n + k, 4, 4)
-    P, U = PU[:n], PU[n:]
-    x, u = buf[nU:nx].reshape(n, 4), buf[nx:].reshape(k, 4)
+    return (ids, x, P, info_ids, _check_array("u", m.u, (4,), k, "f"),
+            _check_array("U", m.U, (4, 4), k, "f"))
 
-    # The largest |entry| is NaN or inf exactly when an array holds a NaN or an inf; one
-    # maximum over every entry decides the common case, each array is checked on its own
-    # (in the documented order) only when that maximum exceeds the smallest bound.
-    peak = float(np.abs(buf).max()) if len(buf) else 0.0
-    if not peak <= min(limits.max_abs_state, limits.max_abs_cov, limits.max_abs_info) or (
-            peak == math.inf):
-        arrays = (("x", x, limits.max_abs_state), ("P", P, limits.max_abs_cov),
-                  ("u", u, limits.max_abs_info), ("U", U, limits.max_abs_cov))
-        peaks = [float(np.abs(a).max()) if a.size else 0.0 for _, a, _ in arrays]
-        for (name, _, _), p in zip(arrays, peaks):
-            if not math.isfinite(p):
-                raise MessageRejected("nonfinite", f"{name} from {m.sender!r} has NaN or inf")
-        for (name, _, bound), p in zip(arrays, peaks):
-            if p > bound:
-                raise MessageRejected("out_of_range",
-                                      f"|{name}| from {m.sender!r} exceeds {bound:g}")
 
-    id_list = ids.tolist()
-    if not _distinct(id_list):
-        raise MessageRejected("ids", f"duplicate track ids from {m.sender!r}")
-    info_list = info_ids.tolist()
-    if not _distinct(info_list) or not _subset(info_list, id_list):
-        raise MessageRejected("ids", f"info_ids from {m.sender!r} are duplicated or not among "
+def _reject(code: int, which: int, index: int, value: float, sender: str,
+            limits: MessageLimits) -> None:
+    """Raise the MessageRejected of a failed :func:`_validate_arrays`."""
+    name = _ARRAY_NAMES[which]
+    if code == _NONFINITE:
+        raise MessageRejected("nonfinite", f"{name} from {sender!r} has NaN or inf")
+    if code == _OUT_OF_RANGE:
+        bound = (limits.max_abs_state, limits.max_abs_cov, limits.max_abs_info,
+                 limits.max_abs_cov)[which]
+        raise MessageRejected("out_of_range", f"|{name}| from {sender!r} exceeds {bound:g}")
+    if code == _DUPLICATE_IDS:
+        raise MessageRejected("ids", f"duplicate track ids from {sender!r}")
+    if code == _INFO_IDS:
+        raise MessageRejected("ids", f"info_ids from {sender!r} are duplicated or not among "
                               "its track ids")
-
-    if n + k and np.count_nonzero(PU - PU.transpose(0, 2, 1)):  # not exactly symmetric
-        P = _check_symmetric("P", P, limits.symmetry_rtol)
-        U = _check_symmetric("U", U, limits.symmetry_rtol)
-        PU[:n], PU[n:] = P, U
-        P, U = PU[:n], PU[n:]
-    if n + k and not _clearly_pd_pair(PU, n, limits.pd_rtol):
-        _check_pd_exact("P", P, limits.pd_rtol)
-        _check_pd_exact("U[pos]", U[:, ::2, ::2], limits.pd_rtol)
-
-    if k:
-        # entries that must be 0 usually are exactly 0 (make_message builds them with H);
-        # U is exactly symmetric here, so its rows 1 and 3 hold every off-block entry
-        if np.count_nonzero(u[:, 1::2]) or np.count_nonzero(U[:, 1::2]):
-            scale_u = np.abs(u).max(axis=1)
-            scale_U = np.abs(U).max(axis=(1, 2))
-            off = np.ones((4, 4), dtype=bool)
-            off[np.ix_(_POS, _POS)] = False
-            bad_u = np.abs(u[:, _VEL]).max(axis=1) > limits.structure_atol * scale_u
-            bad_U = np.abs(U[:, off]).max(axis=1) > limits.structure_atol * scale_U
-            if bad_u.any() or bad_U.any():
-                raise MessageRejected("info_structure", f"u/U from {m.sender!r} are not of "
-                                      "the form H^T R^-1 z, H^T R^-1 H (velocity entries must "
-                                      "be 0)")
-        zR = np.empty(6 * k)  # R then z, so that one maximum bounds both in the common case
-        z, R = _measurements(u, U, zR)
-        peak = float(np.abs(zR).max())
-        if not (peak <= min(limits.max_abs_state, limits.max_abs_cov) or (
-                float(np.abs(z).max()) <= limits.max_abs_state
-                and float(np.abs(R).max()) <= limits.max_abs_cov)):
-            raise MessageRejected("out_of_range", f"measurements z = U^-1 u from {m.sender!r} "
-                                  f"exceed {limits.max_abs_state:g} (or R = U^-1 exceeds "
-                                  f"{limits.max_abs_cov:g})")
-    else:
-        z, R = np.zeros((0, 2)), np.zeros((0, 2, 2))
-    return _new_message(m.sender, stamp, float(m.sigma), ids, x, P, info_ids, u, U), z, R
+    if code == _ASYMMETRIC:
+        raise MessageRejected("asymmetric", f"{'PU'[which]}[{index}] is not symmetric "
+                              f"(max |A - A^T| = {value:.3g})")
+    if code == _INFO_STRUCTURE:
+        raise MessageRejected("info_structure", f"u/U from {sender!r} are not of the form "
+                              "H^T R^-1 z, H^T R^-1 H (velocity entries must be 0)")
+    raise MessageRejected("out_of_range", f"measurements z = U^-1 u from {sender!r} exceed "
+                          f"{limits.max_abs_state:g} (or R = U^-1 exceeds "
+                          f"{limits.max_abs_cov:g})")

@@ -1,5 +1,9 @@
 """Neighbour weights for the adaptive consensus term (pure functions, vectorised over tracks).
 
+The rules are computed by one compiled row kernel, :func:`row_weights`, which the public
+functions apply to every track after validating their inputs and which the fusion agent's
+consensus kernel calls directly (no numpy call per track).
+
 Every rule returns weights over "self and neighbours" along the last axis: index 0 is the
 receiving robot itself, indices 1.. its neighbours, and the weights of one track sum to 1 over
 the entries marked available in ``mask`` (unavailable entries get weight 0; self is always
@@ -24,12 +28,22 @@ Rules and the equations they implement:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from trackers.jit import jit
 
 __all__ = ["exponential_weights", "inverse_sigma_weights", "inverse_trace_weights",
            "position_trace"]
 
-_POS = np.array([0, 2])
+#: Rule codes of the compiled kernels (:func:`row_weights`).
+INVERSE_SIGMA, INVERSE_TRACE, EXPONENTIAL = 0, 1, 2
+
+#: What the public functions (and the fusion agent, through them) raise on invalid scores.
+SIGMA_ERROR = "sigma must be finite and > 0 where available, got {!r}"
+TRACE_ERROR = "position covariance traces must be finite and > 0 where available"
+EXP_TRACE_ERROR = "position covariance traces must be finite and >= 0 where available"
 
 
 def _mask(mask: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
@@ -43,9 +57,63 @@ def _mask(mask: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
     return m
 
 
-def _normalise(score: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    s = np.where(mask, score, 0.0)
-    return s / s.sum(axis=-1, keepdims=True)
+@jit
+def row_weights(rule: int, score: np.ndarray, mask: np.ndarray, tau: float,
+                out: np.ndarray) -> bool:
+    """Weights of one track over self (index 0) and its neighbours, compiled (the one
+    implementation of the rules; the fusion agent's consensus kernel calls it per track).
+
+    Args:
+        rule: :data:`INVERSE_SIGMA` (``score`` = sigma, m), :data:`INVERSE_TRACE` or
+            :data:`EXPONENTIAL` (``score`` = position trace, m^2).
+        score: ``(K,)`` float64; only entries where ``mask`` is True are read.
+        mask: ``(K,)`` bool, which entries take part (``mask[0]`` True).
+        tau: temperature (m^2) of the exponential rule (> 0).
+        out: ``(K,)`` receives the weights: 0 where unavailable, summing to 1.
+
+    Returns:
+        False (``out`` undefined) when an available score is invalid: not finite, or not
+        > 0 (>= 0 for the exponential rule).
+    """
+    K = len(score)
+    t0 = math.inf
+    for k in range(K):
+        if mask[k]:
+            s = score[k]
+            if not math.isfinite(s) or not (s >= 0.0 if rule == EXPONENTIAL else s > 0.0):
+                return False
+            t0 = min(t0, s)
+    total = 0.0
+    for k in range(K):
+        if not mask[k]:
+            v = 0.0
+        elif rule == EXPONENTIAL:
+            # shifted by the smallest available trace: the normalised weights are the same
+            # and exp() cannot underflow to 0 / 0 for large traces
+            v = math.exp(-(score[k] - t0) / tau)
+        else:
+            v = 1.0 / score[k]
+        out[k] = v
+        total += v
+    for k in range(K):
+        out[k] = out[k] / total
+    return True
+
+
+@jit
+def _weights_rows(rule: int, score: np.ndarray, mask: np.ndarray, tau: float) -> np.ndarray:
+    """:func:`row_weights` of every row of ``score (N, K)``, ``mask (N, K)`` (valid)."""
+    out = np.zeros(score.shape)
+    for i in range(score.shape[0]):
+        row_weights(rule, score[i], mask[i], tau, out[i])
+    return out
+
+
+def _weights(rule: int, score: np.ndarray, mask: np.ndarray, tau: float = 1.0) -> np.ndarray:
+    K = score.shape[-1]
+    flat = _weights_rows(rule, np.ascontiguousarray(score, np.float64).reshape(-1, K),
+                         np.ascontiguousarray(mask, np.bool_).reshape(-1, K), float(tau))
+    return flat.reshape(score.shape)
 
 
 def position_trace(P: np.ndarray) -> np.ndarray:
@@ -69,14 +137,8 @@ def inverse_sigma_weights(sigma: np.ndarray, mask: np.ndarray | None = None) -> 
     m = _mask(mask, sigma.shape)
     s = np.where(m, sigma, 1.0)
     if not (np.isfinite(s).all() and (s > 0).all()):
-        raise ValueError(f"sigma must be finite and > 0 where available, got {sigma!r}")
-    return _normalise(1.0 / s, m)
-
-
-def _inverse_sigma(sigma: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """:func:`inverse_sigma_weights` of a validated float64 ``sigma (..., K)`` (finite, > 0)
-    and a bool ``mask`` of the same shape with ``mask[..., 0]`` True."""
-    return _normalise(1.0 / np.where(mask, sigma, 1.0), mask)
+        raise ValueError(SIGMA_ERROR.format(sigma))
+    return _weights(INVERSE_SIGMA, sigma, m)
 
 
 def inverse_trace_weights(P: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
@@ -94,8 +156,8 @@ def inverse_trace_weights(P: np.ndarray, mask: np.ndarray | None = None) -> np.n
     m = _mask(mask, tr.shape)
     t = np.where(m, tr, 1.0)
     if not (np.isfinite(t).all() and (t > 0).all()):
-        raise ValueError("position covariance traces must be finite and > 0 where available")
-    return _normalise(1.0 / t, m)
+        raise ValueError(TRACE_ERROR)
+    return _weights(INVERSE_TRACE, tr, m)
 
 
 def exponential_weights(P: np.ndarray, mask: np.ndarray | None = None, *,
@@ -109,17 +171,15 @@ def exponential_weights(P: np.ndarray, mask: np.ndarray | None = None, *,
             is larger by 0.115 m^2, e.g. std 0.34 m against 0.05 m, weighs a tenth of self).
 
     Returns:
-        ``(..., K)`` weights summing to 1 along the last axis.
+        ``(..., K)`` weights summing to 1 along the last axis (computed with the traces
+        shifted by the smallest available one, which leaves them unchanged and keeps exp()
+        from underflowing to 0 / 0 for large traces).
     """
     if not (np.isfinite(tau) and tau > 0):
         raise ValueError(f"tau must be finite and > 0, got {tau!r}")
     tr = position_trace(P)
     m = _mask(mask, tr.shape)
-    if not (np.isfinite(np.where(m, tr, 0.0)).all() and (np.where(m, tr, 0.0) >= 0).all()):
-        raise ValueError("position covariance traces must be finite and >= 0 where available")
-    # Shifting by the smallest available trace leaves the normalised weights unchanged and
-    # keeps exp() from underflowing to 0/0 for large traces (self is always available, so
-    # t0 is finite; unavailable entries are set to t0 and then masked out).
-    t0 = np.where(m, tr, np.inf).min(axis=-1, keepdims=True)
-    t = np.where(m, tr, t0)
-    return _normalise(np.exp(-(t - t0) / tau), m)
+    t = np.where(m, tr, 0.0)
+    if not (np.isfinite(t).all() and (t >= 0).all()):
+        raise ValueError(EXP_TRACE_ERROR)
+    return _weights(EXPONENTIAL, tr, m, tau)
