@@ -18,6 +18,7 @@ from dkcf_env.network import Network
 from dkcf_env.objects import ObjectMotion
 from dkcf_env.scenario import Scenario, get_scenario
 from dkcf_env.scene import build_scene
+from trackers.jit import jit
 
 __all__ = ["DEFAULT_RENDER_SIZE", "DkcfTrackingEnv", "env", "network_for_seed", "parallel_env"]
 
@@ -31,6 +32,69 @@ ODOM_BOUND = 100.0
 OBJECT_CHUNK = 256
 # Order of the children of an episode's SeedSequence.
 _STREAMS = ("sensors", "localization", "objects", "network", "policy")
+
+
+@jit
+def _robot_state(qpos, root_adr, wheel_adr, prev_wheels):
+    """True robot poses and wheel increments from the MuJoCo ``qpos``.
+
+    Returns ``(poses (N, 3) [x, y, yaw], dphi (N, 2) [left, right])`` as new arrays: x, y of
+    each freejoint at ``root_adr`` and the yaw of its body's x axis projected on the floor; the
+    wheel hinges at ``wheel_adr`` (2N,) minus ``prev_wheels`` (2N,), which is set to them."""
+    n = root_adr.shape[0]
+    poses = np.empty((n, 3))
+    for i in range(n):
+        a = root_adr[i]
+        w, x, y, z = qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]
+        poses[i, 0] = qpos[a]
+        poses[i, 1] = qpos[a + 1]
+        poses[i, 2] = math.atan2(w * z + x * y, 0.5 - (y * y + z * z))
+    dphi = np.empty((n, 2))
+    for j in range(wheel_adr.shape[0]):
+        v = qpos[wheel_adr[j]]
+        dphi[j // 2, j % 2] = v - prev_wheels[j]
+        prev_wheels[j] = v
+    return poses, dphi
+
+
+@jit
+def _visible(geom, geom_object, n_objects):
+    """Objects hit by each robot's beams: ``(ids (N, M) int64, counts (N,))``, row i's first
+    counts[i] entries the ids (== indices) of the objects that some beam of robot i hit, in
+    increasing order. ``geom`` (N, n) hit geom ids (-1: no hit); ``geom_object`` maps a geom id
+    to its object index, or to ``n_objects`` for every other geom."""
+    n_rob, n = geom.shape
+    seen = np.zeros((n_rob, n_objects + 1), dtype=np.bool_)
+    for i in range(n_rob):
+        for j in range(n):
+            g = geom[i, j]
+            if g >= 0:
+                seen[i, geom_object[g]] = True
+    ids = np.empty((n_rob, n_objects), dtype=np.int64)
+    counts = np.zeros(n_rob, dtype=np.int64)
+    for i in range(n_rob):
+        c = 0
+        for o in range(n_objects):
+            if seen[i, o]:
+                ids[i, c] = o
+                c += 1
+        counts[i] = c
+    return ids, counts
+
+
+@jit
+def _belief32(belief, lo, hi):
+    """``belief`` (14,) float64 as a new float32 array clipped to [lo, hi] (NaN stays NaN, as
+    with np.maximum / np.minimum)."""
+    out = np.empty(belief.shape[0], dtype=np.float32)
+    for i in range(belief.shape[0]):
+        x = np.float32(belief[i])
+        if x < lo[i]:
+            x = lo[i]
+        elif x > hi[i]:
+            x = hi[i]
+        out[i] = x
+    return out
 
 
 def _episode_seeds(root: np.random.SeedSequence, n_robots: int) -> dict[str, Any]:
@@ -194,15 +258,14 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
                        for r in sc.robots]
         self._act = self.scene.wheel_actuator.reshape(-1)
         self._ctrl = np.zeros(2 * n)
-        self._wheel_qpos = self.scene.wheel_qpos.reshape(-1)
-        self._root_idx = self.scene.root_qpos[:, None] + np.arange(7)
+        self._wheel_qpos = np.ascontiguousarray(self.scene.wheel_qpos.reshape(-1), np.int64)
+        self._root_qpos = np.ascontiguousarray(self.scene.root_qpos, np.int64)
+        self._qpos = self.data.qpos  # a view of data's buffer, which lives as long as data
         self._mocap = self.scene.object_mocap
         # geom id -> object index; every other geom, and -1 (no hit), -> M (a sentinel slot).
         m_obj = len(sc.objects)
         self._geom_object = np.full(self.model.ngeom + 1, m_obj, dtype=np.int64)
         self._geom_object[self.scene.object_geom] = np.arange(m_obj)
-        self._seen = [np.zeros((len(idx), m_obj + 1), dtype=bool) for idx in self._bank_members]
-        self._seen_rows = [np.arange(len(idx))[:, None] for idx in self._bank_members]
         # bounds of the belief buffer [pose (3), pose_cov (9), odom (2)]
         self._belief_hi = np.array([POSE_BOUND, POSE_BOUND, np.pi] + [COV_BOUND] * 9
                                    + [ODOM_BOUND] * 2, dtype=np.float32)
@@ -238,6 +301,7 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         self._root_seq: np.random.SeedSequence | None = None
         self._seeds: dict[str, Any] | None = None
         self.localizers: tuple[Localizer, ...] = ()
+        self._beliefs: tuple[np.ndarray, ...] = ()
         self.object_motion = ObjectMotion.from_paths(sc.objects)
         self._cycle = 0
         self.t = 0.0
@@ -298,6 +362,7 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
             Localizer(r.localization, r.wheel_radius, r.wheel_base, np.array(r.start),
                       np.random.default_rng(s))
             for r, s in zip(sc.robots, seeds["localization"]))
+        self._beliefs = tuple(loc.belief_view for loc in self.localizers)
 
         mujoco.mj_resetData(self.model, self.data)
         self._cycle = 0
@@ -316,8 +381,7 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         ctrl = self._parse_actions(actions)
         data, model = self.data, self.model
         data.ctrl[self._act] = ctrl
-        for _ in range(self.frame_skip):
-            mujoco.mj_step(model, data)
+        mujoco.mj_step(model, data, self.frame_skip)  # frame_skip steps, looped in C
         self._cycle += 1
         self.t = self._cycle * self.control_period
         self._set_objects(self._cycle)
@@ -384,35 +448,30 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     def _true_poses(self) -> np.ndarray:
         """(N, 3) true [x, y, yaw] of the robots from the freejoint qpos (yaw of the body's
         x axis projected on the floor)."""
-        # Python floats: for a handful of robots numpy's per-call overhead would dominate.
-        qq = self.data.qpos[self._root_idx].tolist()  # (N, 7): x y z qw qx qy qz
-        return np.array([(px, py, math.atan2(w * z + x * y, 0.5 - (y * y + z * z)))
-                         for px, py, _, w, x, y, z in qq])
+        prev = self._qpos[self._wheel_qpos]  # a copy: _robot_state must not advance it
+        return _robot_state(self._qpos, self._root_qpos, self._wheel_qpos, prev)[0]
 
     def _sense(self, first: bool) -> tuple[dict, dict, dict]:
         """Scan, localize and assemble obs, infos and rewards of the live agents."""
-        t = self.t
-        poses = self._true_poses()
-        wheels = self.data.qpos[self._wheel_qpos]  # fancy indexing: already a copy
-        dphi = (wheels - self._prev_wheels).reshape(-1, 2)
-        self._prev_wheels = wheels
+        t, dt = self.t, self.control_period
+        poses, dphi = _robot_state(self._qpos, self._root_qpos, self._wheel_qpos,
+                                   self._prev_wheels)
+        pose_list, dphi_list = poses.tolist(), dphi.tolist()
         obs, infos, rewards = {}, {}, {}
         agents = self.possible_agents  # all live until truncation
         objects = {"ids": self._object_ids, "pos": self._obj_pos, "vel": self._obj_vel}
-        for bank, members, seen, rows in zip(self.lidar_banks, self._bank_members, self._seen,
-                                             self._seen_rows):
+        lo, hi, n_obj = self._belief_lo, self._belief_hi, len(self._object_ids)
+        for bank, members in zip(self.lidar_banks, self._bank_members):
             ranges, geoms = bank.scan(self.data)
-            seen[:] = False
-            seen[rows, self._geom_object[geoms]] = True  # misses land on the sentinel column
+            ids, counts = _visible(geoms, self._geom_object, n_obj)
             for j, i in enumerate(members):
-                agent, loc = agents[i], self.localizers[i]
+                agent = agents[i]
                 if not first:
-                    loc.step(dphi[i], poses[i], t, self.control_period)
-                visible = self._object_ids[seen[j, :-1]]
-                # pose, pose_cov, odom: views of one fresh float32 buffer, clipped in one go
-                # (np.clip costs ~5 us of Python overhead per call; the two ufuncs do not).
-                buf = np.array(loc.belief(), dtype=np.float32)
-                np.minimum(np.maximum(buf, self._belief_lo, out=buf), self._belief_hi, out=buf)
+                    (tl, tr), (tx, ty, tyaw) = dphi_list[i], pose_list[i]
+                    self.localizers[i].step_validated(tl, tr, tx, ty, tyaw, t, dt)
+                visible = ids[j, :counts[j]]
+                # pose, pose_cov, odom: views of one fresh float32 buffer, clipped
+                buf = _belief32(self._beliefs[i], lo, hi)
                 obs[agent] = {"scan": ranges[j], "pose": buf[:3],
                               "pose_cov": buf[3:12].reshape(3, 3), "odom": buf[12:]}
                 infos[agent] = {"t": t, "true_pose": poses[i], "objects": dict(objects),

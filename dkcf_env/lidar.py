@@ -11,7 +11,9 @@ reads exactly ``range_max`` (no return); otherwise ``clip(max(d, range_min) + no
 range_min, range_max)``; independently with probability ``dropout`` the beam gives no return.
 
 :class:`LidarBank` scans several robots whose lidars share beam count and field of view with
-array operations over all of them (the env's hot path); :class:`Lidar` is a bank of one.
+compiled kernels over all of them (the env's hot path); :class:`Lidar` is a bank of one.
+Per scan the Python side does the ray casts (one ``mj_multiRay`` per robot) and two kernel
+calls: one turns the beams into world directions, one classifies the hits and adds the noise.
 """
 
 from __future__ import annotations
@@ -24,11 +26,68 @@ import numpy as np
 
 from dkcf_env.scenario import LidarSpec
 from dkcf_env.scene import LIDAR_GEOMGROUP
+from trackers.jit import fma, jit
 
 __all__ = ["NOISE_CHUNK", "Lidar", "LidarBank", "beam_angles"]
 
 #: Scans whose noise is drawn in one call per robot (bulk draws are cheaper than per-scan ones).
 NOISE_CHUNK = 64
+
+
+@jit
+def _ray_directions(local, cs, vec):
+    """Fill ``vec`` (N, n, 3) x and y with the beams ``local`` (n, 2) [cos a, sin a] turned by
+    each robot's heading ``cs`` (N, 2) [cos yaw, sin yaw]: ``[c la - s lb, s la + c lb]``.
+
+    Each component is one fused multiply-add of the two products, which is how the BLAS
+    matrix product the env used before rounds them (bit-identical rays)."""
+    for i in range(cs.shape[0]):
+        c, s = cs[i, 0], cs[i, 1]
+        ms = -s
+        for j in range(local.shape[0]):
+            la, lb = local[j, 0], local[j, 1]
+            vec[i, j, 0] = fma(lb, ms, la * c)
+            vec[i, j, 1] = fma(lb, c, la * s)
+
+
+@jit
+def _clean_hits(dist, geom, rmin, rmax):
+    """In place: a distance outside [0, range_max] (mj_multiRay's -1 for no hit, or a hit past
+    its cutoff) is a miss: range_max and geom -1; every range is at least range_min.
+    ``rmin``, ``rmax`` (N,) per robot. Returns the miss mask (N, n)."""
+    n_rob, n = dist.shape
+    miss = np.empty((n_rob, n), dtype=np.bool_)
+    for i in range(n_rob):
+        half, hi, lo = 0.5 * rmax[i], rmax[i], rmin[i]
+        for j in range(n):
+            d = dist[i, j]
+            m = abs(d - half) > half
+            miss[i, j] = m
+            if m:
+                geom[i, j] = -1
+                d = hi
+            dist[i, j] = lo if d < lo else d  # noqa: FURB136 - np.maximum's NaN rule
+    return miss
+
+
+@jit
+def _noisy_ranges(dist, geom, rmin, rmax, rmin32, rmax32, noise, dropped, k):
+    """:func:`_clean_hits`, then the noisy float32 ranges (N, n) (new array) of scan ``k`` of
+    the noise chunk: ``clip(float32(d) + noise, rmin, rmax)`` in float32, range_max where the
+    scene missed or the beam dropped out."""
+    miss = _clean_hits(dist, geom, rmin, rmax)
+    n_rob, n = dist.shape
+    out = np.empty((n_rob, n), dtype=np.float32)
+    for i in range(n_rob):
+        lo, hi = rmin32[i], rmax32[i]
+        for j in range(n):
+            if miss[i, j] or dropped[k, i, j]:
+                out[i, j] = hi
+            else:
+                x = np.float32(dist[i, j]) + noise[k, i, j]
+                x = lo if x < lo else x  # noqa: FURB136 - NaN stays NaN, as in np.clip
+                out[i, j] = hi if x > hi else x  # noqa: FURB136
+    return out
 
 
 def beam_angles(spec: LidarSpec) -> np.ndarray:
@@ -73,30 +132,22 @@ class LidarBank:
         n_rob, n = len(specs), specs[0].n_beams
         self.n_robots, self.n_beams = n_rob, n
         self._local = np.stack([np.cos(self.angles), np.sin(self.angles)], axis=1)
-        self._rot = np.zeros((n_rob, 2, 2))
+        self._cs = np.zeros((n_rob, 2))  # [cos yaw, sin yaw] per robot
         self._vec = np.zeros((n_rob, n, 3))  # z stays 0: horizontal rays
-        self._vec_xy = self._vec[:, :, :2]
+        self._vec_rows = list(self._vec.reshape(n_rob, -1))
         self._dist = np.empty((n_rob, n))
         self._geomid = np.empty((n_rob, n), dtype=np.int32)
         self._normal = np.empty((n_rob, 3 * n))
         self._geomgroup = LIDAR_GEOMGROUP.copy()
 
-        def col(values, dtype=float):
-            return np.array(values, dtype=dtype).reshape(-1, 1)
-
         self._rmax_list = [s.range_max for s in specs]
-        self._rmin, self._rmax = col([s.range_min for s in specs]), col(self._rmax_list)
-        self._half = 0.5 * self._rmax
+        self._rmin = np.array([s.range_min for s in specs], dtype=float)
+        self._rmax = np.array(self._rmax_list, dtype=float)
         self._rmin32 = self._rmin.astype(np.float32)
         self._rmax32 = self._rmax.astype(np.float32)
-        # putmask needs the replacement laid out like the target
-        self._rmax_full = np.broadcast_to(self._rmax, (n_rob, n)).copy()
-        self._rmax32_full = self._rmax_full.astype(np.float32)
-        # scratch buffers of the hot path (no allocation per scan except the returned ranges)
-        self._tmp = np.empty((n_rob, n))
-        self._miss = np.empty((n_rob, n), dtype=bool)
-        self._drop = np.empty((n_rob, n), dtype=bool)
-        self._d32 = np.empty((n_rob, n), dtype=np.float32)
+        # per robot: the arguments of its mj_multiRay besides data, origin and group
+        self._casts = [(self._vec_rows[i], self._bodies[i], self._geomid[i], self._dist[i],
+                        self._normal[i], self._rmax_list[i]) for i in range(n_rob)]
         self._views: tuple | None = None  # (data, [(site_xpos row, site_xmat row)] per robot)
         self._rngs: list[np.random.Generator] | None = None
         self._noise = np.empty((0, n_rob, n), dtype=np.float32)
@@ -149,34 +200,27 @@ class LidarBank:
         return == range_max, and the id of the geom each beam hit (-1 for no return). Both are
         internal buffers, overwritten by the next call; copy what you keep.
         """
+        self._rays(data)
+        _clean_hits(self._dist, self._geomid, self._rmin, self._rmax)
+        return self._dist, self._geomid
+
+    def _rays(self, data: mujoco.MjData) -> None:
+        """Cast every robot's beams into ``_dist`` / ``_geomid`` (raw mj_multiRay output)."""
         views = self._views
         if views is None or views[0] is not data:  # row views into data's arrays, made once
             views = self._views = (data, [(data.site_xpos[s], data.site_xmat[s])
                                           for s in self._sites])
-        rot = self._rot
+        cs = self._cs
         for i, (_, xmat) in enumerate(views[1]):
             c, s = xmat[0], xmat[3]  # site x axis projected on the floor plane
-            norm = math.hypot(c, s)
-            rot[i, 0, 0] = rot[i, 1, 1] = c / norm
-            rot[i, 0, 1] = s / norm
-            rot[i, 1, 0] = -s / norm
-        np.matmul(self._local, rot, out=self._vec_xy)  # rows: R(yaw) @ [cos a, sin a]
+            norm = math.hypot(c, s)  # Python's hypot (numba's differs in the last bit)
+            cs[i, 0] = c / norm
+            cs[i, 1] = s / norm
+        _ray_directions(self._local, cs, self._vec)
         model, group, n = self._model, self._geomgroup, self.n_beams
-        vec = self._vec.reshape(self.n_robots, -1)
-        for i, (xpos, _) in enumerate(views[1]):
-            mujoco.mj_multiRay(model, data, xpos, vec[i], group, 1, self._bodies[i],
-                               self._geomid[i], self._dist[i], self._normal[i], n,
-                               self._rmax_list[i])
-        d, g, tmp, miss = self._dist, self._geomid, self._tmp, self._miss
-        # mj_multiRay reports -1 for no hit and may report hits beyond its cutoff:
-        # a miss is a distance outside [0, range_max], i.e. |d - rmax/2| > rmax/2.
-        np.subtract(d, self._half, out=tmp)
-        np.abs(tmp, out=tmp)
-        np.greater(tmp, self._half, out=miss)
-        np.putmask(g, miss, -1)
-        np.copyto(d, self._rmax_full, where=miss)
-        np.maximum(d, self._rmin, out=d)
-        return d, g
+        for (xpos, _), (vec, body, gid, dist, normal, rmax) in zip(views[1], self._casts):
+            mujoco.mj_multiRay(model, data, xpos, vec, group, 1, body, gid, dist, normal, n,
+                               rmax)
 
     def scan(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """Noisy scans: ``(ranges (N, n) float32 new array, geom (N, n) internal buffer)``.
@@ -186,18 +230,14 @@ class LidarBank:
         """
         if self._rngs is None:
             raise RuntimeError("scan needs generators: call reset(rngs) first")
-        d, g = self.cast(data)
+        self._rays(data)
         if self._next >= len(self._noise):
             self._refill()
         k = self._next
         self._next = k + 1
-        np.copyto(self._d32, d)  # then float32 arithmetic: 3x cheaper than mixed
-        out = np.add(self._d32, self._noise[k])
-        np.maximum(out, self._rmin32, out=out)
-        np.minimum(out, self._rmax32, out=out)
-        drop = np.logical_or(self._dropped[k], self._miss, out=self._drop)
-        np.copyto(out, self._rmax32_full, where=drop)  # no return: scene miss or dropout
-        return out, g
+        out = _noisy_ranges(self._dist, self._geomid, self._rmin, self._rmax, self._rmin32,
+                            self._rmax32, self._noise, self._dropped, k)
+        return out, self._geomid
 
 
 class Lidar:

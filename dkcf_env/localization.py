@@ -21,6 +21,10 @@ encoder variance as above, slip as its mixture variance ``p_slip * slip_std**2 *
 (``p_slip = 1 - exp(-slip_rate * dt)``), and additionally ``unmodelled_slip**2 * dphi**2`` per
 wheel for physical slip in MuJoCo that the localizer does not inject but that makes the true
 (MuJoCo) motion differ from the ideal rolling of the wheels.
+
+One period of the filter (encoders, arc, EKF prediction, fix) is a compiled kernel on the
+localizer's state array: ~150 float operations, for which Python's per-operation cost would
+dominate. The random draws stay in Python (numpy Generators), in chunks.
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from trackers.jit import jit
 
 __all__ = ["FixRegion", "LocalizationSpec", "Localizer", "wrap_angle"]
 
@@ -177,10 +183,28 @@ class LocalizationSpec:
         )
 
 
-def wrap_angle(a: float) -> float:
-    """Wrap an angle in rad to (-pi, pi]."""
-    w = math.remainder(a, 2.0 * math.pi)
+_TWO_PI = 2.0 * math.pi
+
+
+@jit
+def _wrap(a):
+    """:func:`wrap_angle` compiled: ``math.remainder(a, 2 pi)`` (exact; numba lacks it) from the
+    exact ``fmod``, then -pi -> pi."""
+    p = _TWO_PI
+    r = np.fmod(a, 2.0 * p)  # exact; differs from a by an even multiple of p: same parity
+    x = abs(r)
+    half = 0.5 * p
+    if x > half:
+        x -= p  # Sterbenz: exact for x in [p/2, 2p]
+        if x >= half:
+            x -= p
+    w = -x if math.copysign(1.0, r) < 0.0 else x  # the sign of a (fmod keeps it)
     return math.pi if w == -math.pi else w
+
+
+def wrap_angle(a: float) -> float:
+    """Wrap an angle in rad to (-pi, pi] (IEEE remainder by 2 pi, so exact)."""
+    return _wrap(float(a))
 
 
 STEP_CHUNK = 256
@@ -188,8 +212,17 @@ STEP_CHUNK = 256
 FIX_CHUNK = 64
 """Map-matching fixes' noise drawn from the generator at a time."""
 
+# Layout of a Localizer's state array: belief [x, y, yaw, P (3x3 row-major), v, omega] (the 14
+# floats of Localizer.belief), the fix phase, the counters and the next fix-noise row.
+_X, _Y, _TH, _P, _V, _W, _PHASE, _STEPS, _FIXES, _SLIPS, _KF = 0, 1, 2, 3, 12, 13, 14, 15, 16, 17, 18
+_STATE_SIZE = 19
+# Layout of its constants: wheel radius, wheel base, encoder noise^2, encoder floor^2, slip std,
+# fix rate, fix std (3), then the dt-dependent slip probability and reading variance factor.
+_C_R, _C_B, _C_EN2, _C_FL2, _C_SLIP, _C_RATE, _C_FIX, _C_PSLIP, _C_K2 = 0, 1, 2, 3, 4, 5, 6, 9, 10
 
-def _mul(a: tuple, b: tuple) -> tuple:
+
+@jit(inline="always")
+def _mul(a, b):
     """Row-major 3x3 product ``a @ b`` of 9-tuples."""
     a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
     b00, b01, b02, b10, b11, b12, b20, b21, b22 = b
@@ -201,7 +234,8 @@ def _mul(a: tuple, b: tuple) -> tuple:
             a20 * b02 + a21 * b12 + a22 * b22)
 
 
-def _mul_t(a: tuple, b: tuple) -> tuple:
+@jit(inline="always")
+def _mul_t(a, b):
     """Row-major 3x3 product ``a @ b.T`` of 9-tuples."""
     a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
     b00, b01, b02, b10, b11, b12, b20, b21, b22 = b
@@ -211,6 +245,143 @@ def _mul_t(a: tuple, b: tuple) -> tuple:
             a10 * b20 + a11 * b21 + a12 * b22,
             a20 * b00 + a21 * b01 + a22 * b02, a20 * b10 + a21 * b11 + a22 * b12,
             a20 * b20 + a21 * b21 + a22 * b22)
+
+
+@jit
+def _set_cov(s, p00, p01, p02, p11, p12, p22):
+    s[_P], s[_P + 1], s[_P + 2] = p00, p01, p02
+    s[_P + 3], s[_P + 4], s[_P + 5] = p01, p11, p12
+    s[_P + 6], s[_P + 7], s[_P + 8] = p02, p12, p22
+
+
+@jit
+def _fix(s, c, gf, tx, ty, tyaw, scale):
+    """EKF update of state ``s`` with an absolute pose measurement of std ``scale * fix_std``
+    (H = I, innovation yaw wrapped), Joseph form; the noise is row ``s[_KF]`` of ``gf``."""
+    kf = int(s[_KF])
+    s[_KF] = kf + 1
+    n0, n1, n2 = gf[kf, 0], gf[kf, 1], gf[kf, 2]
+    s0, s1, s2 = c[_C_FIX] * scale, c[_C_FIX + 1] * scale, c[_C_FIX + 2] * scale
+    x, y, th = s[_X], s[_Y], s[_TH]
+    y0 = tx + s0 * n0 - x
+    y1 = ty + s1 * n1 - y
+    y2 = _wrap(tyaw + s2 * n2 - th)
+    r0, r1, r2 = s0 * s0, s1 * s1, s2 * s2
+    p00, p01, p02, p11, p12, p22 = s[_P], s[_P + 1], s[_P + 2], s[_P + 4], s[_P + 5], s[_P + 8]
+    P = (p00, p01, p02, p01, p11, p12, p02, p12, p22)
+    # S^-1 by cofactors (S = P + R symmetric positive definite)
+    s00, s11, s22 = p00 + r0, p11 + r1, p22 + r2
+    c00, c01, c02 = s11 * s22 - p12 * p12, p02 * p12 - p01 * s22, p01 * p12 - p02 * s11
+    c11, c12, c22 = s00 * s22 - p02 * p02, p01 * p02 - s00 * p12, s00 * s11 - p01 * p01
+    inv = 1.0 / (s00 * c00 + p01 * c01 + p02 * c02)
+    c00, c01, c02, c11, c12, c22 = c00 * inv, c01 * inv, c02 * inv, c11 * inv, c12 * inv, c22 * inv
+    K = _mul(P, (c00, c01, c02, c01, c11, c12, c02, c12, c22))  # P S^-1
+    k00, k01, k02, k10, k11, k12, k20, k21, k22 = K
+    s[_X] = x + (k00 * y0 + k01 * y1 + k02 * y2)
+    s[_Y] = y + (k10 * y0 + k11 * y1 + k12 * y2)
+    s[_TH] = _wrap(th + (k20 * y0 + k21 * y1 + k22 * y2))
+    A = (1.0 - k00, -k01, -k02, -k10, 1.0 - k11, -k12, -k20, -k21, 1.0 - k22)  # I - K
+    KR = (k00 * r0, k01 * r1, k02 * r2, k10 * r0, k11 * r1, k12 * r2,
+          k20 * r0, k21 * r1, k22 * r2)
+    j0, j1, j2, j3, j4, j5, j6, j7, j8 = _mul_t(_mul(A, P), A)  # Joseph form: PSD
+    e0, e1, e2, e3, e4, e5, e6, e7, e8 = _mul_t(KR, K)
+    _set_cov(s, j0 + e0, 0.5 * ((j1 + e1) + (j3 + e3)), 0.5 * ((j2 + e2) + (j6 + e6)), j4 + e4,
+             0.5 * ((j5 + e5) + (j7 + e7)), j8 + e8)
+    s[_FIXES] += 1.0
+
+
+@jit
+def _period(s, c, regions, noise, k, gf, tl, tr, tx, ty, tyaw, dt):
+    """One period of the filter on state ``s`` (constants ``c``, fix regions (R, 6)
+    [xmin, xmax, ymin, ymax, rate_scale, std_scale]) with noise row ``k`` of ``noise``
+    (STEP_CHUNK, 6) [2 uniforms, 4 normals] and the fix noise ``gf``.
+
+    Returns 0.0, or the fix scale (> 0) of a fix that is due but finds ``gf`` used up: the
+    caller draws a new chunk and applies it with :func:`_fix` (the generator's order)."""
+    en2, fl2, p_slip, k2 = c[_C_EN2], c[_C_FL2], c[_C_PSLIP], c[_C_K2]
+    u0, u1 = noise[k, 0], noise[k, 1]
+    g0, g1, g2, g3 = noise[k, 2], noise[k, 3], noise[k, 4], noise[k, 5]
+    # --- encoders: true increment + random-walk noise + slip events
+    ml = tl + math.sqrt(en2 * abs(tl) + fl2) * g0
+    mr = tr + math.sqrt(en2 * abs(tr) + fl2) * g1
+    if u0 < p_slip:
+        ml += c[_C_SLIP] * g2 * tl
+        s[_SLIPS] += 1.0
+    if u1 < p_slip:
+        mr += c[_C_SLIP] * g3 * tr
+        s[_SLIPS] += 1.0
+    # Filter's variance of each reading: encoder + slip mixture + unmodelled physical slip.
+    vl = en2 * abs(ml) + fl2 + k2 * ml * ml
+    vr = en2 * abs(mr) + fl2 + k2 * mr * mr
+
+    # --- odometry: exact arc
+    r, b = c[_C_R], c[_C_B]
+    ds = 0.5 * r * (ml + mr)
+    dth = r * (mr - ml) / b
+    s[_V] = ds / dt
+    s[_W] = dth / dt
+    h = 0.5 * dth
+    if abs(h) < 1e-4:
+        kk = 1.0 - h * h / 6.0
+        dk = -h / 6.0  # d sinc(dth/2) / d dth, series
+    else:
+        sh, ch = math.sin(h), math.cos(h)
+        kk = sh / h
+        dk = 0.5 * (h * ch - sh) / (h * h)
+    th = s[_TH]
+    a = th + h
+    ca, sa = math.cos(a), math.sin(a)
+    chord = ds * kk
+    dx, dy = chord * ca, chord * sa
+    s[_X] += dx
+    s[_Y] += dy
+    s[_TH] = _wrap(th + dth)
+
+    # --- EKF prediction. d(dx, dy, dth)/d(ds, dth):
+    j0s, j0t = kk * ca, ds * dk * ca - 0.5 * dy
+    j1s, j1t = kk * sa, ds * dk * sa + 0.5 * dx
+    # chain through (ds, dth) = M (dl, dr), M = [[r/2, r/2], [-r/b, r/b]]
+    hr, rb = 0.5 * r, r / b
+    g0l, g0r = hr * j0s - rb * j0t, hr * j0s + rb * j0t
+    g1l, g1r = hr * j1s - rb * j1t, hr * j1s + rb * j1t
+    g2l, g2r = -rb, rb
+    q00 = g0l * g0l * vl + g0r * g0r * vr
+    q01 = g0l * g1l * vl + g0r * g1r * vr
+    q02 = g0l * g2l * vl + g0r * g2r * vr
+    q11 = g1l * g1l * vl + g1r * g1r * vr
+    q12 = g1l * g2l * vl + g1r * g2r * vr
+    q22 = g2l * g2l * vl + g2r * g2r * vr
+    # F = I + [(-dy, dx, 0)] in column 2 -> F P F^T = P + u p^T + p u^T + P22 u u^T
+    P00, P01, p0, P11, p1, p2 = s[_P], s[_P + 1], s[_P + 2], s[_P + 4], s[_P + 5], s[_P + 8]
+    _set_cov(s,
+             P00 - 2.0 * dy * p0 + dy * dy * p2 + q00,
+             P01 + dx * p0 - dy * p1 - dx * dy * p2 + q01,
+             p0 - dy * p2 + q02,
+             P11 + 2.0 * dx * p1 + dx * dx * p2 + q11,
+             p1 + dx * p2 + q12,
+             p2 + q22)
+    s[_STEPS] += 1.0
+
+    # --- map matching (region looked up at the true position; first match applies)
+    pending = 0.0
+    if c[_C_RATE] > 0.0:
+        rate_scale, std_scale = 1.0, 1.0
+        for i in range(regions.shape[0]):
+            if (regions[i, 0] <= tx < regions[i, 1]
+                    and regions[i, 2] <= ty < regions[i, 3]):
+                rate_scale, std_scale = regions[i, 4], regions[i, 5]
+                break
+        if rate_scale > 0.0:
+            s[_PHASE] += c[_C_RATE] * rate_scale * dt
+            if s[_PHASE] >= 1.0:
+                n = math.floor(s[_PHASE])
+                s[_PHASE] -= n
+                scale = std_scale / math.sqrt(n)
+                if int(s[_KF]) < gf.shape[0]:
+                    _fix(s, c, gf, tx, ty, tyaw, scale)
+                else:
+                    pending = scale
+    return pending
 
 
 class Localizer:
@@ -234,8 +405,8 @@ class Localizer:
     drawn when the previous one is used up. The estimate is thus a deterministic function of
     the generator's state at construction and of the inputs.
 
-    The state is held as Python floats (pose, the 6 distinct covariance entries, odometry):
-    one step is ~100 float operations, for which numpy's per-call overhead would dominate.
+    The state is one float64 array (belief, fix phase, counters) that a compiled kernel
+    advances each period (see the module docstring).
 
     Args:
         spec: noise and fix model.
@@ -262,34 +433,28 @@ class Localizer:
             raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         p0 = self._vector("initial_pose", initial_pose, 3)
         self._spec = spec
-        self._r = float(wheel_radius)
-        self._b = float(wheel_base)
         self._rng = rng
-        # Region bounds as plain tuples: the lookup runs every period.
-        self._regions = tuple((r.xmin, r.xmax, r.ymin, r.ymax, float(r.rate_scale),
-                               float(r.std_scale)) for r in spec.fix_regions)
-        self._fix_std = spec.fix_std
-        # Constants of the noise model (per-period ones depend on dt and are cached by dt).
-        self._en2 = spec.encoder_noise ** 2
-        self._fl2 = spec.encoder_floor ** 2
-        self._slip_std = float(spec.slip_std)
-        self._dt_cache: tuple[float, float, float] = (math.nan, 0.0, 0.0)  # dt, p_slip, k2
+        self._regions = np.array([(r.xmin, r.xmax, r.ymin, r.ymax, r.rate_scale, r.std_scale)
+                                  for r in spec.fix_regions], dtype=float).reshape(-1, 6)
+        self._c = np.array([wheel_radius, wheel_base, spec.encoder_noise ** 2,
+                            spec.encoder_floor ** 2, spec.slip_std, spec.fix_rate,
+                            *spec.fix_std, 0.0, 0.0], dtype=float)
+        self._dt = math.nan  # the dt of the per-period constants in _c
         init_std = np.array(spec.initial_std, dtype=float)
         e0 = init_std * rng.standard_normal(3)
-        self._x = float(p0[0] + e0[0])
-        self._y = float(p0[1] + e0[1])
-        self._th = wrap_angle(float(p0[2] + e0[2]))
+        s = self._s = np.zeros(_STATE_SIZE)
+        s[_X] = float(p0[0] + e0[0])
+        s[_Y] = float(p0[1] + e0[1])
+        s[_TH] = wrap_angle(float(p0[2] + e0[2]))
         v0, v1, v2 = (init_std**2).tolist()
-        self._P = (v0, 0.0, 0.0, v1, 0.0, v2)  # P00 P01 P02 P11 P12 P22
-        self._v = self._w = 0.0
-        self._phase = float(rng.random())
+        _set_cov(s, v0, 0.0, 0.0, v1, 0.0, v2)
+        s[_PHASE] = float(rng.random())
+        s[_KF] = FIX_CHUNK  # no fix noise drawn yet
+        self._belief = s[:_PHASE]  # view: [x, y, yaw, P (9), v, omega]
         self._t: float | None = None
-        self._n_steps = self._n_fixes = self._n_slips = 0
-        self._u: list = []  # per-period uniforms (rows of 2), drawn STEP_CHUNK at a time
-        self._g: list = []  # per-period normals (rows of 4)
-        self._k = 0  # next row of _u/_g
-        self._gf: list = []  # fix normals (rows of 3), drawn FIX_CHUNK at a time
-        self._kf = 0
+        self._noise = np.empty((STEP_CHUNK, 6))  # per period: 2 uniforms, 4 normals
+        self._k = STEP_CHUNK  # next row of _noise (none drawn yet)
+        self._gf = np.empty((FIX_CHUNK, 3))  # fix normals
 
     @staticmethod
     def _vector(name: str, value: np.ndarray, n: int) -> np.ndarray:
@@ -320,26 +485,31 @@ class Localizer:
     @property
     def pose(self) -> np.ndarray:
         """Believed pose (3,) [x m, y m, yaw rad in (-pi, pi]] in the map frame (a copy)."""
-        return np.array((self._x, self._y, self._th))
+        return self._s[_X:_P].copy()
 
     @property
     def cov(self) -> np.ndarray:
         """Covariance (3, 3) of the believed pose, symmetric PSD (a copy)."""
-        p00, p01, p02, p11, p12, p22 = self._P
-        return np.array(((p00, p01, p02), (p01, p11, p12), (p02, p12, p22)))
+        return self._s[_P:_V].reshape(3, 3).copy()
 
     @property
     def odom(self) -> np.ndarray:
         """Measured [v m/s, omega rad/s] over the last period (from the noisy encoders)."""
-        return np.array((self._v, self._w))
+        return self._s[_V:_PHASE].copy()
 
     def belief(self) -> tuple[float, ...]:
         """Everything the observation needs as 14 floats: pose [x, y, yaw], the covariance
         row-major (9) and odom [v, omega] (same values as :attr:`pose`, :attr:`cov`,
         :attr:`odom`, without building three arrays)."""
-        p00, p01, p02, p11, p12, p22 = self._P
-        return (self._x, self._y, self._th, p00, p01, p02, p01, p11, p12, p02, p12, p22,
-                self._v, self._w)
+        return tuple(self._belief.tolist())
+
+    @property
+    def belief_view(self) -> np.ndarray:
+        """The 14 floats of :meth:`belief` as a read-only float64 view of the internal state
+        (it changes with the next :meth:`step`; for compiled consumers such as the env)."""
+        v = self._belief.view()
+        v.setflags(write=False)
+        return v
 
     @property
     def t(self) -> float | None:
@@ -349,26 +519,17 @@ class Localizer:
     @property
     def stats(self) -> dict[str, int]:
         """Counters: steps, fixes (fix updates applied), slip_events (injected, both wheels)."""
-        return {"steps": self._n_steps, "fixes": self._n_fixes, "slip_events": self._n_slips}
+        s = self._s
+        return {"steps": int(s[_STEPS]), "fixes": int(s[_FIXES]), "slip_events": int(s[_SLIPS])}
 
     def fix_conditions(self, x: float, y: float) -> tuple[float, float]:
         """(rate_scale, std_scale) of map matching at the world point (x, y)."""
-        for xmin, xmax, ymin, ymax, rate_scale, std_scale in self._regions:
+        for xmin, xmax, ymin, ymax, rate_scale, std_scale in self._regions.tolist():
             if xmin <= x < xmax and ymin <= y < ymax:
                 return rate_scale, std_scale
         return 1.0, 1.0
 
     # ------------------------------------------------------------------ update
-    def _noise_row(self) -> tuple[list, list]:
-        """This period's (2 uniforms, 4 normals), refilling the chunk when it is used up."""
-        k = self._k
-        if k >= len(self._u):
-            self._u = self._rng.random((STEP_CHUNK, 2)).tolist()
-            self._g = self._rng.standard_normal((STEP_CHUNK, 4)).tolist()
-            k = 0
-        self._k = k + 1
-        return self._u[k], self._g[k]
-
     def step(self, wheel_dphi: np.ndarray, true_pose: np.ndarray, t: float, dt: float) -> None:
         """Advance the estimate over one period of length ``dt`` ending at time ``t`` (s).
 
@@ -378,127 +539,38 @@ class Localizer:
         Bad input raises ValueError before any state changes.
         """
         tl, tr = self._floats("wheel_dphi", wheel_dphi, 2)
-        tp = self._floats("true_pose", true_pose, 3)
+        tx, ty, tyaw = self._floats("true_pose", true_pose, 3)
         if not (type(t) is float or _is_real(t)) or not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t!r}")
         if self._t is not None and t < self._t:
             raise ValueError(f"t must not decrease, got t={t!r} after {self._t!r}")
         if not (type(dt) is float or _is_real(dt)) or not math.isfinite(dt) or dt <= 0:
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
-        spec = self._spec
-        dtc, p_slip, k2 = self._dt_cache
-        if dt != dtc:
+        self.step_validated(tl, tr, tx, ty, tyaw, float(t), float(dt))
+
+    def step_validated(self, tl: float, tr: float, tx: float, ty: float, tyaw: float, t: float,
+                       dt: float) -> None:
+        """:meth:`step` for a trusted caller (the env) that passes finite floats: wheel
+        increments ``tl``, ``tr`` (rad), true pose ``tx``, ``ty``, ``tyaw``, ``t`` not before
+        the last step and ``dt > 0``; nothing is checked."""
+        if dt != self._dt:
+            spec = self._spec
             p_slip = -math.expm1(-spec.slip_rate * dt)
             # Filter's variance factor of each reading: slip mixture + unmodelled physical slip.
-            k2 = p_slip * spec.slip_std**2 + spec.unmodelled_slip**2
-            self._dt_cache = (dt, p_slip, k2)
-
-        # --- encoders: true increment + random-walk noise + slip events
-        (u0, u1), (g0, g1, g2, g3) = self._noise_row()
-        en2, fl2 = self._en2, self._fl2
-        ml = tl + math.sqrt(en2 * abs(tl) + fl2) * g0
-        mr = tr + math.sqrt(en2 * abs(tr) + fl2) * g1
-        if u0 < p_slip:
-            ml += self._slip_std * g2 * tl
-            self._n_slips += 1
-        if u1 < p_slip:
-            mr += self._slip_std * g3 * tr
-            self._n_slips += 1
-        # Filter's variance of each reading: encoder + slip mixture + unmodelled physical slip.
-        vl = en2 * abs(ml) + fl2 + k2 * ml * ml
-        vr = en2 * abs(mr) + fl2 + k2 * mr * mr
-
-        # --- odometry: exact arc
-        r, b = self._r, self._b
-        ds = 0.5 * r * (ml + mr)
-        dth = r * (mr - ml) / b
-        self._v = ds / dt
-        self._w = dth / dt
-        h = 0.5 * dth
-        if abs(h) < 1e-4:
-            k = 1.0 - h * h / 6.0
-            dk = -h / 6.0  # d sinc(dth/2) / d dth, series
-        else:
-            sh, ch = math.sin(h), math.cos(h)
-            k = sh / h
-            dk = 0.5 * (h * ch - sh) / (h * h)
-        a = self._th + h
-        ca, sa = math.cos(a), math.sin(a)
-        chord = ds * k
-        dx, dy = chord * ca, chord * sa
-        self._x += dx
-        self._y += dy
-        self._th = wrap_angle(self._th + dth)
-
-        # --- EKF prediction. d(dx, dy, dth)/d(ds, dth):
-        j0s, j0t = k * ca, ds * dk * ca - 0.5 * dy
-        j1s, j1t = k * sa, ds * dk * sa + 0.5 * dx
-        # chain through (ds, dth) = M (dl, dr), M = [[r/2, r/2], [-r/b, r/b]]
-        hr, rb = 0.5 * r, r / b
-        g0l, g0r = hr * j0s - rb * j0t, hr * j0s + rb * j0t
-        g1l, g1r = hr * j1s - rb * j1t, hr * j1s + rb * j1t
-        g2l, g2r = -rb, rb
-        q00 = g0l * g0l * vl + g0r * g0r * vr
-        q01 = g0l * g1l * vl + g0r * g1r * vr
-        q02 = g0l * g2l * vl + g0r * g2r * vr
-        q11 = g1l * g1l * vl + g1r * g1r * vr
-        q12 = g1l * g2l * vl + g1r * g2r * vr
-        q22 = g2l * g2l * vl + g2r * g2r * vr
-        # F = I + [(-dy, dx, 0)] in column 2 -> F P F^T = P + u p^T + p u^T + P22 u u^T
-        P00, P01, p0, P11, p1, p2 = self._P
-        self._P = (
-            P00 - 2.0 * dy * p0 + dy * dy * p2 + q00,
-            P01 + dx * p0 - dy * p1 - dx * dy * p2 + q01,
-            p0 - dy * p2 + q02,
-            P11 + 2.0 * dx * p1 + dx * dx * p2 + q11,
-            p1 + dx * p2 + q12,
-            p2 + q22,
-        )
-
-        # --- map matching
-        if spec.fix_rate > 0.0:
-            rate_scale, std_scale = self.fix_conditions(tp[0], tp[1])
-            if rate_scale > 0.0:
-                self._phase += spec.fix_rate * rate_scale * dt
-                if self._phase >= 1.0:
-                    n = math.floor(self._phase)
-                    self._phase -= n
-                    self._fix(tp, std_scale / math.sqrt(n))
-        self._n_steps += 1
-        self._t = float(t)
-
-    def _fix(self, true_pose: list[float], scale: float) -> None:
-        """EKF update with an absolute pose measurement of std ``scale * fix_std`` (H = I,
-        innovation yaw wrapped), Joseph form."""
-        kf = self._kf
-        if kf >= len(self._gf):
-            self._gf = self._rng.standard_normal((FIX_CHUNK, 3)).tolist()
-            kf = 0
-        self._kf = kf + 1
-        n0, n1, n2 = self._gf[kf]
-        f0, f1, f2 = self._fix_std
-        s0, s1, s2 = f0 * scale, f1 * scale, f2 * scale
-        y0 = true_pose[0] + s0 * n0 - self._x
-        y1 = true_pose[1] + s1 * n1 - self._y
-        y2 = wrap_angle(true_pose[2] + s2 * n2 - self._th)
-        r0, r1, r2 = s0 * s0, s1 * s1, s2 * s2
-        p00, p01, p02, p11, p12, p22 = self._P
-        P = (p00, p01, p02, p01, p11, p12, p02, p12, p22)
-        # S^-1 by cofactors (S = P + R symmetric positive definite)
-        s00, s11, s22 = p00 + r0, p11 + r1, p22 + r2
-        c00, c01, c02 = s11 * s22 - p12 * p12, p02 * p12 - p01 * s22, p01 * p12 - p02 * s11
-        c11, c12, c22 = s00 * s22 - p02 * p02, p01 * p02 - s00 * p12, s00 * s11 - p01 * p01
-        inv = 1.0 / (s00 * c00 + p01 * c01 + p02 * c02)
-        c00, c01, c02, c11, c12, c22 = (c * inv for c in (c00, c01, c02, c11, c12, c22))
-        K = _mul(P, (c00, c01, c02, c01, c11, c12, c02, c12, c22))  # P S^-1
-        k00, k01, k02, k10, k11, k12, k20, k21, k22 = K
-        self._x += k00 * y0 + k01 * y1 + k02 * y2
-        self._y += k10 * y0 + k11 * y1 + k12 * y2
-        self._th = wrap_angle(self._th + k20 * y0 + k21 * y1 + k22 * y2)
-        A = (1.0 - k00, -k01, -k02, -k10, 1.0 - k11, -k12, -k20, -k21, 1.0 - k22)  # I - K
-        KR = (k00 * r0, k01 * r1, k02 * r2, k10 * r0, k11 * r1, k12 * r2,
-              k20 * r0, k21 * r1, k22 * r2)
-        J = [a + b for a, b in zip(_mul_t(_mul(A, P), A), _mul_t(KR, K))]  # Joseph form: PSD
-        self._P = (J[0], 0.5 * (J[1] + J[3]), 0.5 * (J[2] + J[6]), J[4], 0.5 * (J[5] + J[7]),
-                   J[8])
-        self._n_fixes += 1
+            self._c[_C_PSLIP] = p_slip
+            self._c[_C_K2] = p_slip * spec.slip_std**2 + spec.unmodelled_slip**2
+            self._dt = dt
+        k = self._k
+        if k >= STEP_CHUNK:
+            rng = self._rng
+            self._noise[:, :2] = rng.random((STEP_CHUNK, 2))
+            self._noise[:, 2:] = rng.standard_normal((STEP_CHUNK, 4))
+            k = 0
+        self._k = k + 1
+        scale = _period(self._s, self._c, self._regions, self._noise, k, self._gf, tl, tr, tx,
+                        ty, tyaw, dt)
+        if scale > 0.0:  # a fix is due and its noise chunk is used up
+            self._gf[:] = self._rng.standard_normal((FIX_CHUNK, 3))
+            self._s[_KF] = 0.0
+            _fix(self._s, self._c, self._gf, tx, ty, tyaw, scale)
+        self._t = t

@@ -95,6 +95,8 @@ class Network:
         self._agents = tuple(names)
         self._index = {a: i for i, a in enumerate(names)}
         self._pos = np.full((len(names), 2), np.nan)
+        # per sender: the receivers' indices and names, in the order of agents
+        self._others = [[(j, b) for j, b in enumerate(names) if j != i] for i in range(len(names))]
         self._inbox: dict[str, list[tuple[float, int, float, object]]] = {a: [] for a in names}
         self._seq = 0
         self._stats = {a: dict.fromkeys(_STAT_KEYS, 0) for a in names}
@@ -142,11 +144,16 @@ class Network:
         for name, xy in positions.items():
             i = self._check_agent(name, "position")
             a = np.asarray(xy, dtype=float)
-            if a.shape != (2,) or not np.isfinite(a).all():
+            if a.shape != (2,):
                 raise ValueError(f"position of {name!r} must be a finite (2,) array, got {xy!r}")
-            new.append((i, a))
-        for i, a in new:
-            self._pos[i] = a
+            x, y = a.tolist()  # Python floats: cheaper than numpy calls on two numbers
+            if not (math.isfinite(x) and math.isfinite(y)):
+                raise ValueError(f"position of {name!r} must be a finite (2,) array, got {xy!r}")
+            new.append((i, x, y))
+        pos = self._pos
+        for i, x, y in new:
+            pos[i, 0] = x
+            pos[i, 1] = y
 
     def send(self, sender: str, payload: object, t: float) -> int:
         """Broadcast ``payload`` at time ``t`` (s) to every other agent; return the number of
@@ -155,30 +162,31 @@ class Network:
         i = self._check_agent(sender, "sender")
         t = self._check_time(t)
         spec = self._spec
-        n = len(self._agents)
-        others = [j for j in range(n) if j != i]
+        others = self._others[i]
         if spec.max_range < math.inf and others:
-            pos = self._pos[[i, *others]]
-            missing = [self._agents[k] for k, p in zip([i, *others], pos) if np.isnan(p[0])]
+            idx = [i, *(j for j, _ in others)]
+            pos = self._pos[idx]
+            missing = [self._agents[k] for k, p in zip(idx, pos) if np.isnan(p[0])]
             if missing:
                 raise ValueError(f"no position set for agent(s) {missing}; call update_positions")
-            in_range = np.hypot(*(pos[1:] - pos[0]).T) <= spec.max_range
+            in_range = (np.hypot(*(pos[1:] - pos[0]).T) <= spec.max_range).tolist()
         else:
-            in_range = np.ones(len(others), dtype=bool)
-        u = self._rng.random((len(others), 2))
+            in_range = None
+        u = self._rng.random((len(others), 2)).tolist()
         seq = self._seq
         self._seq += 1
         st = self._stats[sender]
         st["sent"] += 1
         queued = 0
-        for k, j in enumerate(others):
-            if not in_range[k]:
+        for k, (_, name) in enumerate(others):
+            u_drop, u_lat = u[k]
+            if in_range is not None and not in_range[k]:
                 st["out_of_range"] += 1
-            elif u[k, 0] < spec.drop_prob:
+            elif u_drop < spec.drop_prob:
                 st["dropped"] += 1
             else:
-                lat = spec.latency_mean + spec.latency_jitter * (2.0 * u[k, 1] - 1.0)
-                heapq.heappush(self._inbox[self._agents[j]], (t + lat, seq, lat, payload))
+                lat = spec.latency_mean + spec.latency_jitter * (2.0 * u_lat - 1.0)
+                heapq.heappush(self._inbox[name], (t + lat, seq, lat, payload))
                 queued += 1
         st["queued"] += queued
         return queued

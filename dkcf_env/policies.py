@@ -11,24 +11,128 @@ none is), turns towards it and drives at a speed that falls with the free distan
 When the scan shows the robot has not moved for ``stuck_after`` seconds, it backs up, turns
 towards the most open side and picks a new waypoint; an unreached waypoint is dropped after
 ``waypoint_timeout`` seconds.
+
+The per-scan work (corridor test of every heading, the stuck test, the choice of heading) is
+two compiled kernels; waypoints and the final command stay in Python.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from dkcf_env.lidar import beam_angles
 from dkcf_env.scenario import RobotSpec, Scenario, get_scenario
+from trackers.jit import jit
 
 __all__ = ["ExplorerConfig", "ExplorerPolicy", "make_explorers", "run_explorer_episode"]
 
 
 def _wrap(a):
     return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+_wrap_jit = jit(inline="always")(_wrap)
+
+
+@jit
+def _scan_test(scan, beam_start, pair_head, pair_abs_sin, pair_cos, half_width, rmax,
+               n_headings, ring, slot, oldest):
+    """Free distance of every heading in ``scan`` (n,) float64, and the stuck test.
+
+    The (heading, beam) pairs with the beam in front of the heading are grouped by beam
+    (``beam_start`` (n + 1,)) and, within a beam, sorted by ``|sin(beam - heading)|``; a pair
+    blocks when ``|r sin| < half_width`` and ``r cos > 0``, and the free distance of a heading is
+    the least ``r cos`` of its blocking pairs (``rmax`` when none). For a beam with r > 0,
+    ``r |sin|`` grows along its sorted pairs (rounding is monotonic), so the walk stops at the
+    first pair that is too far aside: the same minimum as testing every pair.
+
+    Stuck test (when ``slot >= 0``): ``scan`` is stored in ``ring[slot]``; with ``oldest >= 0``
+    the result says whether the median of ``|scan - ring[oldest]|`` exceeds 0.01 (decided by
+    counting, exactly as np.median would). Returns ``(free (n_headings,) new, moved)``, moved
+    True when not tested."""
+    free = np.full(n_headings, rmax)
+    for j in range(scan.shape[0]):
+        r = scan[j]
+        if not r > 0.0:  # r <= 0 or NaN: r cos is never > 0
+            continue
+        for p in range(beam_start[j], beam_start[j + 1]):
+            if not r * pair_abs_sin[p] < half_width:
+                break
+            forward = r * pair_cos[p]
+            h = pair_head[p]
+            if forward > 0.0 and forward < free[h]:
+                free[h] = forward
+    moved = True
+    if slot >= 0:
+        ring[slot] = scan
+        if oldest >= 0:
+            moved = _changed(scan, ring[oldest])
+    return free, moved
+
+
+@jit
+def _changed(scan, old):
+    """``np.median(np.abs(scan - old)) > 0.01``, from counting (and, when exactly half of the
+    changes exceed 0.01, from the two middle order statistics)."""
+    n = scan.shape[0]
+    above = 0
+    nan = False
+    lo_max, hi_min = -np.inf, np.inf  # largest change <= 0.01, smallest > 0.01
+    for j in range(n):
+        c = abs(scan[j] - old[j])
+        if c > 0.01:
+            above += 1
+            hi_min = min(hi_min, c)
+        elif c <= 0.01:
+            lo_max = max(lo_max, c)
+        else:
+            nan = True
+    if 2 * above > n + 1:
+        return True
+    if 2 * above < n - 1:
+        return False
+    if nan or n == 0:  # the median of changes with a NaN is NaN
+        return False
+    if n % 2 == 1:  # the middle change is the least above 0.01, or the largest not above
+        return 2 * above == n + 1
+    return (lo_max + hi_min) / 2.0 > 0.01
+
+
+@jit
+def _steer(free, heads, dx, dy, yaw, lookahead, reach_radius, expired):
+    """Heading (one of ``heads``, rad) and the free distance ``ahead`` along it towards the goal
+    ``(dx, dy)`` (map frame, from the robot) at robot yaw ``yaw``: the open heading
+    (``free >= min(lookahead, distance)``) closest to the goal bearing (first on ties), else
+    the most open one. Returns ``(False, 0, 0)`` instead when the goal is closer than
+    ``reach_radius`` or ``expired``: the caller draws a new one."""
+    d = np.hypot(dx, dy)
+    if d < reach_radius or expired:
+        return False, 0.0, 0.0
+    bearing = _wrap_jit(math.atan2(dy, dx) - yaw)
+    need = d if d < lookahead else lookahead  # noqa: FURB136 - Python's min(lookahead, d)
+    n = heads.shape[0]
+    best, k = np.inf, -1
+    for i in range(n):
+        if free[i] >= need:
+            c = abs(_wrap_jit(heads[i] - bearing))
+            if k < 0 or c < best or (np.isnan(c) and not np.isnan(best)):
+                best, k = c, i
+    if k < 0:  # none open: argmax (first maximum, a NaN first)
+        k = 0
+        for i in range(1, n):
+            if np.isnan(free[k]):
+                break
+            if free[i] > free[k] or np.isnan(free[i]):
+                k = i
+    heading = heads[k]
+    m = 0
+    for i in range(1, n):  # argmin |heads - heading|
+        if abs(heads[i] - heading) < abs(heads[m] - heading):
+            m = i
+    return True, heading, free[m]
 
 
 @dataclass(frozen=True)
@@ -97,19 +201,22 @@ class ExplorerPolicy:
         self._angles = beam_angles(spec.lidar)
         self._heads = np.linspace(-config.max_heading, config.max_heading, config.n_headings)
         # Only (heading, beam) pairs with the beam in front of the heading (cos > 0) can block
-        # it, so the corridor test runs on those pairs alone: flat arrays grouped by heading.
+        # it: grouped by beam, each beam's pairs by increasing |sin| (see _scan_test).
         rel = self._angles[None, :] - self._heads[:, None]
         front = np.cos(rel) > 0.0
-        self._pair_beam = np.nonzero(front)[1]
-        self._pair_sin = np.sin(rel)[front]
-        self._pair_cos = np.cos(rel)[front]
-        counts = front.sum(axis=1)
-        self._pair_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        self._heading_seen = counts > 0  # False: no beam within 90 degrees (narrow lidar)
-        self._all_seen = bool(self._heading_seen.all())
+        head, beam = np.nonzero(front)
+        abs_sin = np.abs(np.sin(rel)[front])
+        order = np.lexsort((abs_sin, beam))
+        self._pair_head = head[order].astype(np.int64)
+        self._pair_abs_sin = abs_sin[order]
+        self._pair_cos = np.cos(rel)[front][order]
+        self._beam_start = np.searchsorted(beam[order], np.arange(len(self._angles) + 1)
+                                           ).astype(np.int64)
         self._half_width = spec.radius + config.clearance
         self._stuck_n = max(2, round(config.stuck_after / self.dt))
-        self._scans: deque[np.ndarray] = deque(maxlen=self._stuck_n)
+        # the last stuck_n scans (a ring: _n_scans of them from row _first_scan on)
+        self._scans = np.zeros((self._stuck_n, len(self._angles)))
+        self._first_scan = self._n_scans = 0
         self.waypoint: np.ndarray | None = None
         self._waypoint_age = 0.0
         self._escape_left = 0.0
@@ -141,69 +248,56 @@ class ExplorerPolicy:
 
     # ------------------------------------------------------------------ control
     def _free_distance(self, scan: np.ndarray) -> np.ndarray:
-        """(n_headings,) distance the robot-wide corridor along each heading is free (m)."""
-        rmax = self.spec.lidar.range_max
-        r = scan[self._pair_beam]
-        forward = r * self._pair_cos
-        blocked = np.abs(r * self._pair_sin) < self._half_width
-        blocked &= forward > 0.0
-        values = np.where(blocked, forward, rmax)
-        if len(values) == 0:
-            return np.full(len(self._heads), rmax)
-        # a heading no blocked beam limits is free out to range_max (behind-beams never block)
-        free = np.minimum.reduceat(values, np.minimum(self._pair_start, len(values) - 1))
-        return free if self._all_seen else np.where(self._heading_seen, free, rmax)
+        """(n_headings,) distance the robot-wide corridor along each heading is free (m);
+        ``scan`` (n_beams,) float64."""
+        return _scan_test(scan, self._beam_start, self._pair_head, self._pair_abs_sin,
+                          self._pair_cos, self._half_width, self.spec.lidar.range_max,
+                          len(self._heads), self._scans, -1, -1)[0]
 
-    def _moved(self, scan: np.ndarray) -> bool:
-        """False when the scan has hardly changed over the last stuck_after seconds."""
-        self._scans.append(scan)
-        if len(self._scans) < self._stuck_n:
-            return True
-        change = np.abs(scan - self._scans[0])
-        # median > 0.01 decided by counting, exactly: with more than half of the values above
-        # 0.01 both middle order statistics are; with fewer than half, neither is.
-        above, n = int(np.count_nonzero(change > 0.01)), len(change)
-        if 2 * above > n + 1:
-            return True
-        if 2 * above < n - 1:
-            return False
-        return float(np.median(change)) > 0.01
+    def _push_scan(self) -> tuple[int, int]:
+        """Make room for the next scan in the ring: ``(its row, row of the scan stuck_n - 1
+        scans before it, or -1 while fewer are kept)``."""
+        n, first, count = self._stuck_n, self._first_scan, self._n_scans
+        if count < n:
+            self._n_scans = count + 1
+            return (first + count) % n, first if count + 1 == n else -1
+        self._first_scan = (first + 1) % n  # the oldest scan is dropped
+        return first, self._first_scan
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         cfg, spec = self.config, self.spec
-        scan = np.asarray(obs["scan"], dtype=float)
+        scan = np.ascontiguousarray(obs["scan"], dtype=float)
         pose = np.asarray(obs["pose"], dtype=float)
-        xy, yaw = pose[:2], float(pose[2])
+        xy = pose[:2]
         if self.waypoint is None:
             self._new_waypoint(xy)
         self._waypoint_age += self.dt
 
-        free = self._free_distance(scan)
         if self._escape_left > 0.0:
             self._escape_left -= self.dt
             return np.array([-0.3 * spec.v_max, self._escape_turn * 0.6 * spec.omega_max],
                             dtype=np.float32)
-        if not self._moved(scan):
+        slot, oldest = self._push_scan()
+        free, moved = _scan_test(scan, self._beam_start, self._pair_head, self._pair_abs_sin,
+                                 self._pair_cos, self._half_width, spec.lidar.range_max,
+                                 len(self._heads), self._scans, slot, oldest)
+        if not moved:
             self.n_escapes += 1
             self._escape_left = cfg.backup_time
             left, right = free[self._heads > 0].max(), free[self._heads < 0].max()
             self._escape_turn = 1.0 if left >= right else -1.0
-            self._scans.clear()
+            self._first_scan = self._n_scans = 0
             self._new_waypoint(xy)
             return np.array([-0.3 * spec.v_max, 0.0], dtype=np.float32)
 
-        to_goal = self.waypoint - xy
-        if np.hypot(*to_goal) < cfg.reach_radius or self._waypoint_age > cfg.waypoint_timeout:
-            to_goal = self._new_waypoint(xy) - xy
-        bearing = float(_wrap(math.atan2(to_goal[1], to_goal[0]) - yaw))
-        need = min(cfg.lookahead, float(np.hypot(*to_goal)))
-        open_ = free >= need
-        if open_.any():
-            cost = np.abs(_wrap(self._heads - bearing))
-            heading = float(self._heads[np.argmin(np.where(open_, cost, np.inf))])
-        else:
-            heading = float(self._heads[np.argmax(free)])
-        ahead = float(free[np.argmin(np.abs(self._heads - heading))])
+        px, py, yaw = pose.tolist()
+        wx, wy = self.waypoint.tolist()
+        ok, heading, ahead = _steer(free, self._heads, wx - px, wy - py, yaw, cfg.lookahead,
+                                    cfg.reach_radius, self._waypoint_age > cfg.waypoint_timeout)
+        if not ok:
+            wx, wy = self._new_waypoint(xy).tolist()
+            ok, heading, ahead = _steer(free, self._heads, wx - px, wy - py, yaw,
+                                        cfg.lookahead, -np.inf, False)
         slow = min(1.0, max(0.0, (ahead - 0.2) / 1.2))
         align = max(0.0, math.cos(heading)) ** 2
         v = cfg.speed_fraction * spec.v_max * slow * align

@@ -78,7 +78,9 @@ def make_scenario(
 
 
 class _Recorder:
-    """Accumulates one episode frame by frame into preallocated / per-frame lists."""
+    """Accumulates one episode frame by frame: the truth as references to the env's per-step
+    observation and info arrays (fresh every step, never written after), stacked into the
+    preallocated arrays once at :meth:`finish`; agents' outputs in per-frame lists."""
 
     def __init__(self, agents: Sequence[str], n_frames: int, n_objects: int, n_beams: int):
         n = len(agents)
@@ -96,26 +98,35 @@ class _Recorder:
         self.det_R = {a: [] for a in agents}
         self.tracks = {(a, v): [] for a in agents for v in VIEWS}
         self.messages = {c: np.zeros((n_frames, n), np.int64) for c in MESSAGE_COUNTERS}
-        self._column: dict[int, int] | None = None  # object id -> column of object_ids
+        self._frames: list[tuple[int, float, Mapping, Mapping]] = []  # (k, t, obs, infos)
 
     def truth(self, k: int, t: float, obs: Mapping, infos: Mapping) -> None:
-        self.t[k] = t
-        for i, a in enumerate(self.agents):
-            info = infos[a]
-            objects = info["objects"]
-            if i == 0:
-                self.object_ids[:] = objects["ids"]
-                self.object_pos[k] = objects["pos"]
-                self.object_vel[k] = objects["vel"]
-                if self._column is None:
-                    self._column = {int(o): j for j, o in enumerate(self.object_ids)}
-            visible = info["visible"]
-            if len(visible):
-                self.visible[k, i, [self._column[int(o)] for o in visible]] = True
-            self.true_pose[k, i] = info["true_pose"]
-            self.pose[k, i] = obs[a]["pose"]
-            self.pose_cov[k, i] = obs[a]["pose_cov"]
-            self.scans[k, i] = obs[a]["scan"]
+        """Keep frame ``k``'s truth and observations (copied into the arrays at finish)."""
+        self._frames.append((k, t, obs, infos))
+
+    def _fill_truth(self) -> None:
+        """Stack the kept frames into the truth arrays (object ids and their columns from the
+        first agent's infos: ids of the last frame, columns of the first)."""
+        frames, self._frames = self._frames, []
+        if not frames:
+            return
+        agents = self.agents
+        ks = [f[0] for f in frames]
+        self.t[ks] = [f[1] for f in frames]
+        first = [f[3][agents[0]]["objects"] for f in frames]
+        self.object_ids[:] = first[-1]["ids"]
+        self.object_pos[ks] = np.array([o["pos"] for o in first])
+        self.object_vel[ks] = np.array([o["vel"] for o in first])
+        column = {int(o): j for j, o in enumerate(first[0]["ids"])}
+        for name, src, key in (("true_pose", 3, "true_pose"), ("pose", 2, "pose"),
+                               ("pose_cov", 2, "pose_cov"), ("scans", 2, "scan")):
+            out = getattr(self, name)
+            out[ks] = np.array([[f[src][a][key] for a in agents] for f in frames])
+        vis = [(k, i, o) for k, _, _, infos in frames for i, a in enumerate(agents)
+               for o in infos[a]["visible"].tolist()]
+        if vis:
+            rows, agent_idx, ids = zip(*vis)
+            self.visible[rows, agent_idx, [column[int(o)] for o in ids]] = True
 
     def agents_frame(self, agents: Mapping) -> None:
         """Append every agent's detections and local / global tracks of this frame."""
@@ -127,6 +138,7 @@ class _Recorder:
             self.tracks[(a, "global")].append(agent.global_tracks())
 
     def finish(self, scenario: Scenario, variant: str, seed: int) -> Recording:
+        self._fill_truth()
         return Recording(
             scenario_name=scenario.name,
             variant=variant,

@@ -136,3 +136,49 @@ def test_explorer_turns_away_from_a_wall_ahead():
            "pose_cov": np.eye(3, dtype=np.float32), "odom": np.zeros(2, np.float32)}
     v, w = pol(obs)
     assert abs(w) > 1.0 and v < 0.1
+
+
+def _brute_free(pol, scan):
+    """Free distance per heading by testing every (heading, beam) pair with numpy."""
+    rel = pol._angles[None, :] - pol._heads[:, None]
+    r = scan[None, :].astype(float)
+    fwd = r * np.cos(rel)
+    blocked = (np.abs(r * np.sin(rel)) < pol._half_width) & (fwd > 0.0) & (np.cos(rel) > 0.0)
+    rmax = pol.spec.lidar.range_max
+    return np.where(blocked, fwd, rmax).min(axis=1, initial=rmax)
+
+
+@pytest.mark.parametrize("fov", [2.0 * math.pi, 1.0])
+def test_free_distance_equals_every_pair_tested(fov):
+    """The sorted per-beam walk of the compiled corridor test finds exactly the brute-force
+    minimum (bit for bit), also with r = 0, no-return beams and a narrow lidar whose outer
+    headings see no beam."""
+    from dkcf_env.policies import ExplorerPolicy
+    from dkcf_env.scenario import LidarSpec
+
+    sc = _one_robot(lidar=LidarSpec(fov=fov, n_beams=90))
+    pol = ExplorerPolicy(sc, 0, np.random.default_rng(0))
+    rng = np.random.default_rng(3)
+    rmax = sc.robots[0].lidar.range_max
+    for k in range(200):
+        scan = rng.uniform(0.0, rmax, 90) if k % 2 else rng.choice([0.0, 0.1, 0.3, 2.0, rmax], 90)
+        np.testing.assert_array_equal(pol._free_distance(scan), _brute_free(pol, scan))
+    assert (pol._free_distance(np.full(90, 0.2)) < rmax).any()
+
+
+def test_stuck_test_equals_the_median_rule():
+    """_changed decides median(|a - b|) > 0.01 as np.median does: odd and even lengths, exactly
+    half of the changes above the threshold, ties, NaN and the empty scan."""
+    from dkcf_env.policies import _changed as changed
+
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 6, 7, 360):
+        for _ in range(300):
+            a = rng.uniform(0, 1, n)
+            b = a + rng.choice([0.0, 0.005, 0.01, 0.02, rng.uniform(0.0, 0.03)], n)
+            assert changed(a, b) == (np.median(np.abs(a - b)) > 0.01)
+    a = np.zeros(4)
+    assert not changed(a, np.array([0.0, 0.0, 0.02, 0.03]))  # median 0.01: not above
+    assert changed(a, np.array([0.0, 0.0101, 0.02, 0.03]))
+    assert not changed(a, np.array([0.0, np.nan, 0.02, 0.03]))
+    assert not changed(np.zeros(0), np.zeros(0))

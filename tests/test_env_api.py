@@ -193,18 +193,19 @@ def test_localizer_gets_the_true_wheel_increments():
     u = env.unwrapped
     assert all(isinstance(loc, Localizer) for loc in u.localizers)
     seen = []
-    original = Localizer.step
+    original = Localizer.step_validated  # the env's (trusted, float) entry point
 
-    def spy(self, wheel_dphi, true_pose, t, dt):
-        seen.append((self, np.array(wheel_dphi), np.array(true_pose), t, dt))
-        return original(self, wheel_dphi, true_pose, t, dt)
+    def spy(self, tl, tr, tx, ty, tyaw, t, dt):
+        assert all(type(v) is float for v in (tl, tr, tx, ty, tyaw, t, dt))
+        seen.append((self, np.array([tl, tr]), np.array([tx, ty, tyaw]), t, dt))
+        return original(self, tl, tr, tx, ty, tyaw, t, dt)
 
     q0 = u.data.qpos[u.scene.wheel_qpos].copy()
-    Localizer.step = spy
+    Localizer.step_validated = spy
     try:
         _, _, _, _, infos = env.step({a: np.array([0.4, 0.5]) for a in env.agents})
     finally:
-        Localizer.step = original
+        Localizer.step_validated = original
     q1 = u.data.qpos[u.scene.wheel_qpos]
     assert [s[0] for s in seen] == list(u.localizers)
     for i, (_, dphi, pose, t, dt) in enumerate(seen):
@@ -254,3 +255,36 @@ def test_streams_are_independent_of_each_other():
     np.testing.assert_array_equal(p1, p2)
     assert n1 == n2
     assert not np.array_equal(o1["robot_0"]["scan"], o2["robot_0"]["scan"])
+
+
+def test_visible_and_belief_kernels():
+    """Visible ids per robot are the sorted objects some beam hit (other geoms and misses
+    ignored); the belief buffer is the float32 clip of the filter's 14 floats, NaN kept."""
+    import importlib
+
+    envmod = importlib.import_module("dkcf_env.env")
+    geom_object = np.array([3, 0, 3, 2, 1, 3, 3])  # 3 objects; 3 = not an object
+    geom = np.array([[-1, 4, 4, 1, 5], [-1, -1, -1, -1, -1], [3, 2, 0, 6, 1]], dtype=np.int32)
+    ids, counts = envmod._visible(geom, geom_object, 3)
+    got = [ids[i, :counts[i]].tolist() for i in range(3)]
+    assert got == [[0, 1], [], [0, 2]]
+    hi = np.array([1.0, 2.0, 3.0], np.float32)
+    out = envmod._belief32(np.array([5.0, -5.0, np.nan]), -hi, hi)
+    assert out.dtype == np.float32 and out[0] == 1.0 and out[1] == -2.0 and np.isnan(out[2])
+    x = np.array([0.1, -1.5, 2.999999999])
+    np.testing.assert_array_equal(envmod._belief32(x, -hi, hi), x.astype(np.float32))
+
+
+def test_true_poses_follow_the_quaternion():
+    env = dkcf_env.parallel_env("paper")
+    env.reset(seed=1)
+    for _ in range(20):
+        _, _, _, _, infos = env.step({a: np.array([0.3, 0.8]) for a in env.agents})
+    u = env.unwrapped
+    for i, a in enumerate(env.possible_agents):
+        q = u.data.qpos[u.scene.root_qpos[i]:u.scene.root_qpos[i] + 7]
+        w, x, y, z = q[3:]
+        R00, R10 = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z)  # body x axis in the world
+        pose = infos[a]["true_pose"]
+        np.testing.assert_allclose(pose[:2], q[:2], rtol=0, atol=0)
+        assert abs(pose[2] - math.atan2(R10, R00)) < 1e-12

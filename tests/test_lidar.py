@@ -205,3 +205,58 @@ def test_bank_matches_single_lidars_and_keeps_noise_per_robot():
     with pytest.raises(ValueError, match="n_beams"):
         LidarBank(scene.model, scene.lidar_site, scene.robot_body,
                   [specs[0], LidarSpec(n_beams=90)])
+
+
+def test_ray_directions_are_the_rotated_beams_with_one_rounding_per_product():
+    """Each component is fma(lb, +-s, la * c) (the exact rational value rounded once), within
+    an ulp of the rotation, for many headings."""
+    from fractions import Fraction
+
+    from dkcf_env.lidar import _ray_directions
+
+    rng = np.random.default_rng(0)
+    ang = beam_angles(LidarSpec(n_beams=36))
+    local = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    yaw = rng.uniform(-math.pi, math.pi, 8)
+    cs = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+    vec = np.zeros((8, 36, 3))
+    _ray_directions(local, cs, vec)
+    for i in range(8):
+        c, s = cs[i]
+        for j in range(36):
+            la, lb = local[j]
+            assert vec[i, j, 0] == float(Fraction(lb) * Fraction(-s) + Fraction(la * c))
+            assert vec[i, j, 1] == float(Fraction(lb) * Fraction(c) + Fraction(la * s))
+    world = ang[None, :] + yaw[:, None]
+    np.testing.assert_allclose(vec[:, :, 0], np.cos(world), atol=1e-15)
+    np.testing.assert_allclose(vec[:, :, 1], np.sin(world), atol=1e-15)
+    assert np.all(vec[:, :, 2] == 0.0)
+
+
+def test_hit_classification_and_noise_kernel():
+    """Misses (-1, beyond the cutoff) read range_max with geom -1, short hits range_min; the
+    noisy float32 ranges are clip(float32(d) + noise) except on misses and dropouts."""
+    from dkcf_env.lidar import _clean_hits, _noisy_ranges
+
+    rmin, rmax = np.array([0.1, 0.2]), np.array([5.0, 8.0])
+    dist = np.array([[-1.0, 0.05, 2.0, 5.0, 5.5, 0.0], [-1.0, 0.1, 7.9, 8.0, 8.1, 3.0]])
+    geom = np.arange(12, dtype=np.int32).reshape(2, 6)
+    d, g = dist.copy(), geom.copy()
+    miss = _clean_hits(d, g, rmin, rmax)
+    want_miss = (dist < 0) | (dist > rmax[:, None])
+    np.testing.assert_array_equal(miss, want_miss)
+    np.testing.assert_array_equal(g, np.where(want_miss, -1, geom))
+    np.testing.assert_array_equal(
+        d, np.maximum(np.where(want_miss, rmax[:, None], dist), rmin[:, None]))
+    noise = np.random.default_rng(0).normal(0, 0.3, (3, 2, 6)).astype(np.float32)
+    dropped = np.zeros((3, 2, 6), bool)
+    dropped[1, 1, 5] = True
+    d2, g2 = dist.copy(), geom.copy()
+    out = _noisy_ranges(d2, g2, rmin, rmax, rmin.astype(np.float32), rmax.astype(np.float32),
+                        noise, dropped, 1)
+    r32, R32 = rmin.astype(np.float32)[:, None], rmax.astype(np.float32)[:, None]
+    want = np.minimum(np.maximum(d.astype(np.float32) + noise[1], r32), R32)
+    want = np.where(want_miss | dropped[1], R32, want)
+    assert out.dtype == np.float32
+    np.testing.assert_array_equal(out, want)
+    np.testing.assert_array_equal(g2, g)

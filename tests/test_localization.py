@@ -402,3 +402,101 @@ def test_presets_are_frozen_and_distinct():
     listed = LocalizationSpec(fix_regions=[FixRegion(0, 0, 1, 1)])
     assert listed.fix_regions == (FixRegion(0, 0, 1, 1),)
     hash(listed)
+
+
+def test_compiled_wrap_is_the_ieee_remainder():
+    """The compiled wrap (fmod-based) equals math.remainder bit for bit, at multiples of pi,
+    their neighbours, signed zeros and huge angles."""
+    pts = [k * math.pi for k in range(-40, 41)] + [0.0, -0.0, 1e300, -1e300, 5e-324, -5e-324]
+    pts += [float(np.nextafter(k * math.pi, d)) for k in range(-9, 10) for d in (-10.0, 10.0)]
+    pts += np.random.default_rng(0).normal(0.0, 50.0, 20000).tolist()
+    for a in pts:
+        w = math.remainder(a, 2.0 * math.pi)
+        ref = math.pi if w == -math.pi else w
+        assert math.copysign(1.0, wrap_angle(a)) == math.copysign(1.0, ref)
+        assert wrap_angle(a) == ref, a
+
+
+def _reference_ekf(spec, p0, rng, steps):
+    """The filter written with numpy matrices (F, G, Joseph form), drawing the generator in the
+    documented order; yields (pose, P, odom) after each step."""
+    from dkcf_env.localization import FIX_CHUNK, STEP_CHUNK
+
+    std = np.array(spec.initial_std)
+    x = p0 + std * rng.standard_normal(3)
+    x[2] = _wrap(x[2])
+    P = np.diag(std**2)
+    phase = rng.random()
+    noise, fixes = [], []
+    for dphi, true, dt in steps:
+        if not noise:
+            u, g = rng.random((STEP_CHUNK, 2)), rng.standard_normal((STEP_CHUNK, 4))
+            noise = list(zip(u, g))[::-1]
+        u, g = noise.pop()
+        p_slip = -math.expm1(-spec.slip_rate * dt)
+        m = dphi + np.sqrt(spec.encoder_noise**2 * np.abs(dphi) + spec.encoder_floor**2) * g[:2]
+        m += np.where(u < p_slip, spec.slip_std * g[2:] * dphi, 0.0)
+        var = (spec.encoder_noise**2 * np.abs(m) + spec.encoder_floor**2
+               + (p_slip * spec.slip_std**2 + spec.unmodelled_slip**2) * m**2)
+        ds, dth = 0.5 * R_WHEEL * m.sum(), R_WHEEL * (m[1] - m[0]) / BASE
+        h = 0.5 * dth
+        k = np.sinc(h / np.pi)
+        dk = -h / 6.0 if abs(h) < 1e-4 else 0.5 * (h * np.cos(h) - np.sin(h)) / h**2
+        a = x[2] + h
+        d = ds * k * np.array([np.cos(a), np.sin(a)])
+        J = np.array([[k * np.cos(a), ds * dk * np.cos(a) - 0.5 * d[1]],
+                      [k * np.sin(a), ds * dk * np.sin(a) + 0.5 * d[0]], [0.0, 1.0]])
+        G = J @ np.array([[0.5 * R_WHEEL, 0.5 * R_WHEEL], [-R_WHEEL / BASE, R_WHEEL / BASE]])
+        F = np.eye(3)
+        F[:2, 2] = -d[1], d[0]
+        x = np.array([x[0] + d[0], x[1] + d[1], _wrap(x[2] + dth)])
+        P = F @ P @ F.T + G @ np.diag(var) @ G.T
+        phase += spec.fix_rate * dt
+        if phase >= 1.0:
+            n = math.floor(phase)
+            phase -= n
+            if not fixes:
+                fixes = list(rng.standard_normal((FIX_CHUNK, 3)))[::-1]
+            Rf = np.diag((np.array(spec.fix_std) / math.sqrt(n)) ** 2)
+            zf = true + np.sqrt(np.diag(Rf)) * fixes.pop()
+            y = zf - x
+            y[2] = _wrap(y[2])
+            K = P @ np.linalg.inv(P + Rf)
+            x = x + K @ y
+            x[2] = _wrap(x[2])
+            A = np.eye(3) - K
+            P = A @ P @ A.T + K @ Rf @ K.T
+        yield x, P, np.array([ds / dt, dth / dt])
+
+
+def test_filter_equals_a_numpy_matrix_ekf_over_many_chunks():
+    """Against the EKF written with numpy matrices from the documented draws: every step of
+    600 periods (3 noise chunks, more than one fix-noise chunk at 3 fixes per period)."""
+    spec = dataclasses.replace(LocalizationSpec.drifting(), fix_regions=(), fix_rate=25.0)
+    p0 = np.array([0.5, -1.0, 3.0])
+    rng = np.random.default_rng(7)
+    steps = [(np.array([0.3 + 0.2 * math.sin(0.05 * k), 0.4]), np.array([0.1 * k, 0.0, 0.2]),
+              [0.1, 0.12][k % 2]) for k in range(600)]
+    loc = Localizer(spec, R_WHEEL, BASE, p0, np.random.default_rng(7))
+    t = 0.0
+    for (dphi, true, dt), (x, P, odom) in zip(steps, _reference_ekf(spec, p0, rng, steps)):
+        t += dt
+        loc.step(dphi, true, t, dt)
+        np.testing.assert_allclose(loc.pose[:2], x[:2], rtol=0, atol=1e-9)
+        assert abs(_wrap(loc.pose[2] - x[2])) < 1e-9
+        np.testing.assert_allclose(loc.cov, P, rtol=1e-7, atol=1e-15)
+        np.testing.assert_allclose(loc.odom, odom, rtol=1e-12, atol=1e-15)
+    assert loc.stats["fixes"] == 600 and loc.stats["steps"] == 600
+
+
+def test_step_and_step_validated_agree():
+    a, b = (Localizer(LocalizationSpec.drifting(), R_WHEEL, BASE, np.zeros(3),
+                      np.random.default_rng(2)) for _ in range(2))
+    for k in range(300):
+        dphi, true = np.array([0.2, 0.25]), np.array([0.01 * k, -0.02 * k, 0.1])
+        a.step(dphi, true, 0.1 * (k + 1), 0.1)
+        b.step_validated(0.2, 0.25, 0.01 * k, -0.02 * k, 0.1, 0.1 * (k + 1), 0.1)
+        assert a.belief() == b.belief()
+    assert a.stats == b.stats and a.stats["slip_events"] > 0
+    np.testing.assert_array_equal(a.belief_view, np.array(a.belief()))
+    assert not a.belief_view.flags.writeable

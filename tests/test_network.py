@@ -256,3 +256,13 @@ def test_spec_defaults_are_paper_like():
     assert s.max_range == math.inf
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.drop_prob = 0.5  # type: ignore[misc]
+
+
+def test_stats_are_python_numbers():
+    net = Network(NetworkSpec(), ["a", "b", "c"], np.random.default_rng(0))
+    for k in range(20):
+        net.send("a", k, 0.1 * k)
+    net.deliver("b", 10.0)
+    st = net.stats["b"]
+    assert type(st["latency_sum"]) is float and type(st["latency_max"]) is float
+    assert all(type(net.stats["a"][k]) is int for k in ("sent", "queued", "dropped"))

@@ -141,3 +141,27 @@ def test_bad_arguments_name_the_field():
         run_episode("paper", "local", seed=0, seconds=-1.0)
     with pytest.raises(ValueError, match="latency_mean|network"):
         run_episode("paper", "local", seed=0, seconds=1.0, overrides={"network.latency_mean": -1})
+
+
+def test_recording_holds_what_the_env_handed_out():
+    """The recorder's truth arrays equal the env's own obs / infos of the same seed, step by
+    step (the explorer never sees tracks, so an env-only run reproduces them)."""
+    import dkcf_env
+    from dkcf_env.policies import make_explorers
+
+    rec = run_episode("paper", "local", seed=4, seconds=3.0).recording
+    env = dkcf_env.parallel_env(rec.scenario_name, max_cycles=rec.n_frames)
+    obs, infos = env.reset(seed=4)
+    pol = make_explorers(env)
+    for k in range(rec.n_frames):
+        for i, a in enumerate(rec.agents):
+            np.testing.assert_array_equal(rec.scans[k, i], obs[a]["scan"])
+            np.testing.assert_array_equal(rec.pose[k, i], obs[a]["pose"])
+            np.testing.assert_array_equal(rec.pose_cov[k, i], obs[a]["pose_cov"])
+            np.testing.assert_array_equal(rec.true_pose[k, i], infos[a]["true_pose"])
+            np.testing.assert_array_equal(np.flatnonzero(rec.visible[k, i]), infos[a]["visible"])
+        np.testing.assert_array_equal(rec.object_pos[k], infos[a]["objects"]["pos"])
+        assert rec.t[k] == infos[a]["t"]
+        if k + 1 < rec.n_frames:
+            obs, _, _, _, infos = env.step({a: pol[a](obs[a]) for a in env.agents})
+    assert rec.visible.any()
