@@ -180,3 +180,15 @@ def test_assign_one_element_and_nothing_admissible():
         assert len(r) == len(c) == 0
     assert mahalanobis_cost(np.zeros((0, 4)), np.zeros((0, 4, 4)), np.zeros((2, 2)),
                             np.zeros((2, 2, 2))).shape == (0, 2)
+
+
+def test_assign_rejects_preferred_of_the_wrong_length():
+    """The compiled core reads ``preferred[i]`` for every row without bounds checks: a mask
+    shorter than the rows must raise ValueError (the numpy version failed to broadcast it)
+    instead of reading past it."""
+    cost = np.array([[0.5, 9.0], [9.0, 0.5], [0.4, 0.6]])
+    for bad in (np.ones(2, bool), np.ones(4, bool), np.ones((3, 1), bool)):
+        with pytest.raises(ValueError, match="preferred"):
+            assign(cost, 1.0, bad)
+    r, c = assign(cost, 1.0, np.array([True, True, False]))
+    assert r.tolist() == [0, 1] and c.tolist() == [0, 1]

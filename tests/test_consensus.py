@@ -301,6 +301,24 @@ def test_fused_kernel_equals_the_information_form(seed):
     np.testing.assert_array_equal(no_info[6], P[paired])
 
 
+def test_fused_kernel_standard_rule_ignores_weight_information():
+    """The standard rule has no weights, so ``weight_information`` must not change its result
+    (the earlier numpy agent ignored it for ``rule="dkcf"``); the kernel once read its
+    uninitialised weight scratch there, giving results that changed from call to call.
+    Calls with a weighted rule in between leave different values in that scratch memory."""
+    x, P, folds, _y, _Y, xn, mask = _folded_case(0)
+    args = _kernel_inputs(x, P, folds, xn, mask)
+    weighted_args = _kernel_inputs(x, P, folds, xn, mask, [0.1, 0.05, 0.4])
+    ref = _fuse(args)
+    for it in range(12):
+        if it % 2:
+            _fuse(weighted_args, rule=wt.INVERSE_SIGMA)
+        got = _fuse(args, weight_information=True)
+        assert got[:4] == ref[:4]
+        for a, b in zip(got[4:], ref[4:]):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_fused_kernel_weighted_information_and_trace_rules():
     """The weighted-information extension and the trace-based weights against the public
     functions (two neighbours, some tracks seen by one of them only)."""

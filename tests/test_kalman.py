@@ -129,3 +129,30 @@ def test_empty_and_single_track_batches_match_filterpy(n):
         f.update(z[i].reshape(2, 1), R=R[i])
         np.testing.assert_allclose(xu[i], f.x.ravel(), rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(Pu[i], f.P, rtol=1e-12, atol=1e-12)
+
+
+def test_batched_functions_reject_mismatched_shapes():
+    """predict / update run a compiled kernel without bounds checks, so shapes are checked
+    first: ValueError, inputs untouched (the kernel once read and wrote past the arrays: a
+    P with fewer rows than x, or fewer measurements than tracks). Broadcastable z / R (one
+    measurement for every track) still work as with the numpy arithmetic."""
+    F, Q = kalman.transition(0.1), kalman.process_noise(0.1, 1.0)
+    x = np.arange(12.0).reshape(3, 4)
+    P = np.tile(np.eye(4), (3, 1, 1))
+    x0, P0 = x.copy(), P.copy()
+    for bad in ((x, P[:2], F, Q), (x[:, :2], P, F, Q), (x, P, F[:3, :3], Q), (x, P, F, Q[:2])):
+        with pytest.raises(ValueError, match="predict"):
+            kalman.predict(*bad)
+    z = np.array([[1.0, 2.0], [3.0, 4.0]])
+    R = np.tile(0.5 * np.eye(2), (2, 1, 1))
+    for bad in ((x, P, z, np.tile(0.5 * np.eye(2), (3, 1, 1))), (x, P, np.ones((3, 2)), R),
+                (x, P[:2], np.ones((3, 2)), R), (x, P, np.ones((3, 3)), R)):
+        with pytest.raises(ValueError, match="update"):
+            kalman.update(*bad)
+    np.testing.assert_array_equal(x, x0)
+    np.testing.assert_array_equal(P, P0)
+    # one measurement broadcast to every track equals the same measurement repeated
+    xb, Pb = kalman.update(x, P, z[:1], R[:1])
+    xr, Pr = kalman.update(x, P, np.repeat(z[:1], 3, axis=0), np.repeat(R[:1], 3, axis=0))
+    np.testing.assert_array_equal(xb, xr)
+    np.testing.assert_array_equal(Pb, Pr)

@@ -269,9 +269,14 @@ def assign(
     Inadmissible pairs in the solver's answer are dropped.
     """
     cost = np.asarray(cost, np.float64)
+    if cost.ndim != 2:
+        raise ValueError(f"cost must be a 2-D (n, k) array, got shape {cost.shape}")
     if preferred is None:
         return assign_core(cost, float(gate), _NO_PREF, False)
-    return assign_core(cost, float(gate), np.asarray(preferred, np.bool_), True)
+    preferred = np.asarray(preferred, np.bool_)
+    if preferred.shape != cost.shape[:1]:  # the kernel reads preferred[i] for every row
+        raise ValueError(f"preferred must have shape ({cost.shape[0]},), got {preferred.shape}")
+    return assign_core(cost, float(gate), preferred, True)
 
 
 def gnn(cost: np.ndarray, gate: float, preferred: np.ndarray | None = None) -> Association:

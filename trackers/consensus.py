@@ -382,7 +382,8 @@ def fuse_paired(ids: np.ndarray, x: np.ndarray, P: np.ndarray, xn: np.ndarray,
         weight_rule: :data:`STANDARD` or a rule code of :mod:`trackers.weights`.
         tau: temperature of the exponential rule.
         weight_information: scale neighbour j's information by ``min(1, w_j / w_i)``
-            (:func:`information_scales`; information with scale 0 is left out).
+            (:func:`information_scales`; information with scale 0 is left out); ignored
+            with :data:`STANDARD`, which has no weights (as the agent's ``"dkcf"`` rule).
         out_ids, out_x, out_M: ``(n,)``, ``(n, 4)``, ``(n, 4, 4)`` receive the fused tracks
             that pass the check, in their first ``q`` rows (ascending own index).
 
@@ -455,7 +456,7 @@ def fuse_paired(ids: np.ndarray, x: np.ndarray, P: np.ndarray, xn: np.ndarray,
             p = info[i, j]
             if p >= 0:
                 scale = 1.0
-                if weight_information:
+                if weight_information and weighted:  # no weights (w unset) for STANDARD
                     scale = min(1.0, w[j + 1] / w[0])
                     if not scale > 0.0:
                         continue

@@ -183,10 +183,21 @@ def predict(
 
     Returns:
         New arrays ``(x, P)`` of the same shapes (float64); the inputs are not modified.
+
+    Raises:
+        ValueError: if the shapes are not ``x (n, 4)``, ``P (n, 4, 4)``, ``F``, ``Q (4, 4)``
+            (the compiled kernel has no bounds checks).
     """
     xp = np.array(x, dtype=np.float64, order="C")
     Pp = np.array(P, dtype=np.float64, order="C")
-    _predict_all(xp, Pp, np.ascontiguousarray(F, np.float64), np.ascontiguousarray(Q, np.float64))
+    F = np.ascontiguousarray(F, np.float64)
+    Q = np.ascontiguousarray(Q, np.float64)
+    n = len(xp) if xp.ndim else 0
+    if (xp.shape != (n, 4) or Pp.shape != (n, 4, 4) or F.shape != (4, 4)
+            or Q.shape != (4, 4)):
+        raise ValueError(f"predict: expected x (n, 4), P (n, 4, 4), F and Q (4, 4), got "
+                         f"{xp.shape}, {Pp.shape}, {F.shape}, {Q.shape}")
+    _predict_all(xp, Pp, F, Q)
     return xp, Pp
 
 
@@ -209,8 +220,26 @@ def update(
     Returns:
         New arrays ``(x+, P+)``; the inputs are not modified. ``S`` is inverted in closed
         form (2x2), so a singular ``S`` gives non-finite output: callers pass PD ``R``.
+        ``z`` and ``R`` broadcast against the m tracks (as the numpy version's arithmetic
+        did, e.g. one measurement for every track).
+
+    Raises:
+        ValueError: if ``x`` is not (m, 4), ``P`` not (m, 4, 4), or ``z``, ``R`` do not
+            broadcast to (m, 2), (m, 2, 2) (the compiled kernel has no bounds checks).
     """
     xn = np.array(x, dtype=np.float64, order="C")
     Pn = np.array(P, dtype=np.float64, order="C")
-    _update_all(xn, Pn, np.ascontiguousarray(z, np.float64), np.ascontiguousarray(R, np.float64))
+    m = len(xn) if xn.ndim else 0
+    if xn.shape != (m, 4) or Pn.shape != (m, 4, 4):
+        raise ValueError(f"update: expected x (m, 4) and P (m, 4, 4), got {xn.shape}, "
+                         f"{Pn.shape}")
+    z = np.asarray(z, np.float64)
+    R = np.asarray(R, np.float64)
+    try:
+        z = np.ascontiguousarray(np.broadcast_to(z, (m, 2)))
+        R = np.ascontiguousarray(np.broadcast_to(R, (m, 2, 2)))
+    except ValueError:
+        raise ValueError(f"update: z {z.shape} and R {R.shape} do not match {m} tracks "
+                         f"(want ({m}, 2), ({m}, 2, 2))") from None
+    _update_all(xn, Pn, z, R)
     return xn, Pn
