@@ -174,6 +174,9 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
     env = parallel_env(scenario=sc)
     periods = sc.max_cycles
     pipe_times, floor_times, replay_times, explore_times = [], [], [], []
+    # A 1 s episode first: it loads (or, on a fresh machine, compiles) the numba kernels, so
+    # no round is charged for that.
+    run_episode(make_scenario(scenario, 1.0), variant, seed=seed, record=False)
     try:
         for k in range(rounds):
             t0 = time.perf_counter()
