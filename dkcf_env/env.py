@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import mujoco
@@ -135,8 +136,8 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     by one control period, the objects move to their place at the new time, then every lidar
     scans and every localizer is fed the true wheel-rotation increments and the true pose.
     ``env.unwrapped`` exposes ``model``, ``data``, ``frame_skip``, ``scenario``, ``scene`` (ids),
-    ``lidar_angles``, ``lidars`` (per robot, for noise-free casts), ``localizers`` and
-    ``object_motion``.
+    ``lidar_angles``, ``lidars`` (per robot, for noise-free casts), ``localizers``,
+    ``object_motion`` and ``true_poses``; ``step_validated`` is step for trusted callers.
 
     ## Action Space
 
@@ -308,6 +309,7 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         self._traj_first = 0
         self._traj_pos = self._traj_vel = np.empty((0, len(sc.objects), 2))
         self._obj_pos = self._obj_vel = np.empty((len(sc.objects), 2))
+        self._poses = np.empty((0, 3))
         self._renderer = None
 
     # ------------------------------------------------------------------ spaces
@@ -378,7 +380,20 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if not self.agents:
             raise RuntimeError("the episode is over (or was never started): call reset()")
-        ctrl = self._parse_actions(actions)
+        return self._advance(self._wheel_ctrl(self._parse_actions(actions)))
+
+    def step_validated(self, actions: Sequence[np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
+        """:meth:`step` for a trusted caller (the harness driving its own explorers):
+        ``actions[i]`` is robot i's finite (2,) float [v, omega] for every robot in
+        ``possible_agents`` order while the episode is live; clipped to the action box like
+        step's, nothing else is checked."""
+        if not self.agents:
+            raise RuntimeError("the episode is over (or was never started): call reset()")
+        return self._advance(self._wheel_ctrl(
+            [(i, *a.tolist()) for i, a in enumerate(actions)]))
+
+    def _advance(self, ctrl: np.ndarray) -> tuple[dict, dict, dict, dict, dict]:
+        """Apply the wheel commands ``ctrl`` (2N,), simulate one control period and sense."""
         data, model = self.data, self.model
         data.ctrl[self._act] = ctrl
         mujoco.mj_step(model, data, self.frame_skip)  # frame_skip steps, looped in C
@@ -395,14 +410,13 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
             self.agents = []
         return obs, rewards, terminations, truncations, infos
 
-    def _parse_actions(self, actions: dict[str, Any]) -> np.ndarray:
-        """Wheel speed commands (2N,) [left, right] per robot (robot-major, like the actuators)
-        from the validated, clipped (v, omega) actions; raises before anything changes."""
+    def _parse_actions(self, actions: dict[str, Any]) -> list[tuple[int, float, float]]:
+        """``(robot index, v, omega)`` per entry of the validated actions, as Python floats;
+        raises before anything changes."""
         if not isinstance(actions, dict):
             raise ValueError(  # noqa: TRY004 - the contract: bad input raises ValueError
                 f"actions must be a dict {{agent: [v, omega]}}, got {actions!r}")
-        ctrl = self._ctrl
-        ctrl[:] = 0.0
+        out = []
         for agent, a in actions.items():
             i = self._index.get(agent) if isinstance(agent, str) else None
             if i is None:
@@ -421,7 +435,18 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
             vi, wi = float(a[0]), float(a[1])
             if not (math.isfinite(vi) and math.isfinite(wi)):
                 raise ValueError(f"action of agent {agent!r} must be finite, got {[vi, wi]}")
-            vmax, wmax, half_b, inv_r = self._drive[i]
+            out.append((i, vi, wi))
+        return out
+
+    def _wheel_ctrl(self, commands: list[tuple[int, float, float]]) -> np.ndarray:
+        """Wheel speed commands (2N,) [left, right] per robot (robot-major, like the actuators)
+        from ``(robot index, v, omega)`` commands, clipped to the action box; robots without a
+        command get (0, 0)."""
+        ctrl = self._ctrl
+        ctrl[:] = 0.0
+        drive = self._drive
+        for i, vi, wi in commands:
+            vmax, wmax, half_b, inv_r = drive[i]
             vi = min(max(vi, -vmax), vmax)
             wi = min(max(wi, -wmax), wmax)
             # differential drive: wheel rim speeds v -+ omega * b / 2
@@ -451,32 +476,41 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         prev = self._qpos[self._wheel_qpos]  # a copy: _robot_state must not advance it
         return _robot_state(self._qpos, self._root_qpos, self._wheel_qpos, prev)[0]
 
+    @property
+    def true_poses(self) -> np.ndarray:
+        """(N, 3) true world [x, y, yaw] of the robots at the last reset / step, in
+        ``possible_agents`` order: the fresh array whose rows are infos' ``true_pose``."""
+        return self._poses
+
     def _sense(self, first: bool) -> tuple[dict, dict, dict]:
         """Scan, localize and assemble obs, infos and rewards of the live agents."""
         t, dt = self.t, self.control_period
         poses, dphi = _robot_state(self._qpos, self._root_qpos, self._wheel_qpos,
                                    self._prev_wheels)
+        self._poses = poses
         pose_list, dphi_list = poses.tolist(), dphi.tolist()
         obs, infos, rewards = {}, {}, {}
         agents = self.possible_agents  # all live until truncation
         objects = {"ids": self._object_ids, "pos": self._obj_pos, "vel": self._obj_vel}
         lo, hi, n_obj = self._belief_lo, self._belief_hi, len(self._object_ids)
+        localizers, beliefs, data = self.localizers, self._beliefs, self.data
         for bank, members in zip(self.lidar_banks, self._bank_members):
-            ranges, geoms = bank.scan(self.data)
+            ranges, geoms = bank.scan(data)
             ids, counts = _visible(geoms, self._geom_object, n_obj)
+            counts = counts.tolist()
             for j, i in enumerate(members):
                 agent = agents[i]
                 if not first:
                     (tl, tr), (tx, ty, tyaw) = dphi_list[i], pose_list[i]
-                    self.localizers[i].step_validated(tl, tr, tx, ty, tyaw, t, dt)
+                    localizers[i].step_validated(tl, tr, tx, ty, tyaw, t, dt)
                 visible = ids[j, :counts[j]]
                 # pose, pose_cov, odom: views of one fresh float32 buffer, clipped
-                buf = _belief32(self._beliefs[i], lo, hi)
+                buf = _belief32(beliefs[i], lo, hi)
                 obs[agent] = {"scan": ranges[j], "pose": buf[:3],
                               "pose_cov": buf[3:12].reshape(3, 3), "odom": buf[12:]}
-                infos[agent] = {"t": t, "true_pose": poses[i], "objects": dict(objects),
+                infos[agent] = {"t": t, "true_pose": poses[i], "objects": objects.copy(),
                                 "visible": visible}
-                rewards[agent] = float(len(visible))
+                rewards[agent] = float(counts[j])
         if len(self.lidar_banks) > 1:  # keep the agents' order
             obs, infos, rewards = ({a: d[a] for a in agents} for d in (obs, infos, rewards))
         return obs, infos, rewards

@@ -155,6 +155,12 @@ class Network:
             pos[i, 0] = x
             pos[i, 1] = y
 
+    def update_positions_validated(self, xy: np.ndarray) -> None:
+        """:meth:`update_positions` for a trusted caller (the harness passing the env's own
+        true poses): ``xy`` (N, >= 2) finite float world positions in m (first two columns
+        used) of every agent, in the order of :attr:`agents`; nothing is checked."""
+        self._pos[:] = xy[:, :2]
+
     def send(self, sender: str, payload: object, t: float) -> int:
         """Broadcast ``payload`` at time ``t`` (s) to every other agent; return the number of
         copies queued (in range and not dropped). With a finite ``max_range`` the positions

@@ -217,6 +217,10 @@ class ExplorerPolicy:
         # the last stuck_n scans (a ring: _n_scans of them from row _first_scan on)
         self._scans = np.zeros((self._stuck_n, len(self._angles)))
         self._first_scan = self._n_scans = 0
+        # _scan_test's arguments between the scan and the ring slots
+        self._scan_args = (self._beam_start, self._pair_head, self._pair_abs_sin,
+                           self._pair_cos, self._half_width, spec.lidar.range_max,
+                           len(self._heads), self._scans)
         self.waypoint: np.ndarray | None = None
         self._waypoint_age = 0.0
         self._escape_left = 0.0
@@ -250,9 +254,7 @@ class ExplorerPolicy:
     def _free_distance(self, scan: np.ndarray) -> np.ndarray:
         """(n_headings,) distance the robot-wide corridor along each heading is free (m);
         ``scan`` (n_beams,) float64."""
-        return _scan_test(scan, self._beam_start, self._pair_head, self._pair_abs_sin,
-                          self._pair_cos, self._half_width, self.spec.lidar.range_max,
-                          len(self._heads), self._scans, -1, -1)[0]
+        return _scan_test(scan, *self._scan_args, -1, -1)[0]
 
     def _push_scan(self) -> tuple[int, int]:
         """Make room for the next scan in the ring: ``(its row, row of the scan stuck_n - 1
@@ -268,9 +270,8 @@ class ExplorerPolicy:
         cfg, spec = self.config, self.spec
         scan = np.ascontiguousarray(obs["scan"], dtype=float)
         pose = np.asarray(obs["pose"], dtype=float)
-        xy = pose[:2]
         if self.waypoint is None:
-            self._new_waypoint(xy)
+            self._new_waypoint(pose[:2])
         self._waypoint_age += self.dt
 
         if self._escape_left > 0.0:
@@ -278,16 +279,14 @@ class ExplorerPolicy:
             return np.array([-0.3 * spec.v_max, self._escape_turn * 0.6 * spec.omega_max],
                             dtype=np.float32)
         slot, oldest = self._push_scan()
-        free, moved = _scan_test(scan, self._beam_start, self._pair_head, self._pair_abs_sin,
-                                 self._pair_cos, self._half_width, spec.lidar.range_max,
-                                 len(self._heads), self._scans, slot, oldest)
+        free, moved = _scan_test(scan, *self._scan_args, slot, oldest)
         if not moved:
             self.n_escapes += 1
             self._escape_left = cfg.backup_time
             left, right = free[self._heads > 0].max(), free[self._heads < 0].max()
             self._escape_turn = 1.0 if left >= right else -1.0
             self._first_scan = self._n_scans = 0
-            self._new_waypoint(xy)
+            self._new_waypoint(pose[:2])
             return np.array([-0.3 * spec.v_max, 0.0], dtype=np.float32)
 
         px, py, yaw = pose.tolist()
@@ -295,7 +294,7 @@ class ExplorerPolicy:
         ok, heading, ahead = _steer(free, self._heads, wx - px, wy - py, yaw, cfg.lookahead,
                                     cfg.reach_radius, self._waypoint_age > cfg.waypoint_timeout)
         if not ok:
-            wx, wy = self._new_waypoint(xy).tolist()
+            wx, wy = self._new_waypoint(pose[:2]).tolist()
             ok, heading, ahead = _steer(free, self._heads, wx - px, wy - py, yaw,
                                         cfg.lookahead, -np.inf, False)
         slow = min(1.0, max(0.0, (ahead - 0.2) / 1.2))

@@ -78,9 +78,9 @@ def make_scenario(
 
 
 class _Recorder:
-    """Accumulates one episode frame by frame: the truth as references to the env's per-step
-    observation and info arrays (fresh every step, never written after), stacked into the
-    preallocated arrays once at :meth:`finish`; agents' outputs in per-frame lists."""
+    """Accumulates one episode frame by frame: the truth and observations copied into
+    preallocated arrays as each frame arrives (so later changes to the caller's arrays cannot
+    reach the recording); agents' outputs in per-frame lists."""
 
     def __init__(self, agents: Sequence[str], n_frames: int, n_objects: int, n_beams: int):
         n = len(agents)
@@ -98,47 +98,54 @@ class _Recorder:
         self.det_R = {a: [] for a in agents}
         self.tracks = {(a, v): [] for a in agents for v in VIEWS}
         self.messages = {c: np.zeros((n_frames, n), np.int64) for c in MESSAGE_COUNTERS}
-        self._frames: list[tuple[int, float, Mapping, Mapping]] = []  # (k, t, obs, infos)
+        # per agent: (name, true_pose, pose, pose_cov, scans, visible) views (frame-major)
+        self._rows = [(a, self.true_pose[:, i], self.pose[:, i], self.pose_cov[:, i],
+                       self.scans[:, i], self.visible[:, i]) for i, a in enumerate(agents)]
+        self._columns: dict[int, int] | None = None  # object id -> column, from the first frame
+        self._identity = False  # the first frame's ids are 0..M-1 (columns == ids)
+        self._last_ids: np.ndarray | None = None
+        # per agent: the append methods of its detection z, R and local / global track lists
+        self._logs = {a: (self.det_z[a].append, self.det_R[a].append,
+                          self.tracks[(a, "local")].append, self.tracks[(a, "global")].append)
+                      for a in agents}
 
     def truth(self, k: int, t: float, obs: Mapping, infos: Mapping) -> None:
-        """Keep frame ``k``'s truth and observations (copied into the arrays at finish)."""
-        self._frames.append((k, t, obs, infos))
-
-    def _fill_truth(self) -> None:
-        """Stack the kept frames into the truth arrays (object ids and their columns from the
-        first agent's infos: ids of the last frame, columns of the first)."""
-        frames, self._frames = self._frames, []
-        if not frames:
-            return
-        agents = self.agents
-        ks = [f[0] for f in frames]
-        self.t[ks] = [f[1] for f in frames]
-        first = [f[3][agents[0]]["objects"] for f in frames]
-        self.object_ids[:] = first[-1]["ids"]
-        self.object_pos[ks] = np.array([o["pos"] for o in first])
-        self.object_vel[ks] = np.array([o["vel"] for o in first])
-        column = {int(o): j for j, o in enumerate(first[0]["ids"])}
-        for name, src, key in (("true_pose", 3, "true_pose"), ("pose", 2, "pose"),
-                               ("pose_cov", 2, "pose_cov"), ("scans", 2, "scan")):
-            out = getattr(self, name)
-            out[ks] = np.array([[f[src][a][key] for a in agents] for f in frames])
-        vis = [(k, i, o) for k, _, _, infos in frames for i, a in enumerate(agents)
-               for o in infos[a]["visible"].tolist()]
-        if vis:
-            rows, agent_idx, ids = zip(*vis)
-            self.visible[rows, agent_idx, [column[int(o)] for o in ids]] = True
+        """Copy frame ``k``'s truth and observations into the arrays (object ids and their
+        columns from the first agent's infos: ids of the last frame, columns of the first)."""
+        objects = infos[self.agents[0]]["objects"]
+        ids = objects["ids"]
+        if self._columns is None:
+            self._columns = {int(o): j for j, o in enumerate(ids)}
+            self._identity = all(o == j for o, j in self._columns.items())
+        self._last_ids = ids
+        self.t[k] = t
+        self.object_pos[k] = objects["pos"]
+        self.object_vel[k] = objects["vel"]
+        identity, columns = self._identity, self._columns
+        for a, true_pose, pose, pose_cov, scans, visible in self._rows:
+            o, info = obs[a], infos[a]
+            true_pose[k] = info["true_pose"]
+            pose[k] = o["pose"]
+            pose_cov[k] = o["pose_cov"]
+            scans[k] = o["scan"]
+            vis = info["visible"]
+            if len(vis):
+                visible[k, vis if identity else [columns[int(v)] for v in vis.tolist()]] = True
 
     def agents_frame(self, agents: Mapping) -> None:
         """Append every agent's detections and local / global tracks of this frame."""
+        logs = self._logs
         for a, agent in agents.items():
+            det_z, det_R, local, global_ = logs[a]
             z, R = agent.last_detections()
-            self.det_z[a].append(np.asarray(z, float).reshape(-1, 2))
-            self.det_R[a].append(np.asarray(R, float).reshape(-1, 2, 2))
-            self.tracks[(a, "local")].append(agent.local_tracks())
-            self.tracks[(a, "global")].append(agent.global_tracks())
+            det_z(np.asarray(z, float).reshape(-1, 2))
+            det_R(np.asarray(R, float).reshape(-1, 2, 2))
+            local(agent.local_tracks())
+            global_(agent.global_tracks())
 
     def finish(self, scenario: Scenario, variant: str, seed: int) -> Recording:
-        self._fill_truth()
+        if self._last_ids is not None:
+            self.object_ids[:] = self._last_ids
         return Recording(
             scenario_name=scenario.name,
             variant=variant,
@@ -206,20 +213,23 @@ def _plain(node: Any) -> Any:
 
 def _communicate(k: int, t: float, agents: Mapping, network, rec: _Recorder | None) -> None:
     """Outbox -> network -> deliver -> fuse for every agent at frame ``k``."""
-    names = list(agents)
-    for i, a in enumerate(names):
-        msg = agents[a].outbox(t)
+    items = list(agents.items())
+    if rec is not None:
+        messages = rec.messages
+        sent, delivered_n, rejected = (messages[c][k] for c in MESSAGE_COUNTERS)
+    for i, (a, agent) in enumerate(items):
+        msg = agent.outbox(t)
         if msg is not None:
             network.send(a, msg, t)
             if rec is not None:
-                rec.messages["sent"][k, i] = 1
-    for i, a in enumerate(names):
+                sent[i] = 1
+    for i, (a, agent) in enumerate(items):
         delivered = network.deliver(a, t)
-        before = _rejected(agents[a])
-        agents[a].fuse(delivered, t)
+        before = _rejected(agent)
+        agent.fuse(delivered, t)
         if rec is not None:
-            rec.messages["delivered"][k, i] = len(delivered)
-            rec.messages["rejected"][k, i] = _rejected(agents[a]) - before
+            delivered_n[i] = len(delivered)
+            rejected[i] = _rejected(agent) - before
 
 
 def _rejected(agent) -> int:
@@ -275,11 +285,15 @@ def run_episode(
         agents = _make_agents(sc, env.possible_agents, variant, use_map, agent_overrides)
         n_frames = sc.max_cycles
         rec = _Recorder(env.possible_agents, n_frames, len(sc.objects), len(u.lidar_angles))
+        names = env.possible_agents  # all live until the truncating step, which is not taken
+        pairs = [(a, agents[a]) for a in names]
+        explorers = [(a, policies[a]) for a in names]
+        first = names[0]
         for k in range(n_frames):
-            t = float(infos[env.possible_agents[0]]["t"])
-            for a, agent in agents.items():
+            t = float(infos[first]["t"])
+            for a, agent in pairs:
                 agent.observe(obs[a], t)
-            network.update_positions({a: infos[a]["true_pose"][:2] for a in agents})
+            network.update_positions_validated(u.true_poses)
             _communicate(k, t, agents, network, rec)
             rec.truth(k, t, obs, infos)
             rec.agents_frame(agents)
@@ -287,8 +301,8 @@ def run_episode(
                 frames[k] = env.render()
                 world_to_pixel = u.renderer.world_to_pixel
             if k + 1 < n_frames:
-                actions = {a: policies[a](obs[a]) for a in env.agents}
-                obs, _, _, _, infos = env.step(actions)
+                # the explorers' own actions: finite (2,) float32, one per robot in order
+                obs, _, _, _, infos = u.step_validated([p(obs[a]) for a, p in explorers])
     finally:
         env.close()
     recording = rec.finish(sc, variant, seed)

@@ -288,3 +288,63 @@ def test_true_poses_follow_the_quaternion():
         pose = infos[a]["true_pose"]
         np.testing.assert_allclose(pose[:2], q[:2], rtol=0, atol=0)
         assert abs(pose[2] - math.atan2(R10, R00)) < 1e-12
+
+
+def test_step_validated_equals_step_and_clips_like_it():
+    """The harness's trusted path gives the same episode as step() with the same actions,
+    out-of-box commands included (both clip to the action box)."""
+    a = dkcf_env.parallel_env("paper", max_cycles=6)
+    b = dkcf_env.parallel_env("paper", max_cycles=6)
+    a.reset(seed=3)
+    b.reset(seed=3)
+    agents = a.possible_agents
+    cmds = [np.array([0.3, -0.2], np.float32), np.array([9.0, 9.0], np.float32)]
+    for k in range(6):
+        acts = [np.roll(c, k % 2) for c in cmds]
+        out_a = a.step(dict(zip(agents, acts)))
+        out_b = b.unwrapped.step_validated(acts)
+        for ag in agents:
+            for key in out_a[0][ag]:
+                np.testing.assert_array_equal(out_a[0][ag][key], out_b[0][ag][key])
+            np.testing.assert_array_equal(out_a[4][ag]["true_pose"], out_b[4][ag]["true_pose"])
+        assert out_a[1:4] == out_b[1:4]
+    np.testing.assert_array_equal(a.unwrapped.data.qpos, b.unwrapped.data.qpos)
+    assert a.agents == b.agents == []
+    with pytest.raises(RuntimeError):
+        b.unwrapped.step_validated(cmds)
+
+
+def test_true_poses_are_the_infos_true_poses():
+    e = dkcf_env.parallel_env("paper")
+    _, infos = e.reset(seed=1)
+    for _ in range(3):
+        poses = e.unwrapped.true_poses
+        assert poses.shape == (len(e.possible_agents), 3)
+        for i, ag in enumerate(e.possible_agents):
+            np.testing.assert_array_equal(poses[i], infos[ag]["true_pose"])
+        _, _, _, _, infos = e.step({})
+
+
+def test_kept_observations_and_infos_never_change():
+    """A user keeping step k's obs and infos never sees them change: every array handed out
+    is fresh each step or read-only."""
+    e = dkcf_env.parallel_env("paper")
+    obs, infos = e.reset(seed=2)
+    kept = [(obs, infos)]
+    for _ in range(4):
+        obs, _, _, _, infos = e.step({a: np.array([0.4, 0.5]) for a in e.agents})
+        kept.append((obs, infos))
+    snap = [({a: {k: v.copy() for k, v in o[a].items()} for a in o},
+             {a: {"true_pose": i[a]["true_pose"].copy(), "visible": i[a]["visible"].copy(),
+                  "pos": i[a]["objects"]["pos"].copy()} for a in i}) for o, i in kept]
+    for _ in range(300):  # past an object-trajectory chunk boundary, too
+        e.step({a: np.array([0.4, 0.5]) for a in e.agents})
+    for (o, i), (so, si) in zip(kept, snap):
+        for a in o:
+            for k in o[a]:
+                np.testing.assert_array_equal(o[a][k], so[a][k])
+            np.testing.assert_array_equal(i[a]["true_pose"], si[a]["true_pose"])
+            np.testing.assert_array_equal(i[a]["visible"], si[a]["visible"])
+            np.testing.assert_array_equal(i[a]["objects"]["pos"], si[a]["pos"])
+            for arr in i[a]["objects"].values():
+                assert not arr.flags.writeable

@@ -266,3 +266,15 @@ def test_stats_are_python_numbers():
     st = net.stats["b"]
     assert type(st["latency_sum"]) is float and type(st["latency_max"]) is float
     assert all(type(net.stats["a"][k]) is int for k in ("sent", "queued", "dropped"))
+
+
+def test_trusted_positions_equal_checked_positions():
+    """update_positions_validated stores what update_positions stores (range decisions and
+    the random stream identical)."""
+    a, b = _net(max_range=1.0, seed=5), _net(max_range=1.0, seed=5)
+    for xy in ([[0.0, 0.0, 0.3], [0.5, 0.5, 1.0]], [[0.0, 0.0, 0.0], [2.0, 0.0, -1.0]]):
+        xy = np.array(xy)
+        a.update_positions({"a": xy[0, :2], "b": xy[1, :2]})
+        b.update_positions_validated(xy)
+        assert a.send("a", "m", 0.0) == b.send("a", "m", 0.0)
+    assert a.stats == b.stats

@@ -165,3 +165,33 @@ def test_recording_holds_what_the_env_handed_out():
         if k + 1 < rec.n_frames:
             obs, _, _, _, infos = env.step({a: pol[a](obs[a]) for a in env.agents})
     assert rec.visible.any()
+
+
+def test_recorder_copies_each_frame_and_maps_object_ids_to_columns():
+    """Frames are copied when recorded (later writes to the caller's arrays don't reach the
+    recording) and visible ids map to the first frame's columns, also when ids != 0..M-1."""
+    from dkcf_env.rollout import _Recorder
+
+    agents = ["r0", "r1"]
+    rec = _Recorder(agents, 3, 3, 4)
+    ids = np.array([7, 2, 5])
+    for k in range(3):
+        obs = {a: {"scan": np.full(4, k + i, np.float32), "pose": np.full(3, 10.0 * k + i),
+                   "pose_cov": np.eye(3) * (k + 1)} for i, a in enumerate(agents)}
+        objects = {"ids": ids, "pos": np.full((3, 2), float(k)), "vel": np.zeros((3, 2))}
+        infos = {a: {"t": 0.1 * k, "true_pose": np.full(3, -1.0 * k - i), "objects": objects,
+                     "visible": np.array([5, 7][: k + i], np.int64)}
+                 for i, a in enumerate(agents)}
+        rec.truth(k, 0.1 * k, obs, infos)
+        for a in agents:  # the caller reuses its arrays: the recording must not follow
+            obs[a]["scan"][:] = -9.0
+            infos[a]["true_pose"][:] = -9.0
+    np.testing.assert_array_equal(rec.scans[:, 1], [[1] * 4, [2] * 4, [3] * 4])
+    np.testing.assert_array_equal(rec.true_pose[2, 0], [-2.0] * 3)
+    np.testing.assert_array_equal(rec.object_pos[:, 0, 0], [0.0, 1.0, 2.0])
+    expected = np.zeros((3, 2, 3), bool)
+    for k in range(3):
+        for i in range(2):
+            for o in [5, 7][: k + i]:
+                expected[k, i, [7, 2, 5].index(o)] = True
+    np.testing.assert_array_equal(rec.visible, expected)
