@@ -700,6 +700,49 @@ def test_association_of_empty_sides_gives_fresh_global_ids():
     assert ca.stats == {"links_created": 2, "links_merged": 0, "mistracks_removed": 0}
 
 
+def _read_only(a):
+    a = np.array(a, dtype=np.int64)
+    a.flags.writeable = False
+    return a
+
+
+@pytest.mark.parametrize("frozen", [False, True])
+def test_own_gids_after_association_forget_gone_tracks(frozen):
+    """own_gids right after associate with the same (read-only: the tracker's) ids is served
+    from that call; either way it forgets gone tracks, so an id that comes back is new again,
+    and links that stand are kept (and may be re-checked) as before."""
+    from trackers.cross_association import CrossAssociator
+    ids = _read_only if frozen else (lambda a: np.array(a, dtype=np.int64))
+    ca = CrossAssociator()
+    R = np.broadcast_to(0.04 * np.eye(2), (2, 2, 2))
+    x, P = _tracks([[0.0, 0.0], [5.0, 0.0]])
+    own = ids([1, 2])
+    r = ca.associate("b", own, x, P, [10, 11], np.array([[0.05, 0.0], [9.0, 9.0]]), R)
+    np.testing.assert_array_equal(r.nbr_to_own, [0, -1])
+    np.testing.assert_array_equal(r.own_gids, [0, 2])  # 11 took 1 before own track 2 joined
+    g = ca.own_gids(own)
+    np.testing.assert_array_equal(g, [0, 2])
+    g[:] = -5  # a fresh array: the next answer is unaffected
+    for _ in range(2):  # the links stand: same answer, nothing created
+        r = ca.associate("b", own, x, P, [10, 11], np.array([[0.05, 0.0], [9.0, 9.0]]), R)
+        np.testing.assert_array_equal(r.nbr_gids, [0, 1])
+        np.testing.assert_array_equal(ca.own_gids(own), [0, 2])
+    assert ca.stats == {"links_created": 2, "links_merged": 0, "mistracks_removed": 0}
+    x1, P1 = _tracks([[5.0, 0.0]])
+    own = ids([2])
+    r = ca.associate("b", own, x1, P1, [11], np.array([[9.0, 9.0]]), R[:1])
+    np.testing.assert_array_equal(ca.own_gids(own), [2])  # own track 1 is gone now
+    np.testing.assert_array_equal(ca.own_gids(ids([1, 2])), [3, 2])  # so 1 is new again
+    # another call in between: own_gids does its own work on the current table
+    r = ca.associate("b", ids([1, 2]), x, P, [10], np.array([[0.05, 0.0]]), R[:1])
+    np.testing.assert_array_equal(r.own_gids, [3, 2])
+    # 10 was not reported last time, so its link is gone: a new link with 1's new id
+    np.testing.assert_array_equal(r.nbr_gids, [3])
+    assert ca.stats == {"links_created": 3, "links_merged": 0, "mistracks_removed": 0}
+    np.testing.assert_array_equal(ca.own_gids(ids([2])), [2])
+    np.testing.assert_array_equal(ca.own_gids(ids([1])), [4])
+
+
 def test_association_ties_and_contention_follow_scipy():
     """One own track equidistant to two neighbour tracks takes the first (scipy's tie rule);
     competing admissible pairs get the optimal gated assignment (scipy on the same costs)."""

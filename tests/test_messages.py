@@ -290,7 +290,9 @@ def extreme_valid(draw):
     x[:, [0, 2]] = pos
     x[:, [1, 3]] = rng.normal(0, 1, (n, 2)) * 10.0 ** draw(st.floats(-6, 4))
     Qm, _ = np.linalg.qr(rng.normal(size=(4, 4)))
-    ev = 10.0 ** rng.uniform(*sorted([draw(st.floats(-9, 9)), draw(st.floats(-9, 9))]), (n, 4))
+    # + 0.0 turns -0.0 into 0.0: numpy's uniform refuses (low, high) = (0.0, -0.0)
+    lo, hi = sorted([draw(st.floats(-9, 9)) + 0.0, draw(st.floats(-9, 9)) + 0.0])
+    ev = 10.0 ** rng.uniform(lo, hi, (n, 4))
     P = np.einsum("ij,nj,kj->nik", Qm, ev, Qm)
     k = draw(st.integers(0, n))
     ang = rng.uniform(0, np.pi, k)

@@ -339,3 +339,38 @@ def test_set_estimates_validated_equals_set_estimates():
     b.set_estimates_validated(conf.ids[order], x, P)
     assert_same(snapshot(a), snapshot(b))
     np.testing.assert_array_equal(a.confirmed().x[order], x)
+
+
+def test_confirmed_and_measured_follow_edits_and_growth():
+    """After set_estimates the confirmed set has the new states (earlier sets unchanged,
+    read-only); delete() drops the track from confirmed() and measured(); growing past the
+    initial capacity keeps measured() right."""
+    tr = LocalTracker()
+    for k in range(6):
+        z = np.array([[0.1 * k, 0.0], [5.0, 0.1 * k]])
+        tr.step(0.1 * k, z, np.repeat(R1, 2, axis=0))
+    old = tr.confirmed()
+    ids, x0 = old.ids.copy(), old.x.copy()
+    assert len(ids) == 2 and tr.measured()[0].tolist() == ids.tolist()
+    x = old.x + 1.0
+    tr.set_estimates_validated(old.ids, x, old.P)
+    new = tr.confirmed()
+    np.testing.assert_array_equal(new.ids, ids)
+    np.testing.assert_array_equal(new.x, x)
+    np.testing.assert_array_equal(old.x, x0)  # handed-out sets keep their values
+    assert not (new.x.flags.writeable or new.P.flags.writeable or new.ids.flags.writeable)
+    tr.delete(ids[:1])
+    mid, mz, _ = tr.measured()
+    assert mid.tolist() == [ids[1]]
+    np.testing.assert_array_equal(mz, [[5.0, 0.5]])
+    assert tr.confirmed().ids.tolist() == [ids[1]]
+    tr.set_estimates_validated(ids[1:], x0[1:], old.P[1:])  # right after delete()
+    np.testing.assert_array_equal(tr.confirmed().x, x0[1:])
+    far = np.column_stack([np.arange(100.0) * 3 + 50.0, np.full(100, 40.0)])
+    z = np.vstack([[[5.0, 0.6]], far])
+    tr.step(0.6, z, np.repeat(R1, len(z), axis=0))
+    assert len(tr.tracks()) > 100  # past the initial capacity (64)
+    mid, mz, mR = tr.measured()
+    assert mid.tolist() == [ids[1]]
+    np.testing.assert_array_equal(mz, z[:1])
+    np.testing.assert_array_equal(mR, R1)

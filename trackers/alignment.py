@@ -332,7 +332,9 @@ class Alignment:
 
     def aged(self, t: float, drift_cov_rate: np.ndarray) -> Alignment:
         """The same transform with its covariance grown by the drift over ``t - stamp``."""
-        dt = max(0.0, t - self.stamp)
+        dt = t - self.stamp
+        if not dt > 0.0:  # max(0.0, dt), without the call
+            dt = 0.0
         out = object.__new__(Alignment)  # the frozen dataclass's fields, set as __init__ would
         out.__dict__.update(params=self.params, cov=self.cov + dt * drift_cov_rate,
                             stamp=self.stamp, n_pairs=self.n_pairs, n_objects=self.n_objects)
@@ -1273,6 +1275,7 @@ class FrameAligner:
         self._out = np.empty(13)
         self._gate_m2 = float(chi2.ppf(config.consistency_probability, 3))
         self._rate = config.drift_cov_rate  # computed once: the property builds it anew
+        self._interval = config.update_interval
         self._accepted: Alignment | None = None
         self._inconsistent = 0
         self._candidate: Alignment | None = None
@@ -1361,8 +1364,10 @@ class FrameAligner:
             None when not due, else the status (one of :data:`ALIGNMENT_STATUSES`), which is
             also counted in :attr:`stats`.
         """
-        self._ensure_prior(t)
-        if self._last_update is not None and t - self._last_update < self.config.update_interval:
+        if self._accepted is None:
+            self._ensure_prior(t)
+        last = self._last_update
+        if last is not None and t - last < self._interval:
             return None
         self._last_update = t
         prev = self._accepted

@@ -105,11 +105,13 @@ def _lookup(keys, values, key):
 
 
 @jit
-def _own_gids(ids, table, next_gid):
+def _own_gids(ids, table, counts):
     """:meth:`CrossAssociator.own_gids` on the own table ``table (2, T)`` (own track ids, their
-    global ids): returns the global ids of ``ids``, the new table (entries of gone tracks
-    dropped, new tracks appended with fresh global ids in ``ids`` order) and the next free
-    global id."""
+    global ids): returns the global ids of ``ids`` and the new table (entries of gone tracks
+    dropped, new tracks appended with fresh global ids in ``ids`` order), None when ``table``
+    stands as it is (a returned array costs about as much as the call, None nearly nothing);
+    ``counts[_NEXT_GID]``, the next free global id, is advanced in place."""
+    next_gid = counts[_NEXT_GID]
     og_ids, og_g = table[0], table[1]
     n, t = len(ids), len(og_ids)
     out = np.empty(n, np.int64)
@@ -137,6 +139,9 @@ def _own_gids(ids, table, next_gid):
     n_keep = 0
     for j in range(t):
         n_keep += keep[j]
+    if n_keep == t and n_new == 0:
+        return out, None
+    counts[_NEXT_GID] = next_gid
     new = np.empty((2, n_keep + n_new), np.int64)
     q = 0
     for j in range(t):
@@ -146,18 +151,22 @@ def _own_gids(ids, table, next_gid):
     for j in range(n_new):
         new[0, q], new[1, q] = new_ids[j], new_g[j]
         q += 1
-    return out, new, next_gid
+    return out, new
 
 
 @jit
-def _associate(own_ids, own_x, own_P, nbr_ids, nbr_pos, nbr_cov, table, links, next_gid, gate,
+def _associate(own_ids, own_x, own_P, nbr_ids, nbr_pos, nbr_cov, table, links, counts, gate,
                recheck, patience):
     """One :meth:`CrossAssociator.associate` on the own table ``table (2, T)`` (own track ids,
     global ids) and the sender's links ``links (3, L)`` (neighbour track ids, global ids,
     consecutive failed re-checks; in creation order), see the module docstring. Returns
-    ``res`` = [own global ids (n), neighbour global ids (m), nbr_to_own (m), links created,
-    links merged, mistracks removed, next free global id], the new links and the new own
-    table."""
+    ``res`` = [own global ids (n), neighbour global ids (m), nbr_to_own (m)], the new links
+    and the new own table (each None when unchanged), the table :func:`_own_gids` of
+    ``own_ids`` would leave after that (None: the new own table) and whether ``res[:n]`` are
+    the global ids it would return.
+    ``counts`` (links created, merged, mistracks removed, next free global id) is updated in
+    place (fewer returned values: each costs about as much as the call)."""
+    next_gid = counts[_NEXT_GID]
     og_ids, og_g = table[0], table[1]
     l_ids, l_gid, l_fail = links[0], links[1], links[2]
     n, m = len(own_ids), len(nbr_ids)
@@ -283,29 +292,48 @@ def _associate(own_ids, own_x, own_P, nbr_ids, nbr_pos, nbr_cov, table, links, n
             add_i[n_add] = i
             n_add += 1
     t = len(og_ids)
-    new_table = np.empty((2, t + n_add), np.int64)
-    for j in range(t):
-        new_table[0, j], new_table[1, j] = og_ids[j], og_g[j]
-    for q in range(n_add):
-        new_table[0, t + q], new_table[1, t + q] = own_ids[add_i[q]], own_gid[add_i[q]]
-    new_links = np.empty((3, nl), np.int64)
+    if n_add == 0:
+        new_table = table
+    else:
+        new_table = np.empty((2, t + n_add), np.int64)
+        for j in range(t):
+            new_table[0, j], new_table[1, j] = og_ids[j], og_g[j]
+        for q in range(n_add):
+            new_table[0, t + q], new_table[1, t + q] = own_ids[add_i[q]], own_gid[add_i[q]]
+    same = nl == L
     for v in range(nl):
-        new_links[0, v], new_links[1, v], new_links[2, v] = li[v], lg[v], lf[v]
-    res = np.empty(n + 2 * m + 4, np.int64)
+        if not same:
+            break
+        same = li[v] == l_ids[v] and lg[v] == l_gid[v] and lf[v] == l_fail[v]
+    if same:  # the usual period: the links stand as they were
+        new_links = links
+    else:
+        new_links = np.empty((3, nl), np.int64)
+        for v in range(nl):
+            new_links[0, v], new_links[1, v], new_links[2, v] = li[v], lg[v], lf[v]
+    res = np.empty(n + 2 * m, np.int64)
     for i in range(n):
         res[i] = own_gid[i]
     for k in range(m):
         res[n + k] = _lookup(li[:nl], lg[:nl], nbr_ids[k])
         res[n + m + k] = nbr_to_own[k]
-    res[n + 2 * m], res[n + 2 * m + 1] = created, merged
-    res[n + 2 * m + 2], res[n + 2 * m + 3] = mistracks, next_gid
-    return res, new_links, new_table
+    counts[_CREATED] += created
+    counts[_MERGED] += merged
+    counts[_MISTRACKS] += mistracks
+    counts[_NEXT_GID] = next_gid
+    # what own_gids(own_ids) would give next (every own id is in new_table now, so no new
+    # global id): the caller keeps it for that call, the fusion agent's next one
+    gids, pruned = _own_gids(own_ids, new_table, counts)
+    same = True  # its global ids are res[:n] (always, unless own_ids repeats an id)
+    for i in range(n):
+        same = same and gids[i] == res[i]
+    # None for what stands as it was: cheaper to return than the array itself
+    return (res, None if new_links is links else new_links,
+            None if new_table is table else new_table, pruned, same)
 
 
-_NO_TABLE = np.zeros((2, 0), np.int64)
-_NO_LINKS = np.zeros((3, 0), np.int64)
-for _a in (_NO_TABLE, _NO_LINKS):
-    _a.flags.writeable = False
+# entries of CrossAssociator._counts (updated by the compiled calls)
+_CREATED, _MERGED, _MISTRACKS, _NEXT_GID = range(4)
 
 
 class CrossAssociator:
@@ -315,19 +343,39 @@ class CrossAssociator:
         self.config = config
         self._gate = gate_threshold(config.gate_probability, 2)
         self._recheck = gate_threshold(config.recheck_probability, 2)
-        # own track id -> global id: rows (ids, global ids)
-        self._table = _NO_TABLE
+        self._patience = config.mistrack_patience
+        # own track id -> global id: rows (ids, global ids); writable like every later
+        # table, so the kernels see one array type (and may hand it back unchanged)
+        self._table = np.zeros((2, 0), np.int64)
         # sender -> rows (neighbour track ids, global ids, consecutive failed re-checks)
         self._links: dict[str, np.ndarray] = {}
-        self._next_gid = 0
-        self.stats: dict[str, int] = {"links_created": 0, "links_merged": 0,
-                                      "mistracks_removed": 0}
+        self._no_links = np.zeros((3, 0), np.int64)
+        # links created, merged, mistracks removed, next free global id
+        self._counts = np.zeros(4, np.int64)
+        # (own ids, table, own global ids, table after own_gids) of the last associate():
+        # own_gids() of the same read-only ids right after it needs no second compiled call
+        self._after: tuple | None = None
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counters so far: ``links_created``, ``links_merged``, ``mistracks_removed``."""
+        c = self._counts.tolist()
+        return {"links_created": c[_CREATED], "links_merged": c[_MERGED],
+                "mistracks_removed": c[_MISTRACKS]}
 
     def own_gids(self, own_ids: np.ndarray) -> np.ndarray:
         """Global ids of own tracks ``own_ids (n,)``, assigning fresh ones to new tracks and
         forgetting tracks that are gone (their neighbour links keep the global id)."""
+        after = self._after
+        if after is not None:
+            self._after = None
+            if own_ids is after[0] and self._table is after[1]:
+                self._table = after[3]
+                return after[2].copy()
         ids = np.ascontiguousarray(own_ids, dtype=np.int64).reshape(-1)
-        out, self._table, self._next_gid = _own_gids(ids, self._table, self._next_gid)
+        out, table = _own_gids(ids, self._table, self._counts)
+        if table is not None:
+            self._table = table
         return out
 
     def forget_sender(self, sender: str) -> None:
@@ -346,19 +394,25 @@ class CrossAssociator:
             nbr_ids, nbr_pos, nbr_cov: ``(m,)``, ``(m, 2)``, ``(m, 2, 2)`` the neighbour's
                 tracks brought into the own frame.
         """
+        given = own_ids
         own_ids = np.asarray(own_ids, dtype=np.int64).reshape(-1)
         nbr_ids = np.asarray(nbr_ids, dtype=np.int64).reshape(-1)
         n, m = len(own_ids), len(nbr_ids)
-        res, self._links[sender], self._table = _associate(
+        res, links, table, pruned, same = _associate(
             own_ids, np.asarray(own_x, np.float64), np.asarray(own_P, np.float64), nbr_ids,
             np.asarray(nbr_pos, np.float64), np.asarray(nbr_cov, np.float64), self._table,
-            self._links.get(sender, _NO_LINKS), self._next_gid, self._gate, self._recheck,
-            self.config.mistrack_patience)
-        created, merged, mistracks, self._next_gid = res[n + 2 * m:].tolist()
-        st = self.stats
-        st["links_created"] += created
-        st["links_merged"] += merged
-        st["mistracks_removed"] += mistracks
+            self._links.get(sender, self._no_links), self._counts, self._gate, self._recheck,
+            self._patience)
+        if links is not None:
+            self._links[sender] = links
+        if table is None:
+            table = self._table
+        else:
+            self._table = table
+        # only ids nobody can change in between (the tracker's read-only arrays) are kept
+        self._after = (None if not same or type(given) is not np.ndarray
+                       or given.flags.writeable
+                       else (given, table, res[:n], table if pruned is None else pruned))
         out = object.__new__(AssociationResult)  # the frozen dataclass's fields, as __init__
         out.__dict__.update(own_gids=res[:n], nbr_gids=res[n:n + m], nbr_to_own=res[n + m:n + 2 * m])
         return out

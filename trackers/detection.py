@@ -145,6 +145,13 @@ class DetectorConfig:
         params.flags.writeable = False
         object.__setattr__(self, "_params", params)
 
+    def __getstate__(self) -> dict:
+        """Pickled without the kernel arguments :func:`detect_validated` caches (rebuilt on
+        the first scan wherever the config is unpickled)."""
+        state = dict(self.__dict__)
+        state.pop("_kernel_args", None)
+        return state
+
 
 #: The default configuration (frozen, so safe to share).
 DEFAULT_DETECTOR = DetectorConfig()
@@ -218,12 +225,10 @@ def detect_validated(
     """:func:`detect` for callers that validated their input (an agent, once per scan):
     ``r``, ``th`` (n,) float64 with finite ``th``, ``pose`` (3,) finite float64, ``cov``
     (3, 3) finite float64. Nothing is checked here."""
-    smap = config.static_map
-    if smap is None:
-        code, grid, parts = _NO_CODE, _NO_GRID, _NO_PARTS
-    else:
-        code, grid, parts = smap.filter_arrays(config.static_margin)
-    prm = config._params
+    try:
+        prm, code, grid, parts = config._kernel_args
+    except AttributeError:
+        prm, code, grid, parts = _kernel_args(config)
     out = detect_kernel(r, th, pose, cov, prm, code, grid, parts, _NO_LABELS, False)
     if out[9] != OK:  # scikit-learn labels the points off the map, the kernel does the rest
         points, labels = out[2], out[3]
@@ -236,6 +241,20 @@ def detect_validated(
 
 
 _FIELDS = tuple(f.name for f in fields(Detections))
+
+
+def _kernel_args(config: DetectorConfig) -> tuple[np.ndarray, ...]:
+    """The read-only ``(params, code, grid, parts)`` :func:`detect_kernel` takes for
+    ``config``, built on the first scan (the static map's grid) and kept on the config: a
+    frozen config always gives the same ones, and per scan they are then one lookup."""
+    smap = config.static_map
+    if smap is None:
+        code, grid, parts = _NO_CODE, _NO_GRID, _NO_PARTS
+    else:
+        code, grid, parts = smap.filter_arrays(config.static_margin)
+    args = (config._params, code, grid, parts)
+    object.__setattr__(config, "_kernel_args", args)
+    return args
 
 
 _NO_CODE = np.zeros(0, np.int8)

@@ -187,6 +187,11 @@ class _Neighbour(NamedTuple):
 
 _IDENTITY = Alignment(np.zeros(3), np.zeros((3, 3)), 0.0)
 
+# the consensus kernel's empty measurement arguments (read only)
+_NO_ROWS, _NO_Z, _NO_R = np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2))
+for _a in (_NO_ROWS, _NO_Z, _NO_R):
+    _a.flags.writeable = False
+
 _WEIGHT_CODES = {"inverse_sigma": weight_rules.INVERSE_SIGMA,
                  "inverse_trace": weight_rules.INVERSE_TRACE,
                  "exponential": weight_rules.EXPONENTIAL}
@@ -251,6 +256,17 @@ class FusionAgent:
         self._weight_code = (STANDARD if consensus.rule == "dkcf" else
                              _WEIGHT_CODES[weights.rule])
         self._tau = float(weights.tau)
+        self._fusing = consensus.rule != "none"
+        self._ci = consensus.rule == "ci"
+        self._use_information = consensus.use_information
+        self._weight_information = consensus.weight_information
+        self._limits = consensus.limits
+        self._w_min = consensus.extension_min_weight
+        # reused per-period kernel arguments of the one-neighbour consensus (the kernel only
+        # reads offsets and sigma; the tracker copies the results out of the buffers)
+        self._offsets1 = np.zeros(4, np.int64)
+        self._sigma1 = np.zeros(2)
+        self._fused = (np.empty(0, np.int64), np.empty((0, 4)), np.empty((0, 4, 4)))
 
     @classmethod
     def from_variant(cls, name: str, variant: VariantConfig, *, beam_angles: np.ndarray,
@@ -276,13 +292,14 @@ class FusionAgent:
             ValueError: naming this agent and the field, for a malformed observation or a
                 decreasing ``t`` (nothing is changed then).
         """
-        tracks = self._local.observe(obs, t)  # validates obs and t
+        local = self._local
+        tracks = local.observe(obs, t)  # validates obs and t
         # the detections are read-only (the tracker holds them), so they are kept as they are;
         # the position sigma is messages.position_sigma of obs["pose_cov"] (from its parsed
         # diagonal)
-        det = self._local.last_detection_result()
-        self._after_step(float(t), sigma_from_variance(self._local.position_variance), det.z,
-                         det.R)
+        det = local._detections
+        self._after_step(local.tracker.t, sigma_from_variance(local.position_variance), det.z,
+                         det.R, tracks)
         return tracks
 
     def observe_detections(self, t: float, z: np.ndarray, R: np.ndarray,
@@ -294,16 +311,17 @@ class FusionAgent:
         if not (isinstance(sigma, (int, float)) and math.isfinite(sigma) and sigma > 0):
             raise ValueError(f"agent {self.name!r}: sigma must be finite and > 0, got {sigma!r}")
         try:
-            self.tracker.step(t, z, R)
+            tracks = self.tracker.step(t, z, R)
         except ValueError as e:
             raise ValueError(f"agent {self.name!r}: {e}") from None
         self._after_step(float(t), float(sigma), np.array(z, np.float64).reshape(-1, 2),
-                         np.array(R, np.float64).reshape(-1, 2, 2))
-        return self.tracker.confirmed()
+                         np.array(R, np.float64).reshape(-1, 2, 2), tracks)
+        return tracks
 
-    def _after_step(self, t: float, sigma: float, z: np.ndarray, R: np.ndarray) -> None:
+    def _after_step(self, t: float, sigma: float, z: np.ndarray, R: np.ndarray,
+                    tracks: TrackSet) -> None:
         """Keep this period's detections ``z``, ``R`` (private or read-only arrays, stored as
-        they are) and build the outgoing message."""
+        they are) and build the outgoing message of the step's confirmed ``tracks``."""
         self._sigma = sigma
         self._det = (z, R)
         ids, zm, Rm = self.tracker.measured()
@@ -313,8 +331,7 @@ class FusionAgent:
             del history[0]
         history.append((t, ids, zm, Rm))
         # trusted: the tracker's confirmed tracks and its fresh float64 measurements
-        self._outgoing = _outgoing_message(self.name, t, sigma, self.tracker.confirmed(), ids,
-                                           zm, Rm)
+        self._outgoing = _outgoing_message(self.name, t, sigma, tracks, ids, zm, Rm)
         # Global ids are assigned in fuse(), after association: a new own track may take the
         # global id of a neighbour-only track of the same object.
 
@@ -393,7 +410,7 @@ class FusionAgent:
                     nbrs.append(nb)
                     self._latest[sender] = nb
         gids = self._assoc.own_gids(own.ids)
-        if nbrs and len(own) and self.consensus.rule != "none":
+        if nbrs and len(own) and self._fusing:
             self._consensus(own, nbrs)
         # consensus changes states, never ids: gids still belong to the confirmed tracks
         self._global = self._assemble(t, gids)
@@ -408,7 +425,7 @@ class FusionAgent:
                 messages = list(messages)
             except TypeError:
                 messages = [messages]
-        limits = self.consensus.limits
+        limits = self._limits
         for payload in messages:
             counters["messages_received"] += 1
             try:
@@ -473,39 +490,40 @@ class FusionAgent:
             nz = nz + dt * vel
             nR = nR + Q[np.ix_(_POS, _POS)] + dt * dt * Pvv
             x, P = predict(x, P, F, Q)
+        # new C-contiguous arrays (kernel outputs), as the consensus kernel takes them
         xo, Po, zo, Ro = _transform_states_and_measurements(params, cov, x, P, nz, nR)
         res = self._assoc.associate(sender, own.ids, own.x, own.P, v.ids, xo[:, ::2],
                                     Po[:, ::2, ::2])
         to_own = res.nbr_to_own
-        # contiguous, as the kernels take them (no copy when they are already)
         return _Neighbour(sender, stamp, t if self._time_compensation else stamp, v.sigma,
-                          np.ascontiguousarray(xo), np.ascontiguousarray(Po), res.nbr_gids,
-                          to_own, rows, np.ascontiguousarray(zo), np.ascontiguousarray(Ro),
+                          xo, Po, res.nbr_gids, to_own, rows, zo, Ro,
                           [q for q, o in enumerate(to_own.tolist()) if o < 0])
 
     def _consensus(self, own: TrackSet, nbrs: list[_Neighbour]) -> None:
         """Apply the consensus rule to the own tracks paired with some neighbour and write the
         usable results back into the tracker (DKCF rules: one compiled call,
         :func:`trackers.consensus.fuse_paired`)."""
-        cfg = self.consensus
-        if cfg.rule == "ci":
+        if self._ci:
             self._consensus_ci(own, nbrs)
             return
         if len(nbrs) == 1:
             nb = nbrs[0]
             xn, Pn, to_own = nb.x, nb.P, nb.to_own
-            if cfg.use_information:
+            offsets = self._offsets1
+            offsets[1] = len(to_own)
+            if self._use_information:
                 info_rows, z, R = nb.info_rows, nb.z, nb.R
-                offsets = np.array([0, len(to_own), 0, len(info_rows)])
+                offsets[3] = len(info_rows)
             else:
-                info_rows, z, R = np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2))
-                offsets = np.array([0, len(to_own), 0, 0])
-            sigma = np.array([self._sigma, nb.sigma])
+                info_rows, z, R = _NO_ROWS, _NO_Z, _NO_R
+                offsets[3] = 0
+            sigma = self._sigma1
+            sigma[0], sigma[1] = self._sigma, nb.sigma
         else:
             xn = np.concatenate([nb.x for nb in nbrs])
             Pn = np.concatenate([nb.P for nb in nbrs])
             to_own = np.concatenate([nb.to_own for nb in nbrs])
-            used = nbrs if cfg.use_information else []
+            used = nbrs if self._use_information else []
             info_rows = np.concatenate([np.zeros(0, np.int64)] + [nb.info_rows for nb in used])
             z = np.concatenate([np.zeros((0, 2))] + [nb.z for nb in used])
             R = np.concatenate([np.zeros((0, 2, 2))] + [nb.R for nb in used])
@@ -514,10 +532,13 @@ class FusionAgent:
                                                 + [0] * (len(nbrs) - len(used)))])
             sigma = np.array([self._sigma] + [nb.sigma for nb in nbrs])
         n = len(own)
-        ids, x, M = np.empty(n, np.int64), np.empty((n, 4)), np.empty((n, 4, 4))
+        ids, x, M = self._fused
+        if len(ids) < n:  # grown to the most tracks seen (the kernel fills the first q rows)
+            ids, x, M = self._fused = (np.empty(2 * n, np.int64), np.empty((2 * n, 4)),
+                                       np.empty((2 * n, 4, 4)))
         r, q, mean, status = consensus.fuse_paired(
             own.ids, own.x, own.P, xn, Pn, to_own, offsets, sigma, info_rows, z, R,
-            self._weight_code, self._tau, cfg.weight_information, ids, x, M)
+            self._weight_code, self._tau, self._weight_information, ids, x, M)
         if status:
             self._raise_weight_error(own, nbrs, sigma)
         if not r:
@@ -527,9 +548,7 @@ class FusionAgent:
         counters = self._counters
         counters["fusion_rejected"] += r - q
         counters["tracks_fused"] += q
-        if q == n:
-            self.tracker.set_estimates_validated(ids, x, M)
-        elif q:
+        if q:  # (the tracker copies them into its state)
             self.tracker.set_estimates_validated(ids[:q], x[:q], M[:q])
 
     def _paired(self, own: TrackSet, nbrs: list[_Neighbour]
@@ -596,7 +615,7 @@ class FusionAgent:
                     for sender in [s for s, o in latest.items() if t - o.stamp > max_age]:
                         del latest[sender]
                     break
-            w_min = self.consensus.extension_min_weight
+            w_min = self._w_min
             if len(latest) == 1 and not self._time_compensation:
                 # one neighbour (two robots): selection and stacking in one compiled call
                 nb = next(iter(latest.values()))

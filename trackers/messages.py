@@ -264,10 +264,12 @@ def make_message(sender: str, stamp: float, sigma: float, tracks: TrackSet,
 def _outgoing_message(sender: str, stamp: float, sigma: float, tracks: TrackSet,
                       info_ids: np.ndarray, z: np.ndarray, R: np.ndarray) -> Message:
     """:func:`make_message` of trusted arguments (the fusion agent's own): a str, floats, an
-    int64 ``info_ids (m,)`` and C-contiguous float64 ``z (m, 2)``, ``R (m, 2, 2)``."""
+    int64 ``info_ids (m,)`` and C-contiguous float64 ``z (m, 2)``, ``R (m, 2, 2)``.
+    ``tracks`` must be read-only arrays nobody modifies (the local tracker's snapshots): the
+    message shares them instead of copying."""
     u, U = _information(z, R)
-    return _new_message(sender, stamp, sigma, tracks.ids.copy(), tracks.x.copy(),
-                        tracks.P.copy(), info_ids.copy(), u, U)
+    return _new_message(sender, stamp, sigma, tracks.ids, tracks.x, tracks.P, info_ids.copy(),
+                        u, U)
 
 
 _INT64_MAX = np.iinfo(np.int64).max

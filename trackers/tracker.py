@@ -178,7 +178,7 @@ def symmetric_positive_definite_2x2(R: np.ndarray) -> bool:
 
 
 @jit
-def _step_kernel(x, P, x0, meta, n, z, R, dt, fpar, ipar, code, counts):
+def _step_kernel(x, P, x0, meta, n, z, R, dt, fpar, ipar, code, counts, m_ids, m_z, m_R):
     """Steps 1-5 of the module docstring on the tracker's arrays, in place.
 
     Args:
@@ -187,10 +187,14 @@ def _step_kernel(x, P, x0, meta, n, z, R, dt, fpar, ipar, code, counts):
         z (k, 2), R (k, 2, 2): the detections; dt: time since the last step (s), 0 for no
             prediction; fpar, ipar: the ``_P_*`` / ``_I_*`` parameters; code: the life-cycle
             table; counts (4,) int64: the ``_NEXT_ID, ...`` counters, updated.
+        m_ids (cap,), m_z (cap, 2), m_R (cap, 2, 2): buffers that receive, in their first
+            ``n_measured`` rows, the confirmed tracks a detection updated (ids ascending) and
+            that detection (written here rather than returned: each returned array costs
+            about as much as the call itself).
 
     Returns:
-        ``(n_alive, ids, x, P, measured_ids, measured_z, measured_R)``: fresh arrays of the
-        confirmed tracks and of the confirmed tracks a detection updated (ids ascending).
+        ``(n_alive, n_measured, ids, x, P)``: ``ids, x, P`` fresh arrays of the confirmed
+        tracks.
     """
     k = z.shape[0]
     work = np.empty((4, 4))
@@ -265,13 +269,6 @@ def _step_kernel(x, P, x0, meta, n, z, R, dt, fpar, ipar, code, counts):
             if 0.5 * (pa + pc) + np.sqrt(half_diff * half_diff + p02 * p02) > max_var:
                 dead[i] = True
 
-    n_meas = 0
-    for i in range(n):
-        if det_of[i] >= 0 and meta[i, _CONF] == 1 and not dead[i]:
-            n_meas += 1
-    m_ids = np.empty(n_meas, np.int64)
-    m_z = np.empty((n_meas, 2))
-    m_R = np.empty((n_meas, 2, 2))
     q = 0
     for i in range(n):
         if det_of[i] >= 0 and meta[i, _CONF] == 1 and not dead[i]:
@@ -284,6 +281,7 @@ def _step_kernel(x, P, x0, meta, n, z, R, dt, fpar, ipar, code, counts):
             m_R[q, 1, 0] = R[j, 1, 0]
             m_R[q, 1, 1] = R[j, 1, 1]
             q += 1
+    n_meas = q
 
     # remove the dead (order kept), then append the births in detection order
     n_keep = 0
@@ -325,7 +323,7 @@ def _step_kernel(x, P, x0, meta, n, z, R, dt, fpar, ipar, code, counts):
         counts[_CONFIRMED] += born_confirmed
         n_alive += 1
     ids, xc, Pc = _gather_confirmed(x, P, meta, n_alive)
-    return n_alive, ids, xc, Pc, m_ids, m_z, m_R
+    return n_alive, n_meas, ids, xc, Pc
 
 
 @jit
@@ -349,6 +347,14 @@ def _gather_confirmed(x, P, meta, n):
     ids = np.empty(m, np.int64)
     xc = np.empty((m, 4))
     Pc = np.empty((m, 4, 4))
+    _fill_confirmed(x, P, meta, n, ids, xc, Pc)
+    return ids, xc, Pc
+
+
+@jit
+def _fill_confirmed(x, P, meta, n, ids, xc, Pc) -> None:
+    """Rows of the confirmed tracks among rows ``< n`` into ``ids``, ``xc``, ``Pc`` (in row
+    order, as many rows as there are confirmed tracks)."""
     q = 0
     for i in range(n):
         if meta[i, _CONF] == 1:
@@ -358,13 +364,13 @@ def _gather_confirmed(x, P, meta, n):
                 for c in range(4):
                     Pc[q, r, c] = P[i, r, c]
             q += 1
-    return ids, xc, Pc
 
 
 @jit
-def _write_estimates(x, P, meta, n, ids, xn, Pn) -> None:
+def _write_estimates(x, P, meta, n, ids, xn, Pn, m):
     """``x[r] = xn[q]``, ``P[r] = Pn[q]`` for the row ``r < n`` holding ``ids[q]`` (every id
-    alive; the id column ascends, so a binary search finds it)."""
+    alive; the id column ascends, so a binary search finds it); returns fresh ``(x, P)`` of
+    the ``m`` confirmed tracks afterwards (the ids of the confirmed tracks do not change)."""
     for q in range(ids.shape[0]):
         lo, hi = 0, n
         while lo < hi:
@@ -377,6 +383,10 @@ def _write_estimates(x, P, meta, n, ids, xn, Pn) -> None:
             x[lo, r] = xn[q, r]
             for c in range(4):
                 P[lo, r, c] = Pn[q, r, c]
+    xc = np.empty((m, 4))
+    Pc = np.empty((m, 4, 4))
+    _fill_confirmed(x, P, meta, n, np.empty(m, np.int64), xc, Pc)
+    return xc, Pc
 
 
 class LocalTracker:
@@ -405,20 +415,25 @@ class LocalTracker:
         self._fpar, self._ipar = fpar, ipar
         self._t: float | None = None
         self._n = 0  # tracks alive: rows < _n of the arrays below
+        self._n_measured = 0  # rows < _n_measured of _mids, _mz, _mR: measured()
         self._alloc(64)
         self._counts = np.zeros(4, np.int64)
-        self._measured: tuple | None = None  # (ids, z, R) of the last step, private
         self._out: TrackSet | None = TrackSet.empty()
 
     def _alloc(self, cap: int) -> None:
-        """State arrays of capacity ``cap`` holding the current tracks."""
-        n = self._n
+        """State arrays of capacity ``cap`` holding the current tracks (and the measured
+        buffers, holding the last step's measured tracks)."""
+        n, m = self._n, self._n_measured
         x, P, x0, meta = np.zeros((cap, 4)), np.zeros((cap, 4, 4)), np.zeros((cap, 2)), \
             np.zeros((cap, 4), np.int64)
+        mids, mz, mR = np.zeros(cap, np.int64), np.zeros((cap, 2)), np.zeros((cap, 2, 2))
         if n:
             x[:n], P[:n], x0[:n], meta[:n] = self._x[:n], self._P[:n], self._x0[:n], \
                 self._meta[:n]
+        if m:
+            mids[:m], mz[:m], mR[:m] = self._mids[:m], self._mz[:m], self._mR[:m]
         self._x, self._P, self._x0, self._meta = x, P, x0, meta
+        self._mids, self._mz, self._mR = mids, mz, mR
 
     # ------------------------------------------------------------------ queries
     @property
@@ -465,10 +480,8 @@ class LocalTracker:
         Returns:
             ``(ids (m,), z (m, 2), R (m, 2, 2))``, ids ascending (fresh arrays).
         """
-        m = self._measured
-        if m is None:
-            return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2))
-        return m[0].copy(), m[1].copy(), m[2].copy()
+        m = self._n_measured
+        return self._mids[:m].copy(), self._mz[:m].copy(), self._mR[:m].copy()
 
     @property
     def stats(self) -> dict[str, int]:
@@ -513,14 +526,12 @@ class LocalTracker:
         if n + len(z) > len(self._x):
             self._alloc(max(2 * len(self._x), n + len(z)))
         last = self._t
-        n, ids, x, P, mids, mz, mR = _step_kernel(
+        self._n, self._n_measured, ids, x, P = _step_kernel(
             self._x, self._P, self._x0, self._meta, n, z, R,
             0.0 if last is None else t - last,
-            self._fpar, self._ipar, self._code, self._counts,
+            self._fpar, self._ipar, self._code, self._counts, self._mids, self._mz, self._mR,
         )
-        self._n = n
         self._t = t
-        self._measured = (mids, mz, mR)
         ids.flags.writeable = x.flags.writeable = P.flags.writeable = False
         out = self._out = TrackSet.trusted(ids, x, P)
         return out
@@ -577,8 +588,15 @@ class LocalTracker:
         tracks alive now (distinct, any order), ``x (m, 4)`` finite float64, ``P (m, 4, 4)``
         finite float64, exactly symmetric and positive definite. Nothing is checked (the
         result is what :meth:`set_estimates` stores for such input)."""
-        _write_estimates(self._x, self._P, self._meta, self._n, ids, x, P)
-        self._out = None
+        out = self._out
+        if out is None:  # after delete(): confirmed() gathers everything anew
+            _write_estimates(self._x, self._P, self._meta, self._n, ids, x, P, 0)
+            return
+        # the confirmed set keeps its ids: rebuild its states in the same call
+        xc, Pc = _write_estimates(self._x, self._P, self._meta, self._n, ids, x, P,
+                                  len(out.ids))
+        xc.flags.writeable = Pc.flags.writeable = False
+        self._out = TrackSet.trusted(out.ids, xc, Pc)
 
     def delete(self, ids) -> None:
         """Remove the tracks with these ids (ids not alive are ignored); ids are not reused."""
@@ -596,8 +614,10 @@ class LocalTracker:
             a[:n_keep] = a[:n][keep]
         self._n = n_keep
         self._counts[_DELETED] += n - n_keep
-        if self._measured is not None:
-            mids, mz, mR = self._measured
-            ok = ~np.isin(mids, ids)
-            self._measured = (mids[ok], mz[ok], mR[ok])
+        m = self._n_measured
+        if m:
+            ok = ~np.isin(self._mids[:m], ids)
+            m = self._n_measured = int(ok.sum())
+            for a in (self._mids, self._mz, self._mR):
+                a[:m] = a[:len(ok)][ok]
         self._out = None
