@@ -33,12 +33,17 @@ def _write(root: Path, rel: str, text: str) -> Path:
 
 
 def test_import_closure_follows_project_imports_at_any_depth(tmp_path):
-    a = _write(tmp_path, "trackers/a.py", "import numpy as np\nfrom trackers.b import g\n")
+    a = _write(tmp_path, "trackers/a.py", "import numpy as np\nfrom trackers.b import g\n"
+               "from trackers import d, e as ee  # modules of the package\n"
+               "from trackers import (\n    f,\n    not_a_module,\n)\n")
+    d = _write(tmp_path, "trackers/d.py", "")
+    e = _write(tmp_path, "trackers/e.py", "")
+    f = _write(tmp_path, "trackers/f.py", "")
     b = _write(tmp_path, "trackers/b.py", "from dkcf_env.c import h  # noqa\nimport os\n")
     c = _write(tmp_path, "dkcf_env/c.py", "import trackers.a\n")  # a cycle back to a
     _write(tmp_path, "trackers/unrelated.py", "x = 1\n")
     _write(tmp_path, "trackers/missing_ok.py", "from trackers.does_not_exist import y\n")
-    assert import_closure(a) == sorted(p.resolve() for p in (a, b, c))
+    assert import_closure(a) == sorted(p.resolve() for p in (a, b, c, d, e, f))
     assert import_closure(tmp_path / "trackers/missing_ok.py") == [
         (tmp_path / "trackers/missing_ok.py").resolve()]
 
@@ -61,6 +66,9 @@ def test_real_kernel_modules_stamp_their_dependencies():
     names = {p.name for p in import_closure(detection.__file__)}
     assert {"detection.py", "dbscan.py", "static_map.py", "jit.py"} <= names
     assert "fusion.py" not in names
+    from trackers import fusion
+
+    assert {"consensus.py", "weights.py"} <= {p.name for p in import_closure(fusion.__file__)}
 
 
 def test_project_locators_answer_only_for_project_files():

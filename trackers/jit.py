@@ -19,9 +19,10 @@ Cache invalidation. numba checks only the source file of the function it caches,
 kernel that calls a kernel of another module has that code compiled into it: editing
 ``dbscan.py`` would leave ``detection.detect_kernel``'s cached copy stale. :func:`jit`
 therefore stamps each cached function with the modification times and sizes of its own file
-and of every project module that file imports, directly or through others (read from the
-``from trackers.x import`` / ``from dkcf_env.x import`` lines), so a change anywhere in a
-kernel's import closure recompiles it, and nothing else is recompiled.
+and of every project module that file imports, directly or through others (read from its
+``from trackers.x import ...``, ``from trackers import x`` and ``import trackers.x`` lines, and
+the same for dkcf_env), so a change anywhere in a kernel's import closure recompiles it, and
+nothing else is recompiled.
 
 :func:`fma` is ``a * b + c`` rounded once, for kernels that must round as a BLAS product
 with fused multiply-adds did, and as one exact operation on every machine.
@@ -43,6 +44,10 @@ __all__ = ["fma", "import_closure", "jit"]
 _PACKAGES = ("trackers", "dkcf_env")
 _IMPORT = re.compile(r"^\s*(?:from\s+(trackers|dkcf_env)\.(\w+)\s+import\b"
                      r"|import\s+(trackers|dkcf_env)\.(\w+))", re.MULTILINE)
+# ``from trackers import consensus, weights as w`` (or a parenthesised list): names that are
+# modules of the package
+_FROM_PACKAGE = re.compile(r"^\s*from\s+(trackers|dkcf_env)\s+import\s+"
+                           r"(\([^)]*\)|[^\n]*)", re.MULTILINE)
 
 
 def _module_file(root: Path, package: str, module: str) -> Path | None:
@@ -62,8 +67,15 @@ def _direct_imports(path: Path, mtime_ns: int, size: int) -> tuple[Path, ...]:
         return ()
     root = path.parent.parent
     out = []
+    named = []
     for m in _IMPORT.finditer(text):
-        package, module = (m.group(1), m.group(2)) if m.group(1) else (m.group(3), m.group(4))
+        named.append((m.group(1), m.group(2)) if m.group(1) else (m.group(3), m.group(4)))
+    for m in _FROM_PACKAGE.finditer(text):
+        for item in m.group(2).strip("()").split("#")[0].split(","):
+            name = item.split(" as ")[0].strip()
+            if name.isidentifier():
+                named.append((m.group(1), name))
+    for package, module in named:
         found = _module_file(root, package, module)
         if found is not None:
             out.append(found.resolve())
