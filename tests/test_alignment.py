@@ -14,7 +14,6 @@ from trackers.alignment import (
     AlignerConfig,
     FrameAligner,
     _approx_costs,
-    _argsort,
     _best_hypothesis,
     _dense_ranks,
     _disagreement,
@@ -23,7 +22,6 @@ from trackers.alignment import (
     _inliers,
     _instants,
     _msac_costs,
-    _pairwise_sum,
     _transform_states_and_measurements,
     kabsch_2d,
     rotation,
@@ -32,6 +30,7 @@ from trackers.alignment import (
     transform_states,
     wrap_angle,
 )
+from trackers.kernel_utils import argsort_stable, pairwise_sum
 
 
 def _inverse(frame):
@@ -544,7 +543,7 @@ def test_sort_ranks_instants_and_even_positions_match_numpy():
         uniq, ranks = _dense_ranks(ids)
         np.testing.assert_array_equal(uniq, u)
         np.testing.assert_array_equal(ranks, inv.reshape(-1))
-        np.testing.assert_array_equal(_argsort(ids), np.argsort(ids, kind="stable"))
+        np.testing.assert_array_equal(argsort_stable(ids), np.argsort(ids, kind="stable"))
     for t in (np.repeat(np.arange(6) * 0.1, 3), rng.permutation(np.repeat(np.arange(9.0), 2)),
               np.array([0.5]), np.zeros(0), np.array([0.2, 0.1, 0.2, -0.0, 0.0]),
               rng.normal(size=300)):
@@ -553,7 +552,7 @@ def test_sort_ranks_instants_and_even_positions_match_numpy():
         assert len(starts) - 1 == len(u) and ordered == bool(np.all(np.diff(t) >= 0))
         for g in range(len(u)):
             np.testing.assert_array_equal(rows[starts[g]:starts[g + 1]], np.flatnonzero(inv == g))
-        np.testing.assert_array_equal(_argsort(t), np.argsort(t, kind="stable"))
+        np.testing.assert_array_equal(argsort_stable(t), np.argsort(t, kind="stable"))
     for n in range(2, 400, 7):
         for num in (1, 2, 8, 150, 1000):
             if n > num:
@@ -567,9 +566,9 @@ def test_sort_ranks_instants_and_even_positions_match_numpy():
 def test_pairwise_sum_is_numpys_bit_for_bit(n):
     rng = np.random.default_rng(n)
     x = rng.exponential(size=n) * 10.0 ** rng.integers(-8, 8, n)
-    assert _pairwise_sum(x, 0, n) == x.sum()
+    assert pairwise_sum(x, 0, n) == x.sum()
     y = np.concatenate([rng.normal(size=5), x])  # an offset into a longer array
-    assert _pairwise_sum(y, 5, n) == x.sum()
+    assert pairwise_sum(y, 5, n) == x.sum()
 
 
 def test_disagreement_is_the_aged_mahalanobis_distance():

@@ -10,6 +10,7 @@ from filterpy.kalman import KalmanFilter
 from trackers import consensus as cs
 from trackers import weights as wt
 from trackers.kalman import predict, process_noise, transition
+from trackers.kernel_utils import pairwise_sum
 from trackers.tracks import H
 
 
@@ -444,4 +445,4 @@ def test_pairwise_sum_is_numpys(n):
     """The gauge's mean sums as np.add.reduce of a contiguous float64 array does."""
     a = np.random.default_rng(n).normal(size=n) * 10.0 ** np.random.default_rng(n).uniform(
         -8, 8, size=n)
-    assert cs._pairwise_sum(a) == np.add.reduce(a)
+    assert pairwise_sum(a, 0, n) == np.add.reduce(a)

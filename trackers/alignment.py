@@ -59,6 +59,13 @@ import numpy as np
 from scipy.stats import chi2
 
 from trackers.jit import jit
+from trackers.kernel_utils import (
+    argsort_stable,
+    leaf_sum,
+    pairwise_plan,
+    pairwise_sum,
+    run_plan,
+)
 
 __all__ = [
     "ALIGNMENT_STATUSES",
@@ -346,7 +353,7 @@ class Alignment:
 # the aligner adds a few dozen pairs and the fusion agent transforms a handful of estimates,
 # and every 0.5 s the whole estimation below runs on ~1000 pairs and ~100 hypotheses; as numpy
 # that is a few hundred calls of ~1 us overhead each, compiled it is one call. Sums that numpy
-# computes with ``.sum()`` use the same pairwise order (:func:`_pairwise_sum`), so the MSAC
+# computes with ``.sum()`` use the same pairwise order (:func:`pairwise_sum`), so the MSAC
 # costs equal the numpy ones bit for bit; dot products that numpy hands to BLAS are plain loops
 # here (equal up to rounding).
 
@@ -363,95 +370,8 @@ _CF_WINDOW, _CF_SPREAD, _CF_D2, _CF_TOL, _CF_BASE, _CF_DECOR, _CF_SUPPORT = rang
 _CI_MAX_SAMPLES, _CI_MIN_PAIRS, _CI_MIN_OBJECTS, _CI_INSTANTS, _CI_MAX_HYP, _CI_SCORE = range(6)
 
 
-@jit
-def _pairwise_plan(n):
-    """numpy's pairwise summation of ``n`` terms as leaves and a program: ``starts, sizes``
-    of the leaf blocks (<= 128 terms each, left to right) and the post-order program over
-    them (an entry >= 0 pushes that leaf's sum, -1 replaces the top two by their sum). A block
-    of more than 128 terms splits at ``n2 = n // 2 - (n // 2) % 8``, as in numpy."""
-    cap = n // 64 + 2
-    starts, sizes = np.empty(cap, np.int64), np.empty(cap, np.int64)
-    prog = np.empty(2 * cap, np.int64)
-    st_s, st_n = np.empty(256, np.int64), np.empty(256, np.int64)
-    st_done = np.empty(256, np.bool_)
-    st_s[0], st_n[0], st_done[0] = 0, n, False
-    sp, n_leaf, n_prog = 1, 0, 0
-    while sp > 0:
-        sp -= 1
-        s0, m, done = st_s[sp], st_n[sp], st_done[sp]
-        if done:
-            prog[n_prog] = -1
-            n_prog += 1
-        elif m <= 128:
-            starts[n_leaf], sizes[n_leaf] = s0, m
-            prog[n_prog] = n_leaf
-            n_leaf += 1
-            n_prog += 1
-        else:
-            m2 = m // 2
-            m2 -= m2 % 8
-            st_s[sp], st_n[sp], st_done[sp] = s0, m, True
-            st_s[sp + 1], st_n[sp + 1], st_done[sp + 1] = s0 + m2, m - m2, False
-            st_s[sp + 2], st_n[sp + 2], st_done[sp + 2] = s0, m2, False
-            sp += 3
-    return starts[:n_leaf], sizes[:n_leaf], prog[:n_prog]
 
 
-@jit
-def _run_plan(prog, leaf_sums):
-    """Value of a :func:`_pairwise_plan` program on its leaves' sums."""
-    stack = np.empty(len(prog) + 1)
-    sp = 0
-    for op in prog:
-        if op >= 0:
-            stack[sp] = leaf_sums[op]
-            sp += 1
-        else:
-            stack[sp - 2] = stack[sp - 2] + stack[sp - 1]
-            sp -= 1
-    return stack[0]
-
-
-@jit
-def _leaf_sum(x, i0, n):
-    """One leaf of numpy's pairwise summation: ``x[i0:i0 + n]`` (``n <= 128``) summed with
-    eight accumulators (sequentially below 8 terms)."""
-    if n < 8:
-        res = 0.0
-        for i in range(i0, i0 + n):
-            res += x[i]
-        return res
-    r0, r1, r2, r3 = x[i0], x[i0 + 1], x[i0 + 2], x[i0 + 3]
-    r4, r5, r6, r7 = x[i0 + 4], x[i0 + 5], x[i0 + 6], x[i0 + 7]
-    i, stop = i0 + 8, i0 + n - n % 8
-    while i < stop:
-        r0 += x[i]
-        r1 += x[i + 1]
-        r2 += x[i + 2]
-        r3 += x[i + 3]
-        r4 += x[i + 4]
-        r5 += x[i + 5]
-        r6 += x[i + 6]
-        r7 += x[i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < i0 + n:
-        res += x[i]
-        i += 1
-    return res
-
-
-@jit
-def _pairwise_sum(a, i0, n):
-    """``a[i0:i0 + n].sum()`` of a float64 array by numpy's pairwise summation: the same
-    additions in the same order, hence the same value bit for bit."""
-    if n <= 128:
-        return _leaf_sum(a, i0, n)
-    starts, sizes, prog = _pairwise_plan(n)
-    sums = np.empty(len(starts))
-    for k in range(len(starts)):
-        sums[k] = _leaf_sum(a, i0 + starts[k], sizes[k])
-    return _run_plan(prog, sums)
 
 
 @jit
@@ -469,7 +389,7 @@ def _msac_costs(hyp, p0, p1, q0, q1, d2):
     ``d2`` (m^2), by numpy's pairwise summation (``np.minimum(r2, d2).sum()``)."""
     K, n = hyp.shape[0], len(p0)
     out = np.empty(K)
-    starts, sizes, prog = _pairwise_plan(n)
+    starts, sizes, prog = pairwise_plan(n)
     terms = np.empty(n)
     sums = np.empty(len(starts))
     for k in range(K):
@@ -479,8 +399,8 @@ def _msac_costs(hyp, p0, p1, q0, q1, d2):
             r = _residual2(tx, ty, c, s, p0[i], p1[i], q0[i], q1[i])
             terms[i] = d2 if r > d2 else r  # noqa: FURB136  (np.minimum: a NaN stays NaN)
         for b in range(len(starts)):
-            sums[b] = _leaf_sum(terms, starts[b], sizes[b])
-        out[k] = _run_plan(prog, sums)
+            sums[b] = leaf_sum(terms, starts[b], sizes[b])
+        out[k] = run_plan(prog, sums)
     return out
 
 
@@ -580,37 +500,6 @@ def _even_positions(n, num):
     return out
 
 
-@jit
-def _argsort(keys):
-    """Stable argsort (bottom-up merge sort) of ``keys (n,)`` (int64 or float64, no NaN)."""
-    n = len(keys)
-    idx = np.arange(n)
-    tmp = np.empty(n, np.int64)
-    width = 1
-    while width < n:
-        for lo in range(0, n, 2 * width):
-            mid, hi = min(lo + width, n), min(lo + 2 * width, n)
-            i, j, k = lo, mid, lo
-            while i < mid and j < hi:
-                if keys[idx[j]] < keys[idx[i]]:
-                    tmp[k] = idx[j]
-                    j += 1
-                else:
-                    tmp[k] = idx[i]
-                    i += 1
-                k += 1
-            while i < mid:
-                tmp[k] = idx[i]
-                i += 1
-                k += 1
-            while j < hi:
-                tmp[k] = idx[j]
-                j += 1
-                k += 1
-        idx, tmp = tmp, idx
-        width *= 2
-    return idx
-
 
 @jit
 def _dense_ranks(ids):
@@ -628,7 +517,7 @@ def _dense_ranks(ids):
             hi = v
     span = np.uint64(hi) - np.uint64(lo)  # exact for any int64 pair with hi >= lo
     if span > np.uint64(4 * n + 4096):
-        order = _argsort(ids)
+        order = argsort_stable(ids)
         uniq = np.empty(n, np.int64)
         r = 0
         uniq[0], ranks[order[0]] = ids[order[0]], 0
@@ -676,7 +565,7 @@ def _instants(t):
         starts[n_inst] = n
         return starts, np.arange(n), True
     inst = np.empty(n, np.int64)
-    order = _argsort(t)
+    order = argsort_stable(t)
     r = 0
     inst[order[0]] = 0
     for k in range(1, n):
@@ -871,7 +760,7 @@ def _kabsch_fit(p0, p1, q0, q1, w):
     ``cos(theta) A + sin(theta) B`` is largest, ``A = sum w p'.q'``, ``B = sum w q' x p'``:
     ``theta = atan2(B, A)``, the proper rotation the SVD solution with the reflection fix
     gives (equal up to rounding)."""
-    wsum = _pairwise_sum(w, 0, len(w))
+    wsum = pairwise_sum(w, 0, len(w))
     wn = np.empty(len(w))
     for k in range(len(w)):
         wn[k] = w[k] / wsum
@@ -1092,7 +981,7 @@ def _estimate(F, I, lo, hi, cf, ci, prev, has_prev, out):
         return _COLLINEAR, 0, 0
     # Gauss-Newton information sum_k w_k J_k^T J_k with J_k = [I, dR/dtheta q_k]: the
     # rotation column g = R J2 q has sum w g = R J2 sum w q and |g| = |q|
-    S = _pairwise_sum(wi, 0, m)
+    S = pairwise_sum(wi, 0, m)
     sq0, sq1 = _dot(q0i, wi), _dot(q1i, wi)
     H = 0.0
     wr = 0.0  # weighted squared residuals under the final params (the last inlier search)

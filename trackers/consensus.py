@@ -48,6 +48,7 @@ from typing import NamedTuple
 import numpy as np
 
 from trackers.jit import fma, jit
+from trackers.kernel_utils import pairwise_sum
 from trackers.weights import INVERSE_SIGMA, row_weights
 
 __all__ = [
@@ -282,31 +283,6 @@ def _weighted_sum(c: np.ndarray, d: np.ndarray) -> float:
     return acc
 
 
-@jit
-def _pairwise_sum(a: np.ndarray) -> float:
-    """``sum(a)`` in numpy's pairwise order (``np.add.reduce`` of a contiguous float64 array):
-    sequential below 8 entries, 8 interleaved partial sums up to 128, halves beyond."""
-    n = len(a)
-    if n < 8:
-        s = 0.0
-        for v in a:
-            s += v
-        return s
-    if n <= 128:
-        r = a[:8].copy()
-        i = 8
-        while i < n - n % 8:
-            for j in range(8):
-                r[j] += a[i + j]
-            i += 8
-        s = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
-        for k in range(i, n):
-            s += a[k]
-        return s
-    h = n // 2
-    h -= h % 8
-    return _pairwise_sum(a[:h]) + _pairwise_sum(a[h:])
-
 
 @jit
 def _frobenius2(M: np.ndarray) -> float:
@@ -500,7 +476,7 @@ def fuse_paired(ids: np.ndarray, x: np.ndarray, P: np.ndarray, xn: np.ndarray,
                     if not np.isnan(by_track[q]):
                         wlist[c] = by_track[q]
                         c += 1
-            mean = _pairwise_sum(wlist[:wcount]) / wcount
+            mean = pairwise_sum(wlist, 0, wcount) / wcount
     return r, q_ok, mean, 0
 
 

@@ -35,6 +35,7 @@ import numpy as np
 
 from trackers.consensus import cholesky_succeeds, inv_2x2_parts
 from trackers.jit import fma, jit
+from trackers.kernel_utils import argsort_stable
 from trackers.tracks import TrackSet
 
 __all__ = [
@@ -394,11 +395,11 @@ def _distinct_and_rows(ids: np.ndarray, info_ids: np.ndarray, rows: np.ndarray) 
             if rows[q] < 0:
                 return 2
         return 0
-    order = _argsort(ids)
+    order = argsort_stable(ids)
     for i in range(n - 1):
         if ids[order[i]] == ids[order[i + 1]]:
             return 1
-    info_order = _argsort(info_ids)
+    info_order = argsort_stable(info_ids)
     for q in range(k - 1):
         if info_ids[info_order[q]] == info_ids[info_order[q + 1]]:
             return 2
@@ -416,30 +417,6 @@ def _distinct_and_rows(ids: np.ndarray, info_ids: np.ndarray, rows: np.ndarray) 
     return 0
 
 
-@jit
-def _argsort(a: np.ndarray) -> np.ndarray:
-    """Indices that sort the int64 ``a`` ascending (heap sort: small to compile, O(n log n);
-    the order of equal values is unspecified)."""
-    n = len(a)
-    order = np.arange(n)
-    for start in range(n // 2 - 1, -1, -1):
-        _sift_down(a, order, start, n)
-    for end in range(n - 1, 0, -1):
-        order[0], order[end] = order[end], order[0]
-        _sift_down(a, order, 0, end)
-    return order
-
-
-@jit
-def _sift_down(a: np.ndarray, order: np.ndarray, root: int, end: int) -> None:
-    while 2 * root + 1 < end:
-        child = 2 * root + 1
-        if child + 1 < end and a[order[child]] < a[order[child + 1]]:
-            child += 1
-        if a[order[root]] >= a[order[child]]:
-            return
-        order[root], order[child] = order[child], order[root]
-        root = child
 
 
 @jit
