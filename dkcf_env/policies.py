@@ -127,12 +127,7 @@ def _steer(free, heads, dx, dy, yaw, lookahead, reach_radius, expired):
                 break
             if free[i] > free[k] or np.isnan(free[i]):
                 k = i
-    heading = heads[k]
-    m = 0
-    for i in range(1, n):  # argmin |heads - heading|
-        if abs(heads[i] - heading) < abs(heads[m] - heading):
-            m = i
-    return True, heading, free[m]
+    return True, heads[k], free[k]
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trackers.association import assign_core, cost_into, gate_threshold, mahalanobis_cost
+from trackers.association import (
+    _NO_PREF,
+    assign_core,
+    cost_into,
+    gate_threshold,
+    mahalanobis_cost,
+)
 from trackers.jit import jit
 
 __all__ = ["AssociationResult", "CrossAssociationConfig", "CrossAssociator", "track_distance2"]
@@ -91,8 +97,6 @@ def track_distance2(own_x: np.ndarray, own_P: np.ndarray, nbr_pos: np.ndarray,
     return mahalanobis_cost(own_x, own_P, nbr_pos, nbr_cov)
 
 
-_NO_PREF = np.zeros(0, np.bool_)
-_NO_PREF.flags.writeable = False
 
 
 @jit

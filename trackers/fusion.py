@@ -596,10 +596,12 @@ class FusionAgent:
         rule = self.weights.rule
         if rule == "inverse_sigma":
             weight_rules.inverse_sigma_weights(np.broadcast_to(sigma, full.shape), full)
-        allP = np.concatenate([own.P[rows][:, None], Pn], axis=1)
-        if rule == "inverse_trace":
-            weight_rules.inverse_trace_weights(allP, full)
-        weight_rules.exponential_weights(allP, full, tau=self.weights.tau)
+        else:
+            allP = np.concatenate([own.P[rows][:, None], Pn], axis=1)
+            if rule == "inverse_trace":
+                weight_rules.inverse_trace_weights(allP, full)
+            else:
+                weight_rules.exponential_weights(allP, full, tau=self.weights.tau)
         raise AssertionError("the consensus kernel refused weights the rule accepts")
 
     def _assemble(self, t: float, gids: np.ndarray) -> TrackSet:

@@ -161,7 +161,9 @@ def _check_measurements(z, R) -> tuple[np.ndarray, np.ndarray]:
 
 
 @jit
-def _spd_2x2(R) -> bool:
+def symmetric_positive_definite_2x2(R: np.ndarray) -> bool:
+    """Whether every finite float64 ``R (k, 2, 2)`` is exactly symmetric with positive leading
+    minors (a minor that overflows to NaN counts as a failure, quietly). Compiled."""
     for i in range(R.shape[0]):
         r00 = R[i, 0, 0]
         r01 = R[i, 0, 1]
@@ -169,12 +171,6 @@ def _spd_2x2(R) -> bool:
         if not (r00 > 0 and r00 * R[i, 1, 1] - r01 * r01 > 0 and r01 == R[i, 1, 0]):
             return False
     return True
-
-
-def symmetric_positive_definite_2x2(R: np.ndarray) -> bool:
-    """Whether every finite float64 ``R (k, 2, 2)`` is exactly symmetric with positive leading
-    minors (a minor that overflows to NaN counts as a failure, quietly). Compiled."""
-    return _spd_2x2(R)
 
 
 @jit
