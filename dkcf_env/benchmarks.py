@@ -39,8 +39,7 @@ def _floor_loop(env, data: mujoco.MjData, periods: int, ctrl: np.ndarray | None 
     for row in rows:
         if row is not None:
             data.ctrl[:] = row
-        for _ in range(fs):
-            mujoco.mj_step(model, data)
+        mujoco.mj_step(model, data, fs)  # frame_skip steps looped in C, as the env steps
         for site, body, vec, gid, dist, normal, n, rmax, group in casts:
             mujoco.mj_multiRay(model, data, data.site_xpos[site], vec, group, 1, body, gid, dist,
                                normal, n, rmax)
@@ -67,9 +66,10 @@ def _explorer_loop(sc: Scenario, seed: int) -> tuple[float, mujoco.MjData, np.nd
         obs, _ = env.reset(seed=seed)
         start = copy.copy(env.data)
         policies = make_explorers(env)
+        explorers = [(a, policies[a]) for a in env.possible_agents]
         ctrl = []
-        while env.agents:
-            obs, *_ = env.step({a: policies[a](obs[a]) for a in env.agents})
+        while env.agents:  # stepped as run_episode steps the env
+            obs, *_ = env.unwrapped.step_validated([p(obs[a]) for a, p in explorers])
             ctrl.append(env.data.ctrl.copy())
         wall = time.perf_counter() - t0
     finally:
