@@ -1,16 +1,25 @@
 """One episode of the experiment: env + explorer + one tracking agent per robot + the network.
 
-Each control period, for frame ``k`` at simulated time ``t = k * control_period``:
+An episode runs in two phases over the same control periods, frame ``k`` at simulated time
+``t = k * control_period``:
 
-1. every agent observes its robot's observation (lidar scan, believed pose and covariance);
-2. every agent's outbox message is broadcast on :class:`dkcf_env.network.Network`;
-3. every agent fuses what the network delivers to it by ``t`` (late messages arrive later);
-4. ground truth, poses, detections, local and global tracks and message counters are recorded;
-5. the explorer picks each robot's command from its own observation only, and the env steps.
+1. **Simulate** (:func:`simulate`): the explorer picks each robot's command from its own
+   observation only and the env steps; ground truth and every robot's observation (lidar scan,
+   believed pose and covariance) are recorded frame by frame.
+2. **Track**: for every frame in order, every agent observes its robot's recorded observation,
+   every agent's outbox message is broadcast on :class:`dkcf_env.network.Network`, every agent
+   fuses what the network delivers to it by ``t`` (late messages arrive later), and detections,
+   local and global tracks and message counters are recorded.
 
-The explorer never sees tracks, and every random stream (sensor noise, localization, network,
-policy) is a child of the episode seed, so for one scenario and seed every variant sees
-bit-identical scans and poses: comparisons between variants are paired.
+This is the interleaved loop (observe, send, deliver, fuse, step) with its two halves run one
+after the other: the explorer never sees tracks, so the physics does not depend on the agents
+and no agent sees anything of a later frame; the tracks are the interleaved loop's, bit for
+bit. Running the phases apart keeps MuJoCo's and the agents' working sets out of each other's
+caches, which makes an episode about a fifth cheaper.
+
+Every random stream (sensor noise, localization, network, policy) is a child of the episode
+seed, so for one scenario and seed every variant sees bit-identical scans and poses:
+comparisons between variants are paired.
 
 :func:`replay` runs any variant on the detections of a :class:`Recording` without simulating
 again (same poses, same network realisation), which makes variant sweeps over a fixed set of
@@ -19,6 +28,7 @@ episodes cheap and exactly paired.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,8 +44,8 @@ from trackers.variants import make_agent
 
 MESSAGE_COUNTERS = ("sent", "delivered", "rejected")
 
-__all__ = ["EpisodeResult", "Recording", "detection_key", "make_scenario", "replay",
-           "run_episode", "run_variants"]
+__all__ = ["EpisodeResult", "Recording", "Simulation", "detection_key", "make_scenario",
+           "replay", "run_episode", "run_variants", "simulate", "track"]
 
 
 @dataclass
@@ -85,6 +95,7 @@ class _Recorder:
     def __init__(self, agents: Sequence[str], n_frames: int, n_objects: int, n_beams: int):
         n = len(agents)
         self.agents = list(agents)
+        self.n_frames = n_frames
         self.t = np.zeros(n_frames)
         self.object_ids = np.zeros(n_objects, np.int64)
         self.object_pos = np.zeros((n_frames, n_objects, 2))
@@ -94,20 +105,33 @@ class _Recorder:
         self.pose = np.zeros((n_frames, n, 3))
         self.pose_cov = np.zeros((n_frames, n, 3, 3))
         self.scans = np.zeros((n_frames, n, n_beams), np.float32)
-        self.det_z = {a: [] for a in agents}
-        self.det_R = {a: [] for a in agents}
-        self.tracks = {(a, v): [] for a in agents for v in VIEWS}
-        self.messages = {c: np.zeros((n_frames, n), np.int64) for c in MESSAGE_COUNTERS}
         # per agent: (name, true_pose, pose, pose_cov, scans, visible) views (frame-major)
         self._rows = [(a, self.true_pose[:, i], self.pose[:, i], self.pose_cov[:, i],
                        self.scans[:, i], self.visible[:, i]) for i, a in enumerate(agents)]
         self._columns: dict[int, int] | None = None  # object id -> column, from the first frame
         self._identity = False  # the first frame's ids are 0..M-1 (columns == ids)
         self._last_ids: np.ndarray | None = None
+        self._init_outputs()
+
+    def _init_outputs(self) -> None:
+        """Empty agent outputs: detections, tracks and message counters."""
+        agents = self.agents
+        self.det_z = {a: [] for a in agents}
+        self.det_R = {a: [] for a in agents}
+        self.tracks = {(a, v): [] for a in agents for v in VIEWS}
+        self.messages = {c: np.zeros((self.n_frames, len(agents)), np.int64)
+                         for c in MESSAGE_COUNTERS}
         # per agent: the append methods of its detection z, R and local / global track lists
         self._logs = {a: (self.det_z[a].append, self.det_R[a].append,
                           self.tracks[(a, "local")].append, self.tracks[(a, "global")].append)
                       for a in agents}
+
+    def with_fresh_outputs(self) -> _Recorder:
+        """A recorder sharing this one's truth and observation arrays (which tracking never
+        writes) with empty agent outputs: one per variant tracked on one simulation."""
+        out = copy.copy(self)
+        out._init_outputs()
+        return out
 
     def truth(self, k: int, t: float, obs: Mapping, infos: Mapping) -> None:
         """Copy frame ``k``'s truth and observations into the arrays (object ids and their
@@ -241,6 +265,145 @@ def _rejected(agent) -> int:
     return int(sum(v for k, v in agent.stats.items() if k.startswith("messages_rejected")))
 
 
+@dataclass
+class Simulation:
+    """Phase 1 of an episode (:func:`simulate`): the physics, explorers and sensors of a whole
+    episode, recorded, with no agents. Track it with :func:`track`, once per variant.
+
+    Attributes:
+        scenario: the resolved :class:`Scenario`. seed: the episode seed.
+        frames: ``{frame index: (H, W, 3) uint8 top-down image}`` captured while simulating.
+        world_to_pixel: the camera's world (m) -> pixel (column, row) mapping of ``frames``.
+    """
+
+    scenario: Scenario
+    seed: int
+    frames: dict[int, np.ndarray]
+    world_to_pixel: Any
+    _recorder: _Recorder = field(repr=False)
+
+    @property
+    def n_frames(self) -> int:
+        """Control periods (frames) simulated."""
+        return self._recorder.n_frames
+
+
+def simulate(
+    scenario: str | Scenario = "paper",
+    seed: int = 0,
+    seconds: float | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    capture: Callable[[int, int], bool] | None = None,
+) -> Simulation:
+    """Simulate one episode's world without agents: env + one explorer per robot, every frame's
+    truth and observations recorded (phase 1 of :func:`run_episode`).
+
+    Args:
+        scenario: preset name ("paper", "empty") or a :class:`Scenario`.
+        seed: episode seed; the whole episode is a function of (scenario, seed).
+        seconds: episode length override (s of simulated time).
+        overrides: dotted scenario overrides, e.g. ``{"network.latency_mean": 0.3}``.
+        capture: ``capture(k, n_frames) -> bool`` selects frames to render top-down into
+            ``Simulation.frames`` (rendering never changes the episode).
+    """
+    from dkcf_env.env import parallel_env
+    from dkcf_env.policies import ExplorerPolicy
+
+    sc = make_scenario(scenario, seconds, overrides)
+    env = parallel_env(scenario=sc, render_mode="rgb_array" if capture else None)
+    frames: dict[int, np.ndarray] = {}
+    world_to_pixel = None
+    try:
+        obs, infos = env.reset(seed=seed)
+        u = env.unwrapped
+        names = env.possible_agents  # all live until the truncating step, which is not taken
+        explorers = [(a, ExplorerPolicy(sc, a, u.policy_rng(a))) for a in names]
+        n_frames = sc.max_cycles
+        rec = _Recorder(names, n_frames, len(sc.objects), len(u.lidar_angles))
+        first = names[0]
+        for k in range(n_frames):
+            rec.truth(k, float(infos[first]["t"]), obs, infos)
+            if capture is not None and capture(k, n_frames):
+                frames[k] = env.render()
+                world_to_pixel = u.renderer.world_to_pixel
+            if k + 1 < n_frames:
+                # the explorers' own actions: finite (2,) float32, one per robot in order
+                obs, _, _, _, infos = u.step_validated([p(obs[a]) for a, p in explorers])
+    finally:
+        env.close()
+    return Simulation(sc, int(seed), frames, world_to_pixel, rec)
+
+
+def _track_frames(sc: Scenario, seed: int, rec: _Recorder, agents: Mapping,
+                  observe: Callable[[int, float], None], positions_trusted: bool) -> None:
+    """Phase 2: for every frame ``k`` of ``rec`` in order, ``observe(k, t)`` feeds the agents,
+    then the network (realised from ``seed``, as the env's) carries their messages and every
+    agent fuses; the agents' outputs go into ``rec``. Robot positions for the network come from
+    ``rec.true_pose``, checked unless ``positions_trusted`` (the env's own poses)."""
+    from dkcf_env.env import network_for_seed
+
+    network = network_for_seed(sc, seed)
+    names = rec.agents
+    true_pose = rec.true_pose
+    for k in range(rec.n_frames):
+        t = float(rec.t[k])
+        observe(k, t)
+        if positions_trusted:
+            network.update_positions_validated(true_pose[k])
+        else:
+            network.update_positions({a: true_pose[k, i, :2] for i, a in enumerate(names)})
+        _communicate(k, t, agents, network, rec)
+        rec.agents_frame(agents)
+
+
+def _result(sc: Scenario, variant: str, seed: int, rec: _Recorder, agents: Mapping,
+            score_options: Mapping[str, Any] | None, record: bool) -> EpisodeResult:
+    """Score the tracked recorder ``rec`` and wrap it as an :class:`EpisodeResult`."""
+    recording = rec.finish(sc, variant, seed)
+    rows = _label(score(recording, **dict(score_options or {})), variant, seed)
+    stats = {a: dict(agents[a].stats) for a in agents}
+    return EpisodeResult(sc.name, variant, int(seed), rows, recording if record else None, stats)
+
+
+def track(
+    simulation: Simulation,
+    variant: str = "dkcf-adaptive",
+    record: bool = True,
+    agent_overrides: Mapping[str, Any] | None = None,
+    score_options: Mapping[str, Any] | None = None,
+    use_map: bool = True,
+) -> EpisodeResult:
+    """Run one ``variant`` agent per robot on a :class:`Simulation` and score it (phase 2 of
+    :func:`run_episode`): every frame, each agent observes its robot's recorded scan, pose and
+    pose covariance, then messages travel and are fused. The simulation is not changed, so
+    one simulation can be tracked by any number of variants, each getting the result of its
+    own :func:`run_episode`.
+
+    Args: as :func:`run_episode`'s.
+    """
+    agents = _make_agents(simulation.scenario, simulation.scenario.agents, variant, use_map,
+                          agent_overrides)
+    return _track(simulation, agents, variant, record, score_options)
+
+
+def _track(simulation: Simulation, agents: Mapping, variant: str, record: bool,
+           score_options: Mapping[str, Any] | None) -> EpisodeResult:
+    """:func:`track` with the agents made (one per robot, in the scenario's agent order)."""
+    sc, seed = simulation.scenario, simulation.seed
+    rec = simulation._recorder.with_fresh_outputs()
+    rows = [(agents[a], rec.scans[:, i], rec.pose[:, i], rec.pose_cov[:, i])
+            for i, a in enumerate(rec.agents)]
+
+    def observe(k: int, t: float) -> None:
+        for agent, scans, pose, pose_cov in rows:
+            agent.observe({"scan": scans[k], "pose": pose[k], "pose_cov": pose_cov[k]}, t)
+
+    _track_frames(sc, seed, rec, agents, observe, positions_trusted=True)
+    res = _result(sc, variant, seed, rec, agents, score_options, record)
+    res.frames, res.world_to_pixel = simulation.frames, simulation.world_to_pixel
+    return res
+
+
 def run_episode(
     scenario: str | Scenario = "paper",
     variant: str = "dkcf-adaptive",
@@ -253,7 +416,8 @@ def run_episode(
     capture: Callable[[int, int], bool] | None = None,
     use_map: bool = True,
 ) -> EpisodeResult:
-    """Simulate one episode with one ``variant`` agent per robot and score it.
+    """Simulate one episode with one ``variant`` agent per robot and score it:
+    :func:`simulate`, then :func:`track` (see the module docstring for why in two phases).
 
     Args:
         scenario: preset name ("paper", "empty") or a :class:`Scenario`.
@@ -270,46 +434,10 @@ def run_episode(
             (:func:`static_map_of`) so lidar points on walls and obstacles are not clustered
             as objects (the robots of the paper localize in a map). Default True.
     """
-    from dkcf_env.env import parallel_env
-    from dkcf_env.policies import ExplorerPolicy
-
     sc = make_scenario(scenario, seconds, overrides)
-    env = parallel_env(scenario=sc, render_mode="rgb_array" if capture else None)
-    frames: dict[int, np.ndarray] = {}
-    world_to_pixel = None
-    try:
-        obs, infos = env.reset(seed=seed)
-        u = env.unwrapped
-        network = u.make_network()
-        policies = {a: ExplorerPolicy(sc, a, u.policy_rng(a)) for a in env.possible_agents}
-        agents = _make_agents(sc, env.possible_agents, variant, use_map, agent_overrides)
-        n_frames = sc.max_cycles
-        rec = _Recorder(env.possible_agents, n_frames, len(sc.objects), len(u.lidar_angles))
-        names = env.possible_agents  # all live until the truncating step, which is not taken
-        pairs = [(a, agents[a]) for a in names]
-        explorers = [(a, policies[a]) for a in names]
-        first = names[0]
-        for k in range(n_frames):
-            t = float(infos[first]["t"])
-            for a, agent in pairs:
-                agent.observe(obs[a], t)
-            network.update_positions_validated(u.true_poses)
-            _communicate(k, t, agents, network, rec)
-            rec.truth(k, t, obs, infos)
-            rec.agents_frame(agents)
-            if capture is not None and capture(k, n_frames):
-                frames[k] = env.render()
-                world_to_pixel = u.renderer.world_to_pixel
-            if k + 1 < n_frames:
-                # the explorers' own actions: finite (2,) float32, one per robot in order
-                obs, _, _, _, infos = u.step_validated([p(obs[a]) for a, p in explorers])
-    finally:
-        env.close()
-    recording = rec.finish(sc, variant, seed)
-    rows = _label(score(recording, **dict(score_options or {})), variant, seed)
-    stats = {a: dict(agents[a].stats) for a in agents}
-    return EpisodeResult(sc.name, variant, int(seed), rows, recording if record else None, stats,
-                         frames, world_to_pixel)
+    # the agents first: a bad variant or override fails before anything is simulated
+    agents = _make_agents(sc, sc.agents, variant, use_map, agent_overrides)
+    return _track(simulate(sc, seed, capture=capture), agents, variant, record, score_options)
 
 
 def _label(rows: list[dict], variant: str, seed: int) -> list[dict]:
@@ -327,33 +455,27 @@ def replay(
 
     The agents receive the recorded detections (``observe_detections``) with the position
     sigma of the recorded pose covariance, and messages travel on a network realised from the
-    recording's seed exactly as in the original run, so replaying a recording with its own variant reproduces its tracks.
+    recording's seed exactly as in the original run, so replaying a recording with its own
+    variant reproduces its tracks.
     The returned recording shares the ground truth and poses of ``recording``.
     """
-    from dkcf_env.env import network_for_seed
-
     sc = Scenario.from_dict(recording.scenario)
-    network = network_for_seed(sc, recording.seed)
     agents = _make_agents(sc, recording.agents, variant, use_map, agent_overrides)
     rec = _Recorder(recording.agents, recording.n_frames, len(recording.object_ids),
                     recording.scans.shape[2])
-    for k in range(recording.n_frames):
-        t = float(recording.t[k])
-        for i, a in enumerate(recording.agents):
-            z, R = recording.detections[a].at(k)
-            agents[a].observe_detections(t, z, R, position_sigma(recording.pose_cov[k, i]))
-        network.update_positions(
-            {a: recording.true_pose[k, i, :2] for i, a in enumerate(recording.agents)}
-        )
-        _communicate(k, t, agents, network, rec)
-        rec.agents_frame(agents)
-    out = rec.finish(sc, variant, recording.seed)
+    rows = [(agents[a], recording.detections[a].at, recording.pose_cov[:, i])
+            for i, a in enumerate(recording.agents)]
+
+    def observe(k: int, t: float) -> None:
+        for agent, detections_at, pose_cov in rows:
+            z, R = detections_at(k)
+            agent.observe_detections(t, z, R, position_sigma(pose_cov[k]))
+
     for name in ("t", "object_ids", "object_pos", "object_vel", "visible", "true_pose", "pose",
                  "pose_cov", "scans"):
-        setattr(out, name, getattr(recording, name))
-    rows = _label(score(out, **dict(score_options or {})), variant, recording.seed)
-    stats = {a: dict(agents[a].stats) for a in agents}
-    return EpisodeResult(sc.name, variant, recording.seed, rows, out, stats)
+        setattr(rec, name, getattr(recording, name))  # shared, never written
+    _track_frames(sc, recording.seed, rec, agents, observe, positions_trusted=False)
+    return _result(sc, variant, recording.seed, rec, agents, score_options, record=True)
 
 
 def detection_key(variant: str) -> str:
@@ -374,13 +496,14 @@ def run_variants(
     overrides: Mapping[str, Any] | None = None,
     capture: Callable[[int, int], bool] | None = None,
 ) -> dict[str, EpisodeResult]:
-    """One episode per variant on one scenario and seed, simulated once per detector.
+    """One episode per variant on one scenario and seed, simulated once.
 
-    Variants whose detector configurations are equal see bit-identical detections, so the
-    first of them is simulated (:func:`run_episode`, recorded) and the others are
-    :func:`replay` ed on its recording: the same tracks and metrics as their own episodes, for
-    the cost of their trackers alone. The captured ``frames`` (top-down pictures of the world,
-    which do not depend on the trackers) are shared with the replayed results.
+    The world is simulated once (:func:`simulate`): it does not depend on the trackers. The
+    first variant of each detector configuration is tracked on the simulation's scans
+    (:func:`track`); variants whose detector configurations are equal see bit-identical
+    detections, so the others are :func:`replay` ed on its recording. Either way every
+    variant gets the tracks and metrics of its own :func:`run_episode`. The captured
+    ``frames`` (top-down pictures of the world) are shared by all results.
 
     Returns:
         ``{variant: EpisodeResult}`` in the order of ``variants``; every result has its
@@ -389,17 +512,18 @@ def run_variants(
     variants = list(dict.fromkeys(variants))
     if not variants:
         raise ValueError("run_variants: variants is empty")
-    simulated: dict[str, EpisodeResult] = {}  # repr(detector config) -> simulated result
+    for variant in variants:
+        detection_key(variant)  # an unknown variant fails before anything is simulated
+    simulation = simulate(scenario, seed, seconds, overrides, capture)
+    tracked: dict[str, EpisodeResult] = {}  # repr(detector config) -> result tracked on scans
     out: dict[str, EpisodeResult] = {}
     for variant in variants:
         key = detection_key(variant)
-        base = simulated.get(key)
+        base = tracked.get(key)
         if base is None:
-            out[variant] = simulated[key] = run_episode(scenario, variant, seed=seed,
-                                                        seconds=seconds, overrides=overrides,
-                                                        capture=capture)
+            out[variant] = tracked[key] = track(simulation, variant)
         else:
             res = replay(base.recording, variant)
-            res.frames, res.world_to_pixel = base.frames, base.world_to_pixel
+            res.frames, res.world_to_pixel = simulation.frames, simulation.world_to_pixel
             out[variant] = res
     return out

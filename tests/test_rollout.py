@@ -7,8 +7,8 @@ import pytest
 
 from dkcf_env.metrics import score
 from dkcf_env.recording import FORMAT_VERSION, Recording
-from dkcf_env.rollout import replay, run_episode, run_variants
-from trackers.variants import variant_names
+from dkcf_env.rollout import replay, run_episode, run_variants, simulate, static_map_of, track
+from trackers.variants import make_agent, variant_names
 
 SECONDS = 4.0
 
@@ -112,6 +112,106 @@ def test_run_variants_simulates_once_and_equals_each_variants_own_episode(episod
             assert np.array_equal(again.ids, log.ids) and np.array_equal(again.x, log.x), (v, key)
         assert results[v].frames.keys() == {results[v].recording.n_frames - 1}
         assert results[v].frames is results[names[0]].frames
+
+
+def _interleaved(variant: str, seed: int, seconds: float) -> dict:
+    """The episode stepped the interleaved way, from public parts only: each period every
+    agent observes, messages are sent, delivered and fused, then the explorers act and the
+    env steps. Returns per (robot, view) the list of (ids, x) per frame, detections per robot
+    and the delivered counts."""
+    from dkcf_env.env import parallel_env
+    from dkcf_env.lidar import beam_angles
+    from dkcf_env.policies import ExplorerPolicy
+    from dkcf_env.rollout import make_scenario
+
+    sc = make_scenario("paper", seconds)
+    env = parallel_env(scenario=sc)
+    obs, infos = env.reset(seed=seed)
+    u = env.unwrapped
+    network = u.make_network()
+    names = env.possible_agents
+    explorers = {a: ExplorerPolicy(sc, a, u.policy_rng(a)) for a in names}
+    agents = {a: make_agent(variant, a, beam_angles=beam_angles(sc.robots[i].lidar),
+                            range_max=sc.robots[i].lidar.range_max,
+                            detector__static_map=static_map_of(sc))
+              for i, a in enumerate(names)}
+    out = {"tracks": {(a, v): [] for a in names for v in ("local", "global")},
+           "z": {a: [] for a in names}, "delivered": []}
+    for k in range(sc.max_cycles):
+        t = float(infos[names[0]]["t"])
+        for a in names:
+            agents[a].observe(obs[a], t)
+        network.update_positions({a: infos[a]["true_pose"][:2] for a in names})
+        for a in names:
+            msg = agents[a].outbox(t)
+            if msg is not None:
+                network.send(a, msg, t)
+        delivered = []
+        for a in names:
+            inbox = network.deliver(a, t)
+            agents[a].fuse(inbox, t)
+            delivered.append(len(inbox))
+        out["delivered"].append(delivered)
+        for a in names:
+            out["z"][a].append(np.asarray(agents[a].last_detections()[0], float).reshape(-1, 2))
+            for view, ts in (("local", agents[a].local_tracks()),
+                             ("global", agents[a].global_tracks())):
+                out["tracks"][(a, view)].append((np.asarray(ts.ids), np.asarray(ts.x)))
+        if k + 1 < sc.max_cycles:
+            obs, _, _, _, infos = env.step({a: explorers[a](obs[a]) for a in names})
+    env.close()
+    return out
+
+
+@pytest.mark.parametrize("variant", ["dkcf", "dkcf-adaptive"])
+def test_two_phase_episode_equals_the_interleaved_loop(variant):
+    """run_episode simulates first and tracks after: every frame's detections, local and
+    global tracks and deliveries are those of the interleaved observe-fuse-step loop, bit for
+    bit (the explorer never sees tracks)."""
+    seed, seconds = 2, 8.0
+    ref = _interleaved(variant, seed, seconds)
+    rec = run_episode("paper", variant, seed=seed, seconds=seconds).recording
+    assert rec.n_frames == len(ref["delivered"])
+    assert np.array_equal(rec.messages["delivered"], np.array(ref["delivered"]))
+    assert rec.messages["delivered"].sum() > 0
+    for a in rec.agents:
+        for k, z in enumerate(ref["z"][a]):
+            assert np.array_equal(rec.detections[a].at(k)[0], z), (a, k)
+    for key, frames in ref["tracks"].items():
+        log = rec.tracks[key]
+        for k, (ids, x) in enumerate(frames):
+            rows = log.frame == k
+            assert np.array_equal(log.ids[rows], ids), (key, k)
+            assert np.array_equal(log.x[rows], x), (key, k)
+
+
+def test_one_simulation_tracked_twice_gives_the_same_result_and_is_not_changed():
+    sim = simulate("paper", seed=4, seconds=3.0)
+    scans = sim._recorder.scans.copy()
+    a = track(sim, "dkcf-adaptive")
+    b = track(sim, "dkcf-adaptive")
+    c = track(sim, "local")
+    assert a.metrics == b.metrics == run_episode("paper", "dkcf-adaptive", seed=4,
+                                                 seconds=3.0).metrics
+    assert c.metrics == run_episode("paper", "local", seed=4, seconds=3.0).metrics
+    assert np.array_equal(sim._recorder.scans, scans)
+    assert a.recording.messages["sent"].sum() > 0 and c.recording.messages["sent"].sum() == 0
+    assert sim.n_frames == a.recording.n_frames == 30
+
+
+def test_a_bad_variant_or_agent_override_fails_before_simulating(monkeypatch):
+    from dkcf_env import rollout
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("simulated")
+
+    monkeypatch.setattr(rollout, "simulate", no_simulation)
+    with pytest.raises(ValueError, match="nope"):
+        run_episode("paper", "nope", seed=0, seconds=1.0)
+    with pytest.raises((TypeError, ValueError), match="no_such_field"):
+        run_episode("paper", "dkcf", seed=0, seconds=1.0, agent_overrides={"no_such_field": 1})
+    with pytest.raises(ValueError, match="nope"):
+        run_variants("paper", ["dkcf", "nope"], seed=0, seconds=1.0)
 
 
 def test_episode_is_deterministic_and_seed_dependent():
