@@ -145,7 +145,9 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
     lidar, localization), explorer, one tracking agent per robot (detection, local tracker,
     messages, alignment, cross-robot association, consensus), network, recording, and the
     final scoring and env construction, all charged to the episode's control periods (so the
-    per-period cost is an upper bound of the loop's). The floor (:func:`_floor_loop`) runs the
+    per-period cost is an upper bound of the loop's). ``run_episode`` simulates the whole
+    episode first and tracks it after (two phases, see :mod:`dkcf_env.rollout`); both are
+    timed, as one call. The floor (:func:`_floor_loop`) runs the
     same number of periods on the same model after each episode, so machine load affects both
     alike; each side's cost is its best round, medians are reported too.
 

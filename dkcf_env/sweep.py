@@ -7,9 +7,10 @@ The trial function must be an importable top-level callable, because it is sent 
 processes (or machines) by reference.
 
 With the default trial function, trials that differ only in their tracker variant share one
-simulation (:func:`group_by_simulation`): the first is simulated, the others are replayed on its
-recorded detections (:func:`execute_shared_episodes`), which is exact (the explorer never sees
-tracks) and leaves out the physics, lidar, explorer and detection of every extra variant.
+simulation (:func:`group_by_simulation`): the world is simulated once, the first trial tracks its
+scans and the others are replayed on that trial's recorded detections
+(:func:`execute_shared_episodes`), which is exact (the explorer never sees tracks) and leaves
+out the physics, lidar, explorer and detection of every extra variant.
 
 Guarantees:
 
@@ -297,41 +298,47 @@ def group_by_simulation(trials: Sequence[Trial]) -> list[tuple[Trial, ...]]:
 
 
 def execute_shared_episodes(trials: Sequence[Trial]) -> list[dict]:
-    """Records of trials sharing one :func:`simulation_key`: the first trial's episode is
-    simulated once (:func:`dkcf_env.rollout.run_episode`) and every other trial's variant is
-    replayed on its recording (:func:`dkcf_env.rollout.replay`), which gives the rows those
-    trials would get from their own simulation, bit for bit, at the cost of their trackers only.
+    """Records of trials sharing one :func:`simulation_key`: the world is simulated once
+    (:func:`dkcf_env.rollout.simulate`) and each trial's variant tracks it, the first trial on
+    the simulation's scans (:func:`dkcf_env.rollout.track`) and the others replayed on that
+    trial's recorded detections (:func:`dkcf_env.rollout.replay`). Each gets the rows of its
+    own :func:`dkcf_env.rollout.run_episode`, bit for bit, at the cost of its tracker only.
 
     Never raises for an error of a trial, and a trial fails only for its own reasons: a failed
-    replay fails that trial alone; when the simulation fails (which may be its variant's
-    tracker), that trial is recorded as failed and the next trial of the group is simulated
-    in its place, and so on.
+    track or replay fails that trial alone (the next trial then tracks the scans itself); a
+    failed simulation, which no tracker can cause, fails every trial with its error.
     """
-    from dkcf_env.rollout import replay, run_episode
+    from dkcf_env.rollout import replay, simulate, track
 
     trials = list(trials)
     if not trials:
         return []
     if len({simulation_key(t) for t in trials}) != 1:
         raise ValueError("execute_shared_episodes: the trials do not share one simulation key")
+    first = trials[0]
     state: dict[str, Any] = {}
 
-    def simulate(trial: Trial) -> list[dict]:
-        result = run_episode(scenario=trial.scenario, variant=trial.variant, seed=trial.seed,
-                             seconds=trial.seconds, record=trial is not trials[-1],
-                             overrides=dict(trial.overrides) or None)
+    def simulation() -> Any:
+        if "error" in state:
+            raise state["error"]
+        if "simulation" not in state:
+            try:
+                state["simulation"] = simulate(first.scenario, first.seed, first.seconds,
+                                               dict(first.overrides) or None)
+            except Exception as exc:  # every trial of the group fails with it
+                state["error"] = exc
+                raise
+        return state["simulation"]
+
+    def tracked(trial: Trial) -> list[dict]:
+        base = state.get("recording")
+        if base is not None:
+            return list(replay(base, trial.variant).metrics)
+        result = track(simulation(), trial.variant)
         state["recording"] = result.recording
         return list(result.metrics)
 
-    def replayed(trial: Trial) -> list[dict]:
-        return list(replay(state["recording"], trial.variant).metrics)
-
-    records = []
-    for k, trial in enumerate(trials):
-        records.append(execute_trial(simulate, trial))
-        if records[-1]["status"] == "ok":
-            return records + [execute_trial(replayed, t) for t in trials[k + 1:]]
-    return records
+    return [execute_trial(tracked, t) for t in trials]
 
 
 def _check_rows(rows: Any, trial: Trial) -> list[dict]:

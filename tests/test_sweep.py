@@ -430,7 +430,7 @@ def test_default_trial_fn_runs_real_episodes_end_to_end(tmp_path):
     assert res.n_ok == 4 and not res.failed, res.describe()
     rows = read_csv(res.csv_path)
     assert len({r["trial_id"] for r in rows}) == 4
-    # dkcf is simulated; dkcf-adaptive is replayed on its recording (shared simulation): both
+    # dkcf tracks the shared simulation; dkcf-adaptive is replayed on its recording: both
     # must be the numbers of the variant's own episode, exactly
     for variant in variants:
         direct = run_episode("paper", variant, seed=1, seconds=3, record=False).metrics
@@ -493,7 +493,7 @@ def test_a_failed_shared_simulation_fails_each_trial_for_its_own_reason(tmp_path
                     overrides_grid=[{"network.latency_mean": -1.0}], backend="serial",
                     progress=False, plots=False)
     assert res.n_ok == 0 and len(res.failed) == 3
-    for rec in res.failed:  # each trial tried its own simulation and hit the bad override
+    for rec in res.failed:  # the group's simulation hit the bad override: every trial fails
         assert "latency_mean" in rec["error"], rec["trial"]["variant"]
         assert "with_overrides" in rec["traceback"]
 
@@ -506,8 +506,8 @@ def test_a_failed_shared_simulation_fails_each_trial_for_its_own_reason(tmp_path
 
 def test_a_variant_that_fails_does_not_fail_the_variants_sharing_its_simulation(
         tmp_path, monkeypatch):
-    """A tracker fault injected into the 'ci' rule (simulated first, so it is the shared
-    simulation) fails the 'ci' trial only; 'dkcf' is simulated in its place and is exact."""
+    """A tracker fault injected into the 'ci' rule (tracked first on the shared simulation)
+    fails the 'ci' trial only; 'dkcf' then tracks the scans itself and is exact."""
     import trackers.consensus
     from dkcf_env.rollout import run_episode
 
