@@ -174,6 +174,56 @@ def test_sparse_grid_and_oversized_extent():
     assert_same_as_sklearn(far, 0.2, 3)
 
 
+@settings(max_examples=80, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(12, 160),
+    k=st.integers(1, 4),
+    ms=st.integers(1, 6),
+    far=st.booleans(),
+)
+def test_grid_table_and_sorted_paths_equal_sklearn_on_ties(seed, n, k, ms, far):
+    """The grid's two ways to find candidates (a dense table of cells, and sorted keys with
+    monotone sweeps when the cells far outnumber the points) against scikit-learn and the
+    all-pairs kernel, on dyadic points (many pairs at exactly eps, duplicates, cells shared
+    by many points). ``far`` adds isolated points a long way off, which makes the grid
+    sparse and takes the sorted-keys path; they are noise, and the other labels are the
+    same as without them."""
+    rng = np.random.default_rng(seed)
+    unit = 0.125
+    eps = unit * [1, 2, 3, 5][k - 1]
+    p = rng.integers(-8, 8, (n, 2)) * unit
+    p = np.concatenate([p, p[: rng.integers(0, n // 4 + 1)]])  # exact duplicates
+    if far:
+        p = np.concatenate([p, [[400.0, 0.0], [0.0, -400.0], [400.0, 400.0]]])
+    x, y = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+    ref = sk_labels(p, eps, ms)
+    for method in (dbscan_module.DENSE, dbscan_module.GRID, dbscan_module.AUTO):
+        labels, status = dbscan_module.labels_kernel(x, y, eps, ms, method)
+        assert status == dbscan_module.OK
+        np.testing.assert_array_equal(labels, ref)
+    if far and ms >= 2:
+        near, _ = dbscan_module.labels_kernel(x[:-3].copy(), y[:-3].copy(), eps, ms,
+                                              dbscan_module.GRID)  # fmt: skip
+        np.testing.assert_array_equal(labels[:-3], near)
+        assert (labels[-3:] == -1).all()
+
+
+def test_dense_blob_many_pairs_equals_sklearn():
+    """Nearly every pair within eps (a robot next to an object: hundreds of points in a few
+    cells), with borders and noise around it."""
+    rng = np.random.default_rng(11)
+    blob = rng.normal(0, 0.08, (300, 2))
+    ring = np.stack([np.cos(np.arange(40)), np.sin(np.arange(40))], axis=1) * 0.55
+    p = np.concatenate([blob, ring, rng.uniform(-3, 3, (40, 2))])
+    for ms in (2, 3, 8):
+        ref = sk_labels(p, 0.3, ms)
+        labels, status = dbscan_module.labels_kernel(p[:, 0].copy(), p[:, 1].copy(), 0.3, ms,
+                                                     dbscan_module.GRID)  # fmt: skip
+        assert status == dbscan_module.OK
+        np.testing.assert_array_equal(labels, ref)
+
+
 def test_dbscan_large_and_empty():
     rng = np.random.default_rng(3)
     p = np.concatenate([rng.normal(0, 0.3, (3000, 2)), rng.uniform(-20, 20, (2000, 2))])

@@ -152,3 +152,30 @@ def test_on_structure_without_a_grid():
     q = np.array([[5.0, 0.1], [5.0, 0.2], [0.0, 2.05], [0.0, 1.8], [np.nan, 0.0]])
     np.testing.assert_array_equal(huge.on_structure(q, 0.12), [True, False, True, False, False])
     np.testing.assert_array_equal(huge.on_structure(q, 0.12), huge.distance(q) <= 0.12)
+
+
+@pytest.mark.parametrize("n_walls", [6, 300])
+def test_straddling_cells_test_only_their_nearby_elements(n_walls):
+    """Straddling cells carry the subset of elements near them (codes above the plain
+    straddle code); with more distinct subsets than the int8 codes hold, every straddling cell
+    tests every element. Either way the answer is exactly `distance <= margin`, for points at
+    the margin (to rounding) off the walls, near their corners and crossings."""
+    rng = np.random.default_rng(n_walls)
+    a = rng.uniform(-6, 6, (n_walls, 2))
+    walls = np.stack([a, a + rng.uniform(-1.5, 1.5, (n_walls, 2))], axis=1)
+    m = StaticMap.from_boxes(walls=walls, circles=[[0.5, 0.5, 0.3], [-2.0, 1.0, 0.0]])
+    margin = 0.12
+    code, _, _, subsets = m.filter_arrays(margin)
+    many = n_walls > 100
+    assert (subsets[0] == 1) == many  # one subset (everything) when there are too many
+    assert (code.max() > 2) != many
+    seg = m.segments[rng.integers(0, len(m.segments), 3000)]
+    foot = seg[:, 0] + rng.uniform(0, 1, (3000, 1)) * (seg[:, 1] - seg[:, 0])
+    ang = rng.uniform(-math.pi, math.pi, (3000, 1))
+    off = margin * (1.0 + rng.choice([-1e-12, 0.0, 1e-12, -0.05, 0.05], (3000, 1)))
+    pts = np.concatenate([
+        foot + off * np.column_stack([np.cos(ang), np.sin(ang)]),
+        m.segments.reshape(-1, 2) + rng.uniform(-0.2, 0.2, (2 * len(m.segments), 2)),
+        rng.uniform(-8, 8, (3000, 2)),
+    ])  # fmt: skip
+    np.testing.assert_array_equal(m.on_structure(pts, margin), m.distance(pts) <= margin)

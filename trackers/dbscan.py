@@ -15,10 +15,11 @@ Neighbourhoods use scikit-learn's KD-tree test ``dx*dx + dy*dy <= eps*eps`` in f
 (the point itself included when counting ``min_samples``). The compiled kernel
 (:func:`labels_kernel`, :mod:`trackers.jit`) finds every pair within ``eps`` once, either by
 testing all pairs (up to ``_DENSE_MAX_N`` points) or from a grid of cells a little larger than
-``eps`` (each point against the rest of its cell and the four cells after it), then labels
-the components of the core points by union-find (roots are the lowest indices) and gives each
-border point the lowest cluster number among its core neighbours. Memory is O(number of pairs
-within eps).
+``eps`` (each point against the rest of its cell and the four cells after it), listing each
+point's neighbours, then joins the components of the core points by union-find, numbers them
+by lowest core index and gives each border point the lowest cluster number among its core
+neighbours. Which pairs exist, hence the labels, does not depend on the order the points are
+visited in. Memory is O(number of candidate pairs tested).
 
 scikit-learn's ``NearestNeighbors`` (which ``DBSCAN`` uses, ``n_neighbors`` left at its default
 5) switches to brute force when ``n_neighbors >= n // 2``, i.e. for n <= 11 points, where
@@ -137,116 +138,82 @@ def _brute_ambiguous(x, y, eps2):
 
 
 @jit
-def _pairs_dense(x, y, eps2):
-    """Every unordered pair ``i < j`` with ``dx*dx + dy*dy <= eps2``: ``(ei, ej, count,
-    deg)``, ``deg`` (n,) each point's number of pairs."""
-    n = len(x)
-    ei = np.empty(n * (n - 1) // 2, np.int64)
-    ej = np.empty(n * (n - 1) // 2, np.int64)
-    deg = np.zeros(n, np.int64)
-    m = 0
-    for i in range(n):
-        xi = x[i]
-        yi = y[i]
-        di = 0
-        for j in range(i + 1, n):
-            dx = xi - x[j]
-            dy = yi - y[j]
-            if dx * dx + dy * dy <= eps2:
-                ei[m] = i
-                ej[m] = j
-                m += 1
-                di += 1
-                deg[j] += 1
-        deg[i] += di
-    return ei, ej, m, deg
+def _grid_ranges(x, y, eps, order, hi0, lo1, hi1, c1, c2):
+    """Sort the points by grid cell and give each sorted position ``s`` its candidates.
 
-
-@jit
-def _pairs_grid(x, y, eps, eps2):
-    """:func:`_pairs_dense`'s pairs from a grid: cells a little larger than ``eps`` (so pairs
-    within eps are never two cells apart however the division rounds), each point tested
-    against the later points of its own cell and every point of the four cells after it
-    (right column, and the cell above). ``count`` -1: the grid would not fit an int64 key."""
+    Cells are a little larger than ``eps`` (pairs within eps are never two cells apart
+    however the division rounds); key ``cx * ny + cy + 1`` (``ny`` = max(cy) + 3, so rows
+    -1 .. ny - 2 of a column are contiguous keys never shared with the next column). Fills
+    ``order`` (sorted position -> index) and, for the point's key ``k``, its own column's
+    candidates ``[s + 1, hi0[s])`` (the rest of its cell and the cell above: keys < k + 2)
+    and the next column's ``[lo1[s], hi1[s])`` (rows cy - 1 .. cy + 1: keys k + ny - 1 ..
+    k + ny + 1). ``c1``, ``c2`` (n,) are scratch. False: the grid would not fit an int64 key.
+    """
     n = len(x)
     inv = 1.0 / (eps * (1.0 + 1e-9))
-    x0 = x.min()
-    y0 = y.min()
-    if (x.max() - x0) * inv >= _MAX_CELLS or (y.max() - y0) * inv >= _MAX_CELLS:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), -1, np.zeros(0, np.int64)
-    cx = np.empty(n, np.int64)
-    cy = np.empty(n, np.int64)
+    x0 = x[0]
+    x1 = x[0]
+    y0 = y[0]
+    y1 = y[0]
+    for i in range(1, n):
+        x0 = min(x0, x[i])
+        x1 = max(x1, x[i])
+        y0 = min(y0, y[i])
+        y1 = max(y1, y[i])
+    if (x1 - x0) * inv >= _MAX_CELLS or (y1 - y0) * inv >= _MAX_CELLS:
+        return False
+    mx = 0
+    my = 0
     for i in range(n):
-        cx[i] = np.int64((x[i] - x0) * inv)
-        cy[i] = np.int64((y[i] - y0) * inv)
-    # key = cx * ny + cy + 1: rows -1 .. ny - 2 of a column are contiguous keys, never shared
-    # with the next column (ny = max(cy) + 3)
-    ny = cy.max() + 3
-    nxc = cx.max() + 2  # one empty column on the right
-    n_cells = nxc * ny
-    key = cx * ny + cy + 1
-    # points sorted by cell (stable), and first[k] = first sorted position with key >= k
+        cx = np.int64((x[i] - x0) * inv)
+        cy = np.int64((y[i] - y0) * inv)
+        c1[i] = cx
+        c2[i] = cy
+        mx = max(mx, cx)
+        my = max(my, cy)
+    ny = my + 3
+    n_cells = (mx + 2) * ny  # one empty column on the right
+    key = c1
+    for i in range(n):
+        key[i] = c1[i] * ny + c2[i] + 1
     if n_cells <= 16 * n:
+        # counting sort; first[k] then ends key k's points: first position with key >= k + 1
         first = np.zeros(n_cells + 1, np.int64)
         for i in range(n):
             first[key[i] + 1] += 1
         for k in range(n_cells):
             first[k + 1] += first[k]
-        order = np.empty(n, np.int64)
-        fill = first[:-1].copy()
         for i in range(n):
             k = key[i]
-            order[fill[k]] = i
-            fill[k] += 1
-        dense_table = True
-    else:
-        order = np.argsort(key, kind="mergesort")
-        first = np.zeros(0, np.int64)
-        dense_table = False
-    skey = key[order]
-    # candidate range of each sorted position: own column [s + 1, first key >= k + 2), next
-    # column [first key >= k + ny - 1, first key >= k + ny + 2), for the point's key k (its own
-    # cell and the one above; rows cy - 1 .. cy + 1 of the next column)
-    lo0 = np.arange(1, n + 1)
-    hi0 = np.empty(n, np.int64)
-    lo1 = np.empty(n, np.int64)
-    hi1 = np.empty(n, np.int64)
+            order[first[k]] = i
+            first[k] += 1
+        for s in range(n):
+            k = key[order[s]]
+            hi0[s] = first[k + 1]
+            lo1[s] = first[k + ny - 2]
+            hi1[s] = first[k + ny + 1]
+        return True
+    # sparse grid: sort the keys (the order within a cell does not matter), then three
+    # monotone sweeps find the same boundaries
+    order[:] = np.argsort(key)
+    skey = c2
+    for s in range(n):
+        skey[s] = key[order[s]]
+    p0 = 0
+    p1 = 0
+    p2 = 0
     for s in range(n):
         k = skey[s]
-        if dense_table:
-            hi0[s] = first[k + 2]
-            lo1[s] = first[k + ny - 1]
-            hi1[s] = first[k + ny + 2]
-        else:
-            hi0[s] = np.searchsorted(skey, k + 2)
-            lo1[s] = np.searchsorted(skey, k + ny - 1)
-            hi1[s] = np.searchsorted(skey, k + ny + 2)
-    n_cand = 0
-    for s in range(n):
-        n_cand += (hi0[s] - lo0[s]) + (hi1[s] - lo1[s])
-    ei = np.empty(n_cand, np.int64)
-    ej = np.empty(n_cand, np.int64)
-    deg = np.zeros(n, np.int64)
-    m = 0
-    for s in range(n):
-        i = order[s]
-        xi = x[i]
-        yi = y[i]
-        di = 0
-        for part in range(2):
-            lo, hi = (lo0[s], hi0[s]) if part == 0 else (lo1[s], hi1[s])
-            for t in range(lo, hi):
-                j = order[t]
-                dx = xi - x[j]
-                dy = yi - y[j]
-                if dx * dx + dy * dy <= eps2:
-                    ei[m] = i
-                    ej[m] = j
-                    m += 1
-                    di += 1
-                    deg[j] += 1
-        deg[i] += di
-    return ei, ej, m, deg
+        while p0 < n and skey[p0] < k + 2:
+            p0 += 1
+        while p1 < n and skey[p1] < k + ny - 1:
+            p1 += 1
+        while p2 < n and skey[p2] < k + ny + 2:
+            p2 += 1
+        hi0[s] = p0
+        lo1[s] = p1
+        hi1[s] = p2
+    return True
 
 
 @jit
@@ -258,68 +225,126 @@ def _root(parent, a):
     return a
 
 
-@jit
-def _expand(ei, ej, m, deg, min_samples):
-    """scikit-learn's labels from the ``m`` unordered pairs ``(ei, ej)`` within eps and each
-    point's number of them ``deg``: core points have ``min_samples`` neighbours counting
-    themselves; clusters are the components
-    of the core points (union-find whose roots are the components' lowest indices), numbered
-    by lowest core index; a border point takes the lowest cluster number among its core
-    neighbours (the first cluster scikit-learn's expansion reaches it with)."""
-    n = len(deg)
-    core = np.empty(n, np.bool_)
-    parent = np.empty(n, np.int64)
-    for i in range(n):
-        core[i] = deg[i] + 1 >= min_samples
-        parent[i] = i
-    for q in range(m):
-        a = ei[q]
-        b = ej[q]
-        if core[a] and core[b]:
-            a = _root(parent, a)
-            b = _root(parent, b)
-            if a < b:  # the lower index stays the root
-                parent[b] = a
-            elif b < a:
-                parent[a] = b
-    labels = np.full(n, -1, np.int64)
-    cluster = 0
-    for i in range(n):  # in index order, so every root is numbered before its members
-        if core[i]:
-            root = _root(parent, i)
-            if root == i:
-                labels[i] = cluster
-                cluster += 1
-            else:
-                labels[i] = labels[root]
-    for q in range(m):
-        a = ei[q]
-        b = ej[q]
-        if core[a] != core[b]:
-            if core[b]:
-                a, b = b, a
-            if labels[b] == -1 or labels[a] < labels[b]:
-                labels[b] = labels[a]
-    return labels
-
-
 @jit(signature_or_function=types.Tuple((_I1, types.int64))(
     _RO_F1, _RO_F1, types.float64, types.int64, types.int64))  # fmt: skip
 def labels_kernel(x, y, eps, min_samples, method):
     """``(labels (n,) int64, status)`` of DBSCAN on the points ``(x[i], y[i])`` (finite),
     ``eps`` > 0, ``min_samples`` >= 1; ``method`` AUTO (all pairs up to ``_DENSE_MAX_N``
     points, else the grid), DENSE or GRID. ``status`` NEEDS_SKLEARN (labels then empty): the
-    neighbourhoods scikit-learn uses may differ from the exact test, ask it instead."""
+    neighbourhoods scikit-learn uses may differ from the exact test, ask it instead.
+
+    The points are put in an order (the index order for DENSE, by grid cell for GRID) in
+    which each one's candidate neighbours after it are two ranges; pass 1 tests every
+    candidate once (``dx*dx + dy*dy <= eps**2``), counting neighbours and listing them per
+    point; pass 2 joins the components of the core points (union-find) and keeps the
+    core-border pairs; the clusters are then numbered by lowest core index, and a border
+    point takes the lowest number among its core neighbours. The pairs found, hence the
+    labels, do not depend on the order.
+    """
     n = len(x)
     if n == 0:
         return np.zeros(0, np.int64), OK
     eps2 = eps * eps
     if n <= _SKLEARN_BRUTE_MAX_N and _brute_ambiguous(x, y, eps2):
         return np.zeros(0, np.int64), NEEDS_SKLEARN
+    # one work array: order, position of each index, the two candidate ranges, neighbour
+    # count, union-find parent (sorted positions throughout)
+    iw = np.empty(7 * n, np.int64)
+    order = iw[0:n]
+    pos = iw[n : 2 * n]
+    hi0 = iw[2 * n : 3 * n]
+    lo1 = iw[3 * n : 4 * n]
+    hi1 = iw[4 * n : 5 * n]
+    deg = iw[5 * n : 6 * n]
+    parent = iw[6 * n : 7 * n]
     if method == DENSE or (method == AUTO and n <= _DENSE_MAX_N):
-        ei, ej, m, deg = _pairs_dense(x, y, eps2)
-    else:
-        ei, ej, m, deg = _pairs_grid(x, y, eps, eps2)
-        if m < 0:
-            return np.zeros(0, np.int64), NEEDS_SKLEARN
-    return _expand(ei, ej, m, deg, min_samples), OK
+        for s in range(n):
+            order[s] = s
+            hi0[s] = n
+            lo1[s] = 0
+            hi1[s] = 0
+    elif not _grid_ranges(x, y, eps, order, hi0, lo1, hi1, deg, parent):
+        return np.zeros(0, np.int64), NEEDS_SKLEARN
+    fw = np.empty(2 * n)
+    sx = fw[0:n]
+    sy = fw[n : 2 * n]
+    n_cand = 1
+    for s in range(n):
+        i = order[s]
+        pos[i] = s
+        sx[s] = x[i]
+        sy[s] = y[i]
+        n_cand += (hi0[s] - s - 1) + (hi1[s] - lo1[s])
+    # pass 1: every candidate tested once; nbr[lo1[s]:hi1[s]] then lists s's neighbours
+    # after it (branch-free: each candidate is written, and kept by advancing m)
+    nbr = np.empty(n_cand, np.int64)
+    deg[:] = 0
+    m = 0
+    for s in range(n):
+        xs = sx[s]
+        ys = sy[s]
+        m0 = m
+        for part in range(2):
+            lo = s + 1 if part == 0 else lo1[s]
+            hi = hi0[s] if part == 0 else hi1[s]
+            for t in range(lo, hi):
+                dx = xs - sx[t]
+                dy = ys - sy[t]
+                h = dx * dx + dy * dy <= eps2
+                nbr[m] = t
+                m += h
+                deg[t] += h
+        deg[s] += m - m0
+        lo1[s] = m0
+        hi1[s] = m
+    # core: min_samples neighbours counting itself
+    need = min_samples - 1
+    n_border = 0
+    for s in range(n):
+        parent[s] = s
+        if deg[s] < need:
+            n_border += deg[s]
+    border = np.empty(2 * n_border, np.int64)  # (core, border) pairs
+    nb = 0
+    # pass 2: core-core pairs join components (roots: lowest sorted position)
+    for s in range(n):
+        if deg[s] >= need:
+            a = _root(parent, s)
+            for q in range(lo1[s], hi1[s]):
+                t = nbr[q]
+                if deg[t] >= need:
+                    b = _root(parent, t)
+                    if a < b:
+                        parent[b] = a
+                    elif b < a:
+                        parent[a] = b
+                        a = b
+                else:
+                    border[nb] = s
+                    border[nb + 1] = t
+                    nb += 2
+        else:
+            for q in range(lo1[s], hi1[s]):
+                t = nbr[q]
+                if deg[t] >= need:
+                    border[nb] = t
+                    border[nb + 1] = s
+                    nb += 2
+    number = hi0  # cluster number of each root
+    number[:] = -1
+    labels = np.full(n, -1, np.int64)
+    cluster = 0
+    for i in range(n):  # in index order: clusters numbered by lowest core index
+        s = pos[i]
+        if deg[s] >= need:
+            r = _root(parent, s)
+            if number[r] < 0:
+                number[r] = cluster
+                cluster += 1
+            labels[i] = number[r]
+    for q in range(0, nb, 2):
+        c = labels[order[border[q]]]
+        b = order[border[q + 1]]
+        if labels[b] == -1 or c < labels[b]:
+            labels[b] = c
+    return labels, OK

@@ -226,14 +226,14 @@ def detect_validated(
     ``r``, ``th`` (n,) float64 with finite ``th``, ``pose`` (3,) finite float64, ``cov``
     (3, 3) finite float64. Nothing is checked here."""
     try:
-        prm, code, grid, parts = config._kernel_args
+        prm, code, grid, parts, subsets = config._kernel_args
     except AttributeError:
-        prm, code, grid, parts = _kernel_args(config)
-    out = detect_kernel(r, th, pose, cov, prm, code, grid, parts, _NO_LABELS, False)
+        prm, code, grid, parts, subsets = _kernel_args(config)
+    out = detect_kernel(r, th, pose, cov, prm, code, grid, parts, subsets, _NO_LABELS, False)
     if out[9] != OK:  # scikit-learn labels the points off the map, the kernel does the rest
         points, labels = out[2], out[3]
         given = sklearn_labels(points[labels != STATIC], float(config.eps), config.min_samples)
-        out = detect_kernel(r, th, pose, cov, prm, code, grid, parts, given, True)
+        out = detect_kernel(r, th, pose, cov, prm, code, grid, parts, subsets, given, True)
     # Detections(*out[:9]) without the frozen dataclass's per-field __init__ (the same object)
     det = object.__new__(Detections)
     det.__dict__.update(zip(_FIELDS, out))
@@ -244,15 +244,15 @@ _FIELDS = tuple(f.name for f in fields(Detections))
 
 
 def _kernel_args(config: DetectorConfig) -> tuple[np.ndarray, ...]:
-    """The read-only ``(params, code, grid, parts)`` :func:`detect_kernel` takes for
+    """The read-only ``(params, code, grid, parts, subsets)`` :func:`detect_kernel` takes for
     ``config``, built on the first scan (the static map's grid) and kept on the config: a
     frozen config always gives the same ones, and per scan they are then one lookup."""
     smap = config.static_map
     if smap is None:
-        code, grid, parts = _NO_CODE, _NO_GRID, _NO_PARTS
+        code, grid, parts, subsets = _NO_CODE, _NO_GRID, _NO_PARTS, _NO_SUBSETS
     else:
-        code, grid, parts = smap.filter_arrays(config.static_margin)
-    args = (config._params, code, grid, parts)
+        code, grid, parts, subsets = smap.filter_arrays(config.static_margin)
+    args = (config._params, code, grid, parts, subsets)
     object.__setattr__(config, "_kernel_args", args)
     return args
 
@@ -260,8 +260,9 @@ def _kernel_args(config: DetectorConfig) -> tuple[np.ndarray, ...]:
 _NO_CODE = np.zeros(0, np.int8)
 _NO_GRID = np.zeros(6)
 _NO_PARTS = np.zeros((6, 0))
+_NO_SUBSETS = np.zeros(2, np.int64)
 _NO_LABELS = np.zeros(0, np.int64)
-for _a in (_NO_CODE, _NO_GRID, _NO_PARTS, _NO_LABELS):
+for _a in (_NO_CODE, _NO_GRID, _NO_PARTS, _NO_SUBSETS, _NO_LABELS):
     _a.flags.writeable = False
 del _a
 
@@ -333,24 +334,25 @@ def _circle_centres(px, py, labels, n_clusters, mx, my, pose, radius):
 
 _RO_F1 = types.Array(types.float64, 1, "A", readonly=True)
 _RO_F2 = types.Array(types.float64, 2, "A", readonly=True)
+_RO_I1 = types.Array(types.int64, 1, "A", readonly=True)
 _KERNEL_SIG = types.Tuple((
     types.float64[:, ::1], types.float64[:, :, ::1], types.float64[:, ::1], types.int64[::1],
     types.int64[::1], types.int64, types.int64, types.int64, types.int64, types.int64,
 ))(
     _RO_F1, _RO_F1, _RO_F1, _RO_F2, _RO_F1, types.Array(types.int8, 1, "A", readonly=True),
-    _RO_F1, _RO_F2, types.Array(types.int64, 1, "A", readonly=True), types.boolean,
+    _RO_F1, _RO_F2, _RO_I1, _RO_I1, types.boolean,
 )  # fmt: skip
 
 
 @jit(signature_or_function=_KERNEL_SIG)
-def detect_kernel(r, th, pose, cov, prm, code, grid, parts, given, use_given):
+def detect_kernel(r, th, pose, cov, prm, code, grid, parts, subsets, given, use_given):
     """The whole detector on one scan (see the module docstring), compiled.
 
     Args:
         r, th: (n,) ranges (m) and finite beam angles (rad).
         pose, cov: (3,) finite believed pose, (3, 3) finite covariance.
         prm: ``DetectorConfig._params``.
-        code, grid, parts: :meth:`StaticMap.filter_arrays` (unused without a map).
+        code, grid, parts, subsets: :meth:`StaticMap.filter_arrays` (unused without a map).
         given: with ``use_given``, the DBSCAN labels of the points off the map, in order.
 
     Returns:
@@ -379,11 +381,13 @@ def detect_kernel(r, th, pose, cov, prm, code, grid, parts, given, use_given):
         elif v >= rm and v != math.inf:
             n_no_return += 1
     n_invalid = n - n_no_return - n_valid
-    px = np.empty(n_valid)
-    py = np.empty(n_valid)
-    rv = np.empty(n_valid)
-    ca = np.empty(n_valid)
-    sa = np.empty(n_valid)
+    # per valid point, one work array: x, y, range, cos, sin (rows)
+    work = np.empty((5, n_valid))
+    px = work[0]
+    py = work[1]
+    rv = work[2]
+    ca = work[3]
+    sa = work[4]
     points = np.empty((n_valid, 2))
     k = 0
     for i in range(n):
@@ -406,43 +410,58 @@ def detect_kernel(r, th, pose, cov, prm, code, grid, parts, given, use_given):
     labels = np.full(n_valid, -1, np.int64)
     n_static = 0
     if prm[11] != 0.0:
-        static = on_structure_kernel(px, py, margin, code, grid, parts)
+        static = on_structure_kernel(px, py, margin, code, grid, parts, subsets)
         for i in range(n_valid):
             if static[i]:
                 labels[i] = STATIC
                 n_static += 1
     n_free = n_valid - n_static
-    empty2 = np.zeros((0, 2))
-    empty3 = np.zeros((0, 2, 2))
-    empty_i = np.zeros(0, np.int64)
     if n_free and use_given:
         _scatter_free(labels, given)
     elif n_free and prm[10] != 0.0:
-        return empty2, empty3, points, labels, empty_i, n_invalid, n_no_return, 0, n_static, 1
+        return (np.zeros((0, 2)), np.zeros((0, 2, 2)), points, labels, np.zeros(0, np.int64),
+                n_invalid, n_no_return, 0, n_static, 1)  # fmt: skip
     elif n_free:
-        fx = np.empty(n_free)
-        fy = np.empty(n_free)
-        k = 0
-        for i in range(n_valid):
-            if labels[i] != STATIC:
-                fx[k] = px[i]
-                fy[k] = py[i]
-                k += 1
+        if n_static:
+            free = np.empty((2, n_free))
+            k = 0
+            for i in range(n_valid):
+                if labels[i] != STATIC:
+                    free[0, k] = px[i]
+                    free[1, k] = py[i]
+                    k += 1
+            fx = free[0]
+            fy = free[1]
+        else:
+            fx = px
+            fy = py
         flab, status = labels_kernel(fx, fy, eps, min_samples, AUTO)
         if status != OK:
-            return (empty2, empty3, points, labels, empty_i, n_invalid, n_no_return, 0,
-                    n_static, status)  # fmt: skip
-        _scatter_free(labels, flab)
+            return (np.zeros((0, 2)), np.zeros((0, 2, 2)), points, labels,
+                    np.zeros(0, np.int64), n_invalid, n_no_return, 0, n_static, status)  # fmt: skip
+        if n_static:
+            _scatter_free(labels, flab)
+        else:
+            labels = flab
     n_clusters = 0
     for i in range(n_valid):
         n_clusters = max(n_clusters, labels[i] + 1)
     if n_clusters == 0:
-        return empty2, empty3, points, labels, empty_i, n_invalid, n_no_return, 0, n_static, OK
+        return (np.zeros((0, 2)), np.zeros((0, 2, 2)), points, labels, np.zeros(0, np.int64),
+                n_invalid, n_no_return, 0, n_static, OK)  # fmt: skip
 
-    # per-cluster moments, summed in point order
-    cnt = np.zeros(n_clusters)
-    mx = np.zeros(n_clusters)
-    my = np.zeros(n_clusters)
+    # per-cluster moments, summed in point order (rows of one array): count, mean x, mean y,
+    # the spread's xx, xy, yy and the sensor term's xx, xy, yy
+    mom = np.zeros((9, n_clusters))
+    cnt = mom[0]
+    mx = mom[1]
+    my = mom[2]
+    cxx = mom[3]
+    cxy = mom[4]
+    cyy = mom[5]
+    sxx = mom[6]
+    sxy = mom[7]
+    syy = mom[8]
     for i in range(n_valid):
         c = labels[i]
         if c >= 0:
@@ -452,13 +471,7 @@ def detect_kernel(r, th, pose, cov, prm, code, grid, parts, given, use_given):
     for c in range(n_clusters):
         mx[c] /= cnt[c]
         my[c] /= cnt[c]
-    over = np.zeros(n_clusters, np.bool_)
-    cxx = np.zeros(n_clusters)
-    cxy = np.zeros(n_clusters)
-    cyy = np.zeros(n_clusters)
-    sxx = np.zeros(n_clusters)
-    sxy = np.zeros(n_clusters)
-    syy = np.zeros(n_clusters)
+    new = np.zeros(n_clusters, np.int64)  # 1: oversize; then the kept clusters' new numbers
     for i in range(n_valid):
         c = labels[i]
         if c < 0:
@@ -469,7 +482,7 @@ def detect_kernel(r, th, pose, cov, prm, code, grid, parts, given, use_given):
         dyy = dy * dy
         # a cluster is kept when its extent 2 sqrt(max d2) <= max_extent
         if math.sqrt(dxx + dyy) * 2.0 > max_extent:
-            over[c] = True
+            new[c] = 1
         cxx[c] += dxx
         cxy[c] += dx * dy
         cyy[c] += dyy
@@ -485,10 +498,9 @@ def detect_kernel(r, th, pose, cov, prm, code, grid, parts, given, use_given):
     else:
         zx, zy = mx, my
 
-    new = np.empty(n_clusters, np.int64)  # kept clusters renumbered in order
-    n_kept = 0
+    n_kept = 0  # kept clusters renumbered in order
     for c in range(n_clusters):
-        if over[c]:
+        if new[c]:
             new[c] = OVERSIZE
         else:
             new[c] = n_kept

@@ -42,6 +42,8 @@ _MAX_PAIRS = 16e6
 #: most grids (margins) kept per map
 _GRID_CACHE = 4
 _FAR, _ON, _STRADDLE = 0, 1, 2
+#: most distinct element subsets of straddling cells (their codes _STRADDLE + g fit an int8)
+_MAX_SUBSETS = 127 - _STRADDLE
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,13 +123,13 @@ class StaticMap:
             raise ValueError(f"StaticMap.on_structure: margin must be finite and >= 0, "
                              f"got {margin!r}")  # fmt: skip
         p = np.asarray(points, np.float64).reshape(-1, 2)
-        code, grid, parts = self.filter_arrays(float(margin))
+        code, grid, parts, subsets = self.filter_arrays(float(margin))
         return on_structure_kernel(p[:, 0].copy(), p[:, 1].copy(), float(margin), code, grid,
-                                   parts)  # fmt: skip
+                                   parts, subsets)  # fmt: skip
 
-    def filter_arrays(self, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def filter_arrays(self, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The read-only arrays :func:`on_structure_kernel` takes for ``margin`` (a validated
-        float, m): ``(code, grid, parts)``. The grid is built on first use and kept (a few
+        float, m): ``(code, grid, parts, subsets)``. The grid is built on first use and kept (a few
         margins per map)."""
         grid = self._grids.get(margin)
         if grid is None:
@@ -135,7 +137,7 @@ class StaticMap:
             if len(self._grids) >= _GRID_CACHE:
                 self._grids.pop(next(iter(self._grids)))
             self._grids[margin] = grid
-        return grid.code, grid.params, self._parts
+        return grid.code, grid.params, self._parts, grid.subsets
 
 
 _RO_F1 = types.Array(types.float64, 1, "A", readonly=True)
@@ -176,6 +178,20 @@ def _point_distance(x, y, parts):
     return best
 
 
+@jit(inline="always")
+def _subset_distance(x, y, parts, subsets, g):
+    """:func:`_point_distance` over the elements of subset ``g`` of ``subsets`` only (see
+    :class:`_Grid`)."""
+    base = subsets[0] + 2
+    best = math.inf
+    for q in range(subsets[g + 1], subsets[g + 2]):
+        d = _element_distance(x, y, parts, subsets[base + q])
+        if math.isnan(d):
+            return d
+        best = min(best, d)
+    return best
+
+
 @jit(signature_or_function=types.float64[::1](_RO_F1, _RO_F1, _RO_F2))
 def distance_kernel(x, y, parts):
     """(n,) distance of each point ``(x[i], y[i])`` to the structure ``parts`` (see
@@ -186,13 +202,15 @@ def distance_kernel(x, y, parts):
     return out
 
 
-@jit(signature_or_function=types.boolean[::1](_RO_F1, _RO_F1, types.float64, _RO_B1, _RO_F1, _RO_F2))
-def on_structure_kernel(x, y, margin, code, grid, parts):
+@jit(signature_or_function=types.boolean[::1](
+    _RO_F1, _RO_F1, types.float64, _RO_B1, _RO_F1, _RO_F2, _RO_I1))  # fmt: skip
+def on_structure_kernel(x, y, margin, code, grid, parts, subsets):
     """(n,) bool ``distance <= margin`` of the points ``(x[i], y[i])``, from the arrays of
     :meth:`StaticMap.filter_arrays`: the cell code of each point's cell (``grid`` is
     ``[x0, y0, 1 / h, last x index, last y index, ny]``, points outside clamped into the outer
-    ``_FAR`` ring, a NaN coordinate to index 0), the exact distance for straddling cells. An
-    empty ``code`` (no grid) means exact distances for every point."""
+    ``_FAR`` ring, a NaN coordinate to index 0), for straddling cells the exact distance to
+    the cell's subset of elements (``subsets``, see :class:`_Grid`). An empty ``code`` (no
+    grid) means exact distances to every element for every point."""
     n = len(x)
     out = np.empty(n, np.bool_)
     if len(code) == 0:
@@ -211,8 +229,8 @@ def on_structure_kernel(x, y, margin, code, grid, parts):
         fx = min(fx, ux)
         fy = min(fy, uy)
         c = code[np.int64(fx) * ny + np.int64(fy)]
-        if c == _STRADDLE:
-            out[i] = _point_distance(x[i], y[i], parts) <= margin
+        if c >= _STRADDLE:
+            out[i] = _subset_distance(x[i], y[i], parts, subsets, c - _STRADDLE) <= margin
         else:
             out[i] = c == _ON
     return out
@@ -250,16 +268,26 @@ class _Grid:
     every element, then repeatedly halves the cells, classifying only the children of
     straddling cells and only against the elements that can matter to them (the children of
     a decided cell inherit its code), down to the final cell size.
+
+    A straddling cell's code is ``_STRADDLE + g``: its points are tested against the elements
+    of subset ``g`` only, those within ``margin + half_diag + tol`` of the cell's centre (the
+    others are, by the same bound, farther than ``margin`` from every point of the cell, so
+    the least distance is ``<= margin`` exactly when the subset's is). ``subsets`` is int64
+    ``[G, ptr_0 .. ptr_G, elements...]``, subset ``g`` the elements ``ptr_g .. ptr_g+1``;
+    beyond ``_MAX_SUBSETS`` distinct subsets every straddling cell tests every element.
     """
 
-    __slots__ = ("code", "params")
+    __slots__ = ("code", "params", "subsets")
 
-    def __init__(self, code, x0: float, y0: float, inv: float, nx: int, ny: int) -> None:
+    def __init__(self, code, x0: float, y0: float, inv: float, nx: int, ny: int,
+                 subsets=None) -> None:  # fmt: skip
         # code: (nx * ny,) int8, or empty for "no grid" (exact distances everywhere)
         self.code = np.zeros(0, np.int8) if code is None else code
         self.params = np.array([x0, y0, inv, nx - 1, ny - 1, ny], np.float64)
+        self.subsets = np.zeros(2, np.int64) if subsets is None else subsets
         self.code.flags.writeable = False
         self.params.flags.writeable = False
+        self.subsets.flags.writeable = False
 
     @classmethod
     def build(cls, smap: StaticMap, margin: float) -> _Grid:
@@ -319,4 +347,27 @@ class _Grid:
             sx, sy = 2 * ix[strad], 2 * iy[strad]
             ix = (sx[:, None] + np.array([0, 0, 1, 1])).reshape(-1)
             iy = (sy[:, None] + np.array([0, 1, 0, 1])).reshape(-1)
-        return cls(code.reshape(-1), float(x0), float(y0), 1.0 / hl, nx, ny)
+        subsets = cls._subsets(code, ix, iy, c, pc, pe, d_pair <= margin + half_diag + tol, n_el)
+        return cls(code.reshape(-1), float(x0), float(y0), 1.0 / hl, nx, ny, subsets)
+
+    @staticmethod
+    def _subsets(code, ix, iy, c, pc, pe, near, n_el) -> np.ndarray:
+        """Recode the final level's straddling cells (``c``, at ``ix, iy``) by the subset of
+        elements ``near`` them (of their (cell, element) pairs ``pc, pe``); the subsets array
+        (see the class docstring)."""
+        strad = c == _STRADDLE
+        keep = strad[pc] & near
+        kc, ke = pc[keep], pe[keep]
+        o = np.lexsort((ke, kc))
+        kc, ke = kc[o], ke[o]
+        cells, start = np.unique(kc, return_index=True)
+        bounds = np.append(start, len(kc))
+        ids: dict[tuple[int, ...], int] = {}
+        g = np.empty(len(cells), np.int64)
+        for q in range(len(cells)):
+            g[q] = ids.setdefault(tuple(ke[bounds[q] : bounds[q + 1]].tolist()), len(ids))
+        if len(ids) > _MAX_SUBSETS or len(cells) != strad.sum():
+            return np.array([1, 0, n_el, *range(n_el)], np.int64)  # one subset: everything
+        code[ix[cells], iy[cells]] = _STRADDLE + g
+        ptr = np.cumsum([0] + [len(t) for t in ids])
+        return np.array([len(ids), *ptr.tolist(), *(e for t in ids for e in t)], np.int64)
