@@ -12,16 +12,22 @@ from scipy.stats import chi2
 
 from trackers.alignment import (
     AlignerConfig,
+    Alignment,
     FrameAligner,
     _approx_costs,
+    _approx_costs_cs,
     _best_hypothesis,
+    _best_hypothesis_cs,
+    _cos_sin,
     _dense_ranks,
     _disagreement,
     _even_positions,
     _hypotheses,
+    _hypotheses_cs,
     _inliers,
     _instants,
     _msac_costs,
+    _msac_costs_cs,
     _transform_states_and_measurements,
     kabsch_2d,
     rotation,
@@ -775,3 +781,90 @@ def test_association_ties_and_contention_follow_scipy():
             if want[k] >= 0:
                 assert r.nbr_gids[k] == r.own_gids[want[k]]
         assert len(set(r.own_gids) | set(r.nbr_gids)) == 6 - np.count_nonzero(want >= 0)
+
+
+def test_hypotheses_cosines_are_the_angles_own_and_the_scorers_agree():
+    """The cosines and sines the hypotheses come with are numpy's of their angles bit for
+    bit, and the scorers given them return what they return computing them (also for the
+    previous transform first, and for one or two hypotheses)."""
+    rng = np.random.default_rng(21)
+    for seed in range(6):
+        al, true = _random_window(np.random.default_rng(seed), n_inst=10 + 3 * seed)
+        t, a, b, p, q, _ = al.window()
+        starts, rows, _ = _instants(t)
+        c = al.config
+        cols = p[:, 0].copy(), p[:, 1].copy(), q[:, 0].copy(), q[:, 1].copy()
+        prev = true + rng.normal(0, 0.05, 3)
+        for has_prev in (False, True):
+            hyp, C, S = _hypotheses_cs(a, b, *cols, starts, rows, prev, has_prev,
+                                       c.distance_tolerance, c.min_baseline,
+                                       c.hypothesis_instants, c.max_hypotheses)
+            np.testing.assert_array_equal(hyp, _window_hypotheses(al) if not has_prev
+                                          else np.vstack([prev, _window_hypotheses(al)]))
+            np.testing.assert_array_equal(C, np.cos(hyp[:, 2]))
+            np.testing.assert_array_equal(S, np.sin(hyp[:, 2]))
+            Cc, Sc = _cos_sin(hyp)
+            np.testing.assert_array_equal(Cc, C)
+            np.testing.assert_array_equal(Sc, S)
+            d2 = c.inlier_distance ** 2
+            np.testing.assert_array_equal(_msac_costs_cs(hyp, C, S, *cols, d2),
+                                          _numpy_costs(hyp, p, q, d2))
+            np.testing.assert_array_equal(_approx_costs_cs(hyp, C, S, *cols, d2),
+                                          _approx_costs(hyp, *cols, d2))
+            for k in (len(hyp), 1, 2):
+                h = np.ascontiguousarray(hyp[:k])
+                best = _best_hypothesis_cs(h, C[:k].copy(), S[:k].copy(), *cols, d2)
+                assert best == _best_hypothesis(h, *cols, d2)
+                assert best == int(np.argmin(_numpy_costs(h, p, q, d2)))
+
+
+def test_aged_and_estimated_alignments_are_plain_dataclass_instances():
+    """What :meth:`Alignment.aged` and the aligner build equals the dataclass built through
+    its constructor field by field (types included) and stays frozen."""
+    import dataclasses
+    rate = AlignerConfig().drift_cov_rate
+    a = Alignment(np.array([0.1, -0.2, 0.03]), np.diag([0.04, 0.05, 0.001]), 2.0, 12, 3)
+    for t, dt in ((3.5, 1.5), (2.0, 0.0), (1.0, 0.0)):
+        b = a.aged(t, rate)
+        want = Alignment(a.params, a.cov + dt * rate, 2.0, 12, 3)
+        assert [f.name for f in dataclasses.fields(b)] == list(vars(b))
+        for f in dataclasses.fields(Alignment):
+            x, y = getattr(b, f.name), getattr(want, f.name)
+            assert type(x) is type(y)
+            np.testing.assert_array_equal(x, y)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            b.stamp = 0.0
+    al, true = _random_window(np.random.default_rng(4), n_inst=30, frame=(0.05, -0.05, 0.01))
+    assert al.update(3.0) in ("accepted", "reset")
+    cur = al.current(3.0)
+    assert type(cur.stamp) is float and type(cur.n_pairs) is int and cur.n_pairs >= 10
+    assert type(cur.n_objects) is int and cur.n_objects >= 2
+    np.testing.assert_allclose(cur.params, true, atol=0.2)
+    assert al.stats["alignment_accepted"] + al.stats["alignment_reset"] == 1
+
+
+def test_association_takes_ids_of_any_integer_type_alike():
+    """int64 arrays (passed as they are), lists and int32 arrays of the same ids give the same
+    results and the same links over a sequence of periods."""
+    from trackers.cross_association import CrossAssociator
+    rng = np.random.default_rng(5)
+    cas = [CrossAssociator() for _ in range(3)]
+    kinds = (lambda a: np.asarray(a, np.int64), list, lambda a: np.asarray(a, np.int32))
+    objs = rng.uniform(-5, 5, (6, 2))
+    for _ in range(15):
+        own = np.flatnonzero(rng.random(6) < 0.7)
+        nbr = np.flatnonzero(rng.random(6) < 0.7)
+        x, P = _tracks(objs[own] + rng.normal(0, 0.05, (len(own), 2)))
+        z = objs[nbr] + rng.normal(0, 0.05, (len(nbr), 2))
+        R = np.broadcast_to(0.04 * np.eye(2), (len(nbr), 2, 2))
+        res = [ca.associate("b", k(own + 1), x, P, k(nbr + 20), z, R)
+               for ca, k in zip(cas, kinds)]
+        for r in res[1:]:
+            for f in ("own_gids", "nbr_gids", "nbr_to_own"):
+                np.testing.assert_array_equal(getattr(r, f), getattr(res[0], f))
+        # a matched neighbour track is the same object as its own partner
+        for k, o in enumerate(res[0].nbr_to_own):
+            if o >= 0:
+                assert own[o] == nbr[k]
+    assert cas[0].stats == cas[1].stats == cas[2].stats
+    assert cas[0].stats["links_created"] > 0

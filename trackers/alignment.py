@@ -83,6 +83,7 @@ __all__ = [
 #: Outcomes of :meth:`FrameAligner.update` (each counted as ``alignment_<status>``).
 ALIGNMENT_STATUSES = ("accepted", "reset", "few_objects", "few_pairs", "collinear",
                       "inconsistent")
+_STAT_KEYS = {s: f"alignment_{s}" for s in ALIGNMENT_STATUSES}
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
@@ -342,10 +343,22 @@ class Alignment:
         dt = t - self.stamp
         if not dt > 0.0:  # max(0.0, dt), without the call
             dt = 0.0
-        out = object.__new__(Alignment)  # the frozen dataclass's fields, set as __init__ would
-        out.__dict__.update(params=self.params, cov=self.cov + dt * drift_cov_rate,
-                            stamp=self.stamp, n_pairs=self.n_pairs, n_objects=self.n_objects)
-        return out
+        return _alignment(self.params, self.cov + dt * drift_cov_rate, self.stamp,
+                          self.n_pairs, self.n_objects)
+
+
+def _alignment(params: np.ndarray, cov: np.ndarray, stamp: float, n_pairs: int,
+               n_objects: int) -> Alignment:
+    """``Alignment(params, cov, stamp, n_pairs, n_objects)`` of fields already of their types:
+    the frozen dataclass's fields set as ``__init__`` would, at a fraction of its cost."""
+    out = object.__new__(Alignment)
+    d = out.__dict__
+    d["params"] = params
+    d["cov"] = cov
+    d["stamp"] = stamp
+    d["n_pairs"] = n_pairs
+    d["n_objects"] = n_objects
+    return out
 
 
 # --------------------------------------------------------------------------- compiled kernels
@@ -387,14 +400,30 @@ def _msac_costs(hyp, p0, p1, q0, q1, d2):
     """``(K,)`` MSAC costs of the transforms ``hyp (K, 3)`` on the pairs with coordinate
     columns ``p0, p1, q0, q1 (N,)``: sums of the squared residual distances truncated at
     ``d2`` (m^2), by numpy's pairwise summation (``np.minimum(r2, d2).sum()``)."""
+    C, S = _cos_sin(hyp)
+    return _msac_costs_cs(hyp, C, S, p0, p1, q0, q1, d2)
+
+
+@jit
+def _cos_sin(hyp):
+    """``cos, sin (K,)`` of the angles ``hyp[:, 2]``."""
+    K = hyp.shape[0]
+    C, S = np.empty(K), np.empty(K)
+    for k in range(K):
+        C[k], S[k] = math.cos(hyp[k, 2]), math.sin(hyp[k, 2])
+    return C, S
+
+
+@jit
+def _msac_costs_cs(hyp, C, S, p0, p1, q0, q1, d2):
+    """:func:`_msac_costs` with ``C, S = _cos_sin(hyp)`` given (the hypotheses' own)."""
     K, n = hyp.shape[0], len(p0)
     out = np.empty(K)
     starts, sizes, prog = pairwise_plan(n)
     terms = np.empty(n)
     sums = np.empty(len(starts))
     for k in range(K):
-        tx, ty, th = hyp[k, 0], hyp[k, 1], hyp[k, 2]
-        c, s = math.cos(th), math.sin(th)
+        tx, ty, c, s = hyp[k, 0], hyp[k, 1], C[k], S[k]
         for i in range(n):
             r = _residual2(tx, ty, c, s, p0[i], p1[i], q0[i], q1[i])
             terms[i] = d2 if r > d2 else r  # noqa: FURB136  (np.minimum: a NaN stays NaN)
@@ -409,11 +438,17 @@ def _approx_costs(hyp, p0, p1, q0, q1, d2):
     """:func:`_msac_costs` with the same terms summed in another order (four pairs at a time,
     vectorised across hypotheses): each differs from the exact cost by at most
     ``gamma_N`` times the true sum (``gamma_N = N u / (1 - N u)``, terms non-negative)."""
+    C, S = _cos_sin(hyp)
+    return _approx_costs_cs(hyp, C, S, p0, p1, q0, q1, d2)
+
+
+@jit
+def _approx_costs_cs(hyp, C, S, p0, p1, q0, q1, d2):
+    """:func:`_approx_costs` with ``C, S = _cos_sin(hyp)`` given."""
     K, n = hyp.shape[0], len(p0)
-    C, S, TX, TY = np.empty(K), np.empty(K), np.empty(K), np.empty(K)
+    TX, TY = np.empty(K), np.empty(K)
     acc = np.zeros(K)
     for k in range(K):
-        C[k], S[k] = math.cos(hyp[k, 2]), math.sin(hyp[k, 2])
         TX[k], TY[k] = hyp[k, 0], hyp[k, 1]
     n4 = n - n % 4
     for i in range(0, n4, 4):
@@ -461,13 +496,21 @@ def _best_hypothesis(hyp, p0, p1, q0, q1, d2):
     of the true sum, so a hypothesis whose approximate cost exceeds the least one by more than
     the factor ``((1 + gamma) / (1 - gamma))^2`` can neither have the least exact cost nor tie
     with it; only the others are evaluated exactly, in their original order."""
+    C, S = _cos_sin(hyp)
+    return _best_hypothesis_cs(hyp, C, S, p0, p1, q0, q1, d2)
+
+
+@jit
+def _best_hypothesis_cs(hyp, C, S, p0, p1, q0, q1, d2):
+    """:func:`_best_hypothesis` with ``C, S = _cos_sin(hyp)`` given (as :func:`_hypotheses_cs`
+    returns them)."""
     K, n = hyp.shape[0], len(p0)
     if K <= 2:
-        return _first_argmin(_msac_costs(hyp, p0, p1, q0, q1, d2))
-    approx = _approx_costs(hyp, p0, p1, q0, q1, d2)
+        return _first_argmin(_msac_costs_cs(hyp, C, S, p0, p1, q0, q1, d2))
+    approx = _approx_costs_cs(hyp, C, S, p0, p1, q0, q1, d2)
     lo = approx[_first_argmin(approx)]
     if np.isnan(lo):
-        return _first_argmin(_msac_costs(hyp, p0, p1, q0, q1, d2))
+        return _first_argmin(_msac_costs_cs(hyp, C, S, p0, p1, q0, q1, d2))
     nu = (n + 1) * 2.0 ** -53
     gamma = nu / (1.0 - nu)
     limit = lo * (1.0 + 8.0 * gamma)  # > lo ((1 + gamma) / (1 - gamma))^2, rounding included
@@ -480,10 +523,12 @@ def _best_hypothesis(hyp, p0, p1, q0, q1, d2):
     if m == 1:
         return cand[0]
     sub = np.empty((m, 3))
+    Cs, Ss = np.empty(m), np.empty(m)
     for r in range(m):
         for j in range(3):
             sub[r, j] = hyp[cand[r], j]
-    return cand[_first_argmin(_msac_costs(sub, p0, p1, q0, q1, d2))]
+        Cs[r], Ss[r] = C[cand[r]], S[cand[r]]
+    return cand[_first_argmin(_msac_costs_cs(sub, Cs, Ss, p0, p1, q0, q1, d2))]
 
 
 @jit
@@ -510,11 +555,9 @@ def _dense_ranks(ids):
     if n == 0:
         return np.empty(0, np.int64), ranks
     lo = hi = ids[0]
-    for v in ids:
-        if v < lo:
-            lo = v
-        elif v > hi:
-            hi = v
+    for v in ids:  # independent min and max: a vectorisable reduction
+        lo = min(lo, v)
+        hi = max(hi, v)
     span = np.uint64(hi) - np.uint64(lo)  # exact for any int64 pair with hi >= lo
     if span > np.uint64(4 * n + 4096):
         order = argsort_stable(ids)
@@ -591,12 +634,19 @@ def _two_pair_params(pi0, pi1, qi0, qi1, pj0, pj1, qj0, qj1):
     """Exact rigid transform (tx, ty, theta) mapping the two source points ``q_i, q_j`` onto
     ``p_i, p_j``: rotation from the directions of the segments i -> j, translation through
     their midpoints."""
+    tx, ty, theta, _, _ = _two_pair_params_cs(pi0, pi1, qi0, qi1, pj0, pj1, qj0, qj1)
+    return tx, ty, theta
+
+
+@jit
+def _two_pair_params_cs(pi0, pi1, qi0, qi1, pj0, pj1, qj0, qj1):
+    """:func:`_two_pair_params` and ``cos, sin`` of its angle."""
     theta = (math.atan2(pj1 - pi1, pj0 - pi0) - math.atan2(qj1 - qi1, qj0 - qi0))
     theta = _wrap(theta)
     c, s = math.cos(theta), math.sin(theta)
     mpx, mpy = (pi0 + pj0) / 2, (pi1 + pj1) / 2
     mqx, mqy = (qi0 + qj0) / 2, (qi1 + qj1) / 2
-    return mpx - (c * mqx - s * mqy), mpy - (s * mqx + c * mqy), theta
+    return mpx - (c * mqx - s * mqy), mpy - (s * mqx + c * mqy), theta, c, s
 
 
 @jit
@@ -613,12 +663,22 @@ def _wrap(a):
 @jit
 def _hypotheses(a, b, p0, p1, q0, q1, starts, rows, prev, has_prev, tol, min_baseline,
                 n_pick, max_hyp):
+    """:func:`_hypotheses_cs` without the cosines and sines."""
+    hyp, _, _ = _hypotheses_cs(a, b, p0, p1, q0, q1, starts, rows, prev, has_prev, tol,
+                               min_baseline, n_pick, max_hyp)
+    return hyp
+
+
+@jit
+def _hypotheses_cs(a, b, p0, p1, q0, q1, starts, rows, prev, has_prev, tol, min_baseline,
+                   n_pick, max_hyp):
     """Candidate transforms ``(K, 3)``: ``prev`` first if ``has_prev``, then the minimal-sample
     transforms of every two pairs of one instant with distinct objects on both sides whose
     inter-object distances agree within ``tol`` and are at least ``min_baseline``, from
     ``n_pick`` instants evenly spread over the window (newest instant first, the rows of an
     instant in ``np.triu_indices`` order); at most ``max_hyp`` of these, evenly spread (the
-    samples are tested first, and only the kept ones turned into transforms)."""
+    samples are tested first, and only the kept ones turned into transforms). Also ``C, S
+    (K,)``: the cosines and sines of the angles (as :func:`_cos_sin` gives them)."""
     n_inst = len(starts) - 1
     pick = _even_positions(n_inst, n_pick) if n_inst > n_pick else np.arange(n_inst)
     total = 0
@@ -646,13 +706,16 @@ def _hypotheses(a, b, p0, p1, q0, q1, starts, rows, prev, has_prev, tol, min_bas
     sel = _even_positions(k, max_hyp) if k > max_hyp else np.arange(k)
     off = 1 if has_prev else 0
     out = np.empty((len(sel) + off, 3))
+    C, S = np.empty(len(sel) + off), np.empty(len(sel) + off)
     if has_prev:
         out[0, 0], out[0, 1], out[0, 2] = prev[0], prev[1], prev[2]
+        C[0], S[0] = math.cos(prev[2]), math.sin(prev[2])
     for r in range(len(sel)):
         i, j = si[sel[r]], sj[sel[r]]
-        out[r + off, 0], out[r + off, 1], out[r + off, 2] = _two_pair_params(
-            p0[i], p1[i], q0[i], q1[i], p0[j], p1[j], q0[j], q1[j])
-    return out
+        (out[r + off, 0], out[r + off, 1], out[r + off, 2], C[r + off],
+         S[r + off]) = _two_pair_params_cs(p0[i], p1[i], q0[i], q1[i], p0[j], p1[j], q0[j],
+                                           q1[j])
+    return out, C, S
 
 
 @jit
@@ -925,17 +988,17 @@ def _estimate(F, I, lo, hi, cf, ci, prev, has_prev, out):
     t = F[_T, lo:hi]
     p0, p1, q0, q1, w = F[_PX, lo:hi], F[_PY, lo:hi], F[_QX, lo:hi], F[_QY, lo:hi], F[_W, lo:hi]
     starts, rows, ordered = _instants(t)
-    hyp = _hypotheses(a, b, p0, p1, q0, q1, starts, rows, prev, has_prev, cf[_CF_TOL],
-                      cf[_CF_BASE], ci[_CI_INSTANTS], ci[_CI_MAX_HYP])
+    hyp, C, S = _hypotheses_cs(a, b, p0, p1, q0, q1, starts, rows, prev, has_prev,
+                               cf[_CF_TOL], cf[_CF_BASE], ci[_CI_INSTANTS], ci[_CI_MAX_HYP])
     if len(hyp) == 0:
         return _FEW_OBJECTS, 0, 0
     d2 = cf[_CF_D2]
     if n <= ci[_CI_SCORE]:
-        best = _best_hypothesis(hyp, p0, p1, q0, q1, d2)
+        best = _best_hypothesis_cs(hyp, C, S, p0, p1, q0, q1, d2)
     else:  # evenly spread pairs (spacing > 1: distinct, increasing)
         pos = _even_positions(n, ci[_CI_SCORE])
-        best = _best_hypothesis(hyp, _gather(p0, pos), _gather(p1, pos), _gather(q0, pos),
-                                _gather(q1, pos), d2)
+        best = _best_hypothesis_cs(hyp, C, S, _gather(p0, pos), _gather(p1, pos),
+                                   _gather(q0, pos), _gather(q1, pos), d2)
     k_ab = np.empty(n, np.int64)
     total_ab = np.zeros(na * nb, np.int64)
     for i in range(n):
@@ -1271,10 +1334,10 @@ class FrameAligner:
             cov = 0.5 * (cov + cov.T)
         else:
             status = _KERNEL_STATUSES[code]
-            self.stats[f"alignment_{status}"] += 1
+            self.stats[_STAT_KEYS[status]] += 1
             return status
-        status = self._gate(t, Alignment(out[:3].copy(), cov, float(t), n, n_obj))
-        self.stats[f"alignment_{status}"] += 1
+        status = self._gate(t, _alignment(out[:3].copy(), cov, float(t), n, n_obj))
+        self.stats[_STAT_KEYS[status]] += 1
         return status
 
     def _consistent(self, a: Alignment, b: Alignment, t: float) -> bool:

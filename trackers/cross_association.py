@@ -336,6 +336,9 @@ def _associate(own_ids, own_x, own_P, nbr_ids, nbr_pos, nbr_cov, table, links, c
             None if new_table is table else new_table, pruned, same)
 
 
+_I64 = np.dtype(np.int64)
+
+
 # entries of CrossAssociator._counts (updated by the compiled calls)
 _CREATED, _MERGED, _MISTRACKS, _NEXT_GID = range(4)
 
@@ -399,8 +402,11 @@ class CrossAssociator:
                 tracks brought into the own frame.
         """
         given = own_ids
-        own_ids = np.asarray(own_ids, dtype=np.int64).reshape(-1)
-        nbr_ids = np.asarray(nbr_ids, dtype=np.int64).reshape(-1)
+        # arrays that are already what the kernel takes (the fusion agent's) pass unconverted
+        if not (type(own_ids) is np.ndarray and own_ids.dtype is _I64 and own_ids.ndim == 1):
+            own_ids = np.asarray(own_ids, dtype=np.int64).reshape(-1)
+        if not (type(nbr_ids) is np.ndarray and nbr_ids.dtype is _I64 and nbr_ids.ndim == 1):
+            nbr_ids = np.asarray(nbr_ids, dtype=np.int64).reshape(-1)
         n, m = len(own_ids), len(nbr_ids)
         res, links, table, pruned, same = _associate(
             own_ids, np.asarray(own_x, np.float64), np.asarray(own_P, np.float64), nbr_ids,
@@ -413,10 +419,14 @@ class CrossAssociator:
             table = self._table
         else:
             self._table = table
+        own_gids = res[:n]
         # only ids nobody can change in between (the tracker's read-only arrays) are kept
         self._after = (None if not same or type(given) is not np.ndarray
                        or given.flags.writeable
-                       else (given, table, res[:n], table if pruned is None else pruned))
+                       else (given, table, own_gids, table if pruned is None else pruned))
         out = object.__new__(AssociationResult)  # the frozen dataclass's fields, as __init__
-        out.__dict__.update(own_gids=res[:n], nbr_gids=res[n:n + m], nbr_to_own=res[n + m:n + 2 * m])
+        d = out.__dict__
+        d["own_gids"] = own_gids
+        d["nbr_gids"] = res[n:n + m]
+        d["nbr_to_own"] = res[n + m:n + 2 * m]
         return out
