@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any, ClassVar
 
 import mujoco
@@ -36,43 +36,39 @@ _STREAMS = ("sensors", "localization", "objects", "network", "policy")
 
 
 @jit
-def _robot_state(qpos, root_adr, wheel_adr, prev_wheels):
-    """True robot poses and wheel increments from the MuJoCo ``qpos``.
+def _robot_state(qpos, root_adr, wheel_adr, prev_wheels, poses, dphi):
+    """True robot poses and wheel increments from the MuJoCo ``qpos``, in place.
 
-    Returns ``(poses (N, 3) [x, y, yaw], dphi (N, 2) [left, right])`` as new arrays: x, y of
-    each freejoint at ``root_adr`` and the yaw of its body's x axis projected on the floor; the
+    Fills ``poses`` (N, 3) [x, y, yaw] and ``dphi`` (N, 2) [left, right]: x, y of each
+    freejoint at ``root_adr`` and the yaw of its body's x axis projected on the floor; the
     wheel hinges at ``wheel_adr`` (2N,) minus ``prev_wheels`` (2N,), which is set to them."""
     n = root_adr.shape[0]
-    poses = np.empty((n, 3))
     for i in range(n):
         a = root_adr[i]
         w, x, y, z = qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]
         poses[i, 0] = qpos[a]
         poses[i, 1] = qpos[a + 1]
         poses[i, 2] = math.atan2(w * z + x * y, 0.5 - (y * y + z * z))
-    dphi = np.empty((n, 2))
     for j in range(wheel_adr.shape[0]):
         v = qpos[wheel_adr[j]]
         dphi[j // 2, j % 2] = v - prev_wheels[j]
         prev_wheels[j] = v
-    return poses, dphi
 
 
 @jit
-def _visible(geom, geom_object, n_objects):
-    """Objects hit by each robot's beams: ``(ids (N, M) int64, counts (N,))``, row i's first
-    counts[i] entries the ids (== indices) of the objects that some beam of robot i hit, in
-    increasing order. ``geom`` (N, n) hit geom ids (-1: no hit); ``geom_object`` maps a geom id
-    to its object index, or to ``n_objects`` for every other geom."""
+def _visible(geom, geom_object, ids, counts):
+    """Objects hit by each robot's beams, in place: row i of ``ids`` (N, M) int64 gets in its
+    first ``counts[i]`` entries the ids (== indices) of the objects that some beam of robot i
+    hit, in increasing order (``counts`` (N,) int64). ``geom`` (N, n) hit geom ids (-1: no
+    hit); ``geom_object`` maps a geom id to its object index, or to M for every other geom."""
     n_rob, n = geom.shape
+    n_objects = ids.shape[1]
     seen = np.zeros((n_rob, n_objects + 1), dtype=np.bool_)
     for i in range(n_rob):
         for j in range(n):
             g = geom[i, j]
             if g >= 0:
                 seen[i, geom_object[g]] = True
-    ids = np.empty((n_rob, n_objects), dtype=np.int64)
-    counts = np.zeros(n_rob, dtype=np.int64)
     for i in range(n_rob):
         c = 0
         for o in range(n_objects):
@@ -80,14 +76,12 @@ def _visible(geom, geom_object, n_objects):
                 ids[i, c] = o
                 c += 1
         counts[i] = c
-    return ids, counts
 
 
 @jit
-def _belief32(belief, lo, hi):
-    """``belief`` (14,) float64 as a new float32 array clipped to [lo, hi] (NaN stays NaN, as
-    with np.maximum / np.minimum)."""
-    out = np.empty(belief.shape[0], dtype=np.float32)
+def _belief32(belief, lo, hi, out):
+    """``belief`` (14,) float64 into ``out`` (14,) float32, clipped to [lo, hi] (NaN stays
+    NaN, as with np.maximum / np.minimum)."""
     for i in range(belief.shape[0]):
         x = np.float32(belief[i])
         if x < lo[i]:
@@ -95,7 +89,16 @@ def _belief32(belief, lo, hi):
         elif x > hi[i]:
             x = hi[i]
         out[i] = x
-    return out
+
+
+@jit
+def _observe(geom, geom_object, ids, counts, beliefs, lo, hi, buf):
+    """One bank's part of an observation in one call: :func:`_visible` of ``geom`` into
+    ``ids`` / ``counts``, and :func:`_belief32` of robot j's ``beliefs[j]`` (a tuple of (14,)
+    float64) into row j of ``buf`` (N, 14) float32."""
+    _visible(geom, geom_object, ids, counts)
+    for j in range(len(beliefs)):
+        _belief32(beliefs[j], lo, hi, buf[j])
 
 
 def _episode_seeds(root: np.random.SeedSequence, n_robots: int) -> dict[str, Any]:
@@ -258,11 +261,21 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         self._drive = [(r.v_max, r.omega_max, 0.5 * r.wheel_base, 1.0 / r.wheel_radius)
                        for r in sc.robots]
         self._act = self.scene.wheel_actuator.reshape(-1)
-        self._ctrl = np.zeros(2 * n)
+        self._n_ctrl = 2 * n
+        # where the wheel commands go: a view of data.ctrl when the actuators are contiguous
+        self._ctrl_out = (self.data.ctrl[self._act[0]:self._act[0] + 2 * n]
+                          if np.array_equal(self._act, self._act[0] + np.arange(2 * n))
+                          else None)
         self._wheel_qpos = np.ascontiguousarray(self.scene.wheel_qpos.reshape(-1), np.int64)
         self._root_qpos = np.ascontiguousarray(self.scene.root_qpos, np.int64)
         self._qpos = self.data.qpos  # a view of data's buffer, which lives as long as data
         self._mocap = self.scene.object_mocap
+        m0 = int(self._mocap[0]) if len(self._mocap) else 0
+        # the objects' mocap x, y: a view of data.mocap_pos when their mocap ids are contiguous
+        self._mocap_xy = (self.data.mocap_pos[m0:m0 + len(self._mocap), :2]
+                          if np.array_equal(self._mocap, m0 + np.arange(len(self._mocap)))
+                          else None)
+        self._dphi = np.empty((n, 2))
         # geom id -> object index; every other geom, and -1 (no hit), -> M (a sentinel slot).
         m_obj = len(sc.objects)
         self._geom_object = np.full(self.model.ngeom + 1, m_obj, dtype=np.int64)
@@ -303,6 +316,8 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         self._seeds: dict[str, Any] | None = None
         self.localizers: tuple[Localizer, ...] = ()
         self._beliefs: tuple[np.ndarray, ...] = ()
+        self._bank_beliefs: list[tuple[np.ndarray, ...]] = []
+        self._counts = [np.zeros(len(idx), np.int64) for idx in self._bank_members]
         self.object_motion = ObjectMotion.from_paths(sc.objects)
         self._cycle = 0
         self.t = 0.0
@@ -365,6 +380,7 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
                       np.random.default_rng(s))
             for r, s in zip(sc.robots, seeds["localization"]))
         self._beliefs = tuple(loc.belief_view for loc in self.localizers)
+        self._bank_beliefs = [tuple(self._beliefs[i] for i in idx) for idx in self._bank_members]
 
         mujoco.mj_resetData(self.model, self.data)
         self._cycle = 0
@@ -389,13 +405,16 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         step's, nothing else is checked."""
         if not self.agents:
             raise RuntimeError("the episode is over (or was never started): call reset()")
-        return self._advance(self._wheel_ctrl(
-            [(i, *a.tolist()) for i, a in enumerate(actions)]))
+        return self._advance(self._wheel_ctrl(enumerate(map(np.ndarray.tolist, actions))))
 
-    def _advance(self, ctrl: np.ndarray) -> tuple[dict, dict, dict, dict, dict]:
-        """Apply the wheel commands ``ctrl`` (2N,), simulate one control period and sense."""
+    def _advance(self, ctrl: list[float]) -> tuple[dict, dict, dict, dict, dict]:
+        """Apply the wheel commands ``ctrl`` (2N floats), simulate one control period and
+        sense."""
         data, model = self.data, self.model
-        data.ctrl[self._act] = ctrl
+        if self._ctrl_out is not None:
+            self._ctrl_out[:] = ctrl
+        else:
+            data.ctrl[self._act] = ctrl
         mujoco.mj_step(model, data, self.frame_skip)  # frame_skip steps, looped in C
         self._cycle += 1
         self.t = self._cycle * self.control_period
@@ -410,8 +429,8 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
             self.agents = []
         return obs, rewards, terminations, truncations, infos
 
-    def _parse_actions(self, actions: dict[str, Any]) -> list[tuple[int, float, float]]:
-        """``(robot index, v, omega)`` per entry of the validated actions, as Python floats;
+    def _parse_actions(self, actions: dict[str, Any]) -> list[tuple[int, tuple[float, float]]]:
+        """``(robot index, (v, omega))`` per entry of the validated actions, as Python floats;
         raises before anything changes."""
         if not isinstance(actions, dict):
             raise ValueError(  # noqa: TRY004 - the contract: bad input raises ValueError
@@ -435,17 +454,16 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
             vi, wi = float(a[0]), float(a[1])
             if not (math.isfinite(vi) and math.isfinite(wi)):
                 raise ValueError(f"action of agent {agent!r} must be finite, got {[vi, wi]}")
-            out.append((i, vi, wi))
+            out.append((i, (vi, wi)))
         return out
 
-    def _wheel_ctrl(self, commands: list[tuple[int, float, float]]) -> np.ndarray:
+    def _wheel_ctrl(self, commands: Iterable[tuple[int, Sequence[float]]]) -> list[float]:
         """Wheel speed commands (2N,) [left, right] per robot (robot-major, like the actuators)
-        from ``(robot index, v, omega)`` commands, clipped to the action box; robots without a
-        command get (0, 0)."""
-        ctrl = self._ctrl
-        ctrl[:] = 0.0
+        from ``(robot index, (v, omega))`` commands (Python floats), clipped to the action box;
+        robots without a command get (0, 0)."""
+        ctrl = [0.0] * self._n_ctrl
         drive = self._drive
-        for i, vi, wi in commands:
+        for i, (vi, wi) in commands:
             vmax, wmax, half_b, inv_r = drive[i]
             vi = min(max(vi, -vmax), vmax)
             wi = min(max(wi, -wmax), wmax)
@@ -468,13 +486,19 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
             self._traj_pos.setflags(write=False)
             self._traj_vel.setflags(write=False)
         self._obj_pos, self._obj_vel = self._traj_pos[j], self._traj_vel[j]
-        self.data.mocap_pos[self._mocap, :2] = self._obj_pos
+        if self._mocap_xy is not None:
+            self._mocap_xy[...] = self._obj_pos
+        else:
+            self.data.mocap_pos[self._mocap, :2] = self._obj_pos
 
     def _true_poses(self) -> np.ndarray:
         """(N, 3) true [x, y, yaw] of the robots from the freejoint qpos (yaw of the body's
         x axis projected on the floor)."""
         prev = self._qpos[self._wheel_qpos]  # a copy: _robot_state must not advance it
-        return _robot_state(self._qpos, self._root_qpos, self._wheel_qpos, prev)[0]
+        poses = np.empty((len(self._root_qpos), 3))
+        _robot_state(self._qpos, self._root_qpos, self._wheel_qpos, prev, poses,
+                     np.empty((len(self._root_qpos), 2)))
+        return poses
 
     @property
     def true_poses(self) -> np.ndarray:
@@ -483,34 +507,39 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         return self._poses
 
     def _sense(self, first: bool) -> tuple[dict, dict, dict]:
-        """Scan, localize and assemble obs, infos and rewards of the live agents."""
+        """Localize, scan and assemble obs, infos and rewards of the live agents (the
+        localizers and the lidars draw from their own generators: their order is free)."""
         t, dt = self.t, self.control_period
-        poses, dphi = _robot_state(self._qpos, self._root_qpos, self._wheel_qpos,
-                                   self._prev_wheels)
+        poses = np.empty((len(self._root_qpos), 3))  # fresh: infos hand out its rows
+        _robot_state(self._qpos, self._root_qpos, self._wheel_qpos, self._prev_wheels, poses,
+                     self._dphi)
         self._poses = poses
-        pose_list, dphi_list = poses.tolist(), dphi.tolist()
+        localizers = self.localizers
+        if not first:
+            for loc, (tl, tr), (tx, ty, tyaw) in zip(localizers, self._dphi.tolist(),
+                                                    poses.tolist()):
+                loc.step_validated(tl, tr, tx, ty, tyaw, t, dt)
         obs, infos, rewards = {}, {}, {}
         agents = self.possible_agents  # all live until truncation
         objects = {"ids": self._object_ids, "pos": self._obj_pos, "vel": self._obj_vel}
-        lo, hi, n_obj = self._belief_lo, self._belief_hi, len(self._object_ids)
-        localizers, beliefs, data = self.localizers, self._beliefs, self.data
-        for bank, members in zip(self.lidar_banks, self._bank_members):
+        lo, hi, geom_object = self._belief_lo, self._belief_hi, self._geom_object
+        n_obj, data = len(self._object_ids), self.data
+        for bank, members, beliefs, counts in zip(self.lidar_banks, self._bank_members,
+                                                  self._bank_beliefs, self._counts):
             ranges, geoms = bank.scan(data)
-            ids, counts = _visible(geoms, self._geom_object, n_obj)
-            counts = counts.tolist()
-            for j, i in enumerate(members):
+            n_rob = len(members)
+            ids = np.empty((n_rob, n_obj), np.int64)
+            # per robot: pose, pose_cov, odom, views of one fresh float32 row, clipped
+            buf = np.empty((n_rob, 14), np.float32)
+            _observe(geoms, geom_object, ids, counts, beliefs, lo, hi, buf)
+            for j, (i, c) in enumerate(zip(members, counts.tolist())):
                 agent = agents[i]
-                if not first:
-                    (tl, tr), (tx, ty, tyaw) = dphi_list[i], pose_list[i]
-                    localizers[i].step_validated(tl, tr, tx, ty, tyaw, t, dt)
-                visible = ids[j, :counts[j]]
-                # pose, pose_cov, odom: views of one fresh float32 buffer, clipped
-                buf = _belief32(beliefs[i], lo, hi)
-                obs[agent] = {"scan": ranges[j], "pose": buf[:3],
-                              "pose_cov": buf[3:12].reshape(3, 3), "odom": buf[12:]}
+                row = buf[j]
+                obs[agent] = {"scan": ranges[j], "pose": row[:3],
+                              "pose_cov": row[3:12].reshape(3, 3), "odom": row[12:]}
                 infos[agent] = {"t": t, "true_pose": poses[i], "objects": objects.copy(),
-                                "visible": visible}
-                rewards[agent] = float(counts[j])
+                                "visible": ids[j, :c]}
+                rewards[agent] = float(c)
         if len(self.lidar_banks) > 1:  # keep the agents' order
             obs, infos, rewards = ({a: d[a] for a in agents} for d in (obs, infos, rewards))
         return obs, infos, rewards

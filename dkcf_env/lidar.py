@@ -50,6 +50,16 @@ def _ray_directions(local, cs, vec):
             vec[i, j, 1] = fma(lb, c, la * s)
 
 
+@jit(inline="always")
+def _clean_one(d, half, hi, lo):
+    """One beam's raw distance ``d`` -> ``(miss, range)``: a distance outside [0, hi] (with
+    ``half == hi / 2``) is a miss reading ``hi``; every range is at least ``lo``."""
+    m = abs(d - half) > half
+    if m:
+        d = hi
+    return m, (lo if d < lo else d)  # noqa: FURB136 - np.maximum's NaN rule
+
+
 @jit
 def _clean_hits(dist, geom, rmin, rmax):
     """In place: a distance outside [0, range_max] (mj_multiRay's -1 for no hit, or a hit past
@@ -60,33 +70,36 @@ def _clean_hits(dist, geom, rmin, rmax):
     for i in range(n_rob):
         half, hi, lo = 0.5 * rmax[i], rmax[i], rmin[i]
         for j in range(n):
-            d = dist[i, j]
-            m = abs(d - half) > half
+            m, d = _clean_one(dist[i, j], half, hi, lo)
             miss[i, j] = m
             if m:
                 geom[i, j] = -1
-                d = hi
-            dist[i, j] = lo if d < lo else d  # noqa: FURB136 - np.maximum's NaN rule
+            dist[i, j] = d
     return miss
 
 
 @jit
 def _noisy_ranges(dist, geom, rmin, rmax, rmin32, rmax32, noise, dropped, k):
-    """:func:`_clean_hits`, then the noisy float32 ranges (N, n) (new array) of scan ``k`` of
-    the noise chunk: ``clip(float32(d) + noise, rmin, rmax)`` in float32, range_max where the
-    scene missed or the beam dropped out."""
-    miss = _clean_hits(dist, geom, rmin, rmax)
+    """:func:`_clean_hits` (without building the mask), then the noisy float32 ranges (N, n)
+    (new array) of scan ``k`` of the noise chunk (``noise``, ``dropped`` (N, chunk, n)):
+    ``clip(float32(d) + noise, rmin, rmax)`` in float32, range_max where the scene missed or
+    the beam dropped out."""
     n_rob, n = dist.shape
     out = np.empty((n_rob, n), dtype=np.float32)
     for i in range(n_rob):
-        lo, hi = rmin32[i], rmax32[i]
+        half, hi, lo = 0.5 * rmax[i], rmax[i], rmin[i]
+        lo32, hi32 = rmin32[i], rmax32[i]
         for j in range(n):
-            if miss[i, j] or dropped[k, i, j]:
-                out[i, j] = hi
+            m, d = _clean_one(dist[i, j], half, hi, lo)
+            dist[i, j] = d
+            if m:
+                geom[i, j] = -1
+            if m or dropped[i, k, j]:
+                out[i, j] = hi32
             else:
-                x = np.float32(dist[i, j]) + noise[k, i, j]
-                x = lo if x < lo else x  # noqa: FURB136 - NaN stays NaN, as in np.clip
-                out[i, j] = hi if x > hi else x  # noqa: FURB136
+                x = np.float32(d) + noise[i, k, j]
+                x = lo32 if x < lo32 else x  # noqa: FURB136 - NaN stays NaN, as in np.clip
+                out[i, j] = hi32 if x > hi32 else x  # noqa: FURB136
     return out
 
 
@@ -150,9 +163,11 @@ class LidarBank:
                         self._normal[i], self._rmax_list[i]) for i in range(n_rob)]
         self._views: tuple | None = None  # (data, [(site_xpos row, site_xmat row)] per robot)
         self._rngs: list[np.random.Generator] | None = None
-        self._noise = np.empty((0, n_rob, n), dtype=np.float32)
-        self._dropped = np.empty((0, n_rob, n), dtype=bool)
-        self._next = 0
+        # per robot NOISE_CHUNK scans of noise and dropouts, and the uniforms behind the latter
+        self._noise = np.empty((n_rob, NOISE_CHUNK, n), dtype=np.float32)
+        self._dropped = np.empty((n_rob, NOISE_CHUNK, n), dtype=bool)
+        self._uniform = np.empty((NOISE_CHUNK, n), dtype=np.float32)
+        self._next = NOISE_CHUNK  # refill on the first scan
 
     @property
     def sites(self) -> list[int]:
@@ -181,17 +196,19 @@ class LidarBank:
                 isinstance(r, np.random.Generator) for r in rngs):
             raise TypeError(f"need {self.n_robots} numpy Generators, got {rngs!r}")
         self._rngs = rngs
-        self._noise = np.empty((0, self.n_robots, self.n_beams), dtype=np.float32)
-        self._next = 0  # refill on the next scan
+        self._next = NOISE_CHUNK  # refill on the next scan
 
     def _refill(self) -> None:
-        k, n = NOISE_CHUNK, self.n_beams
-        noise = np.empty((k, self.n_robots, n), dtype=np.float32)
-        dropped = np.empty((k, self.n_robots, n), dtype=bool)
-        for i, (rng, spec) in enumerate(zip(self._rngs, self.specs)):
-            noise[:, i] = rng.standard_normal((k, n), dtype=np.float32) * spec.noise_std
-            dropped[:, i] = rng.random((k, n), dtype=np.float32) < spec.dropout
-        self._noise, self._dropped, self._next = noise, dropped, 0
+        """Draw the next NOISE_CHUNK scans' noise in place: per robot its standard normals times
+        noise_std, then its uniforms compared with dropout (float32, as drawn into new arrays)."""
+        u = self._uniform
+        for rng, spec, noise, dropped in zip(self._rngs, self.specs, self._noise,
+                                             self._dropped):
+            rng.standard_normal(dtype=np.float32, out=noise)
+            np.multiply(noise, spec.noise_std, out=noise)
+            rng.random(dtype=np.float32, out=u)
+            np.less(u, spec.dropout, out=dropped)
+        self._next = 0
 
     def cast(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """Noise-free scans at the current kinematics of ``data`` (mj_kinematics current).
@@ -231,7 +248,7 @@ class LidarBank:
         if self._rngs is None:
             raise RuntimeError("scan needs generators: call reset(rngs) first")
         self._rays(data)
-        if self._next >= len(self._noise):
+        if self._next >= NOISE_CHUNK:
             self._refill()
         k = self._next
         self._next = k + 1

@@ -35,12 +35,15 @@ def _wrap(a):
 
 
 _wrap_jit = jit(inline="always")(_wrap)
+#: Scan dtypes the explorer's kernel reads directly (anything else is converted to float64).
+_SCAN_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 @jit
 def _scan_test(scan, beam_start, pair_head, pair_abs_sin, pair_cos, half_width, rmax,
-               n_headings, ring, slot, oldest):
-    """Free distance of every heading in ``scan`` (n,) float64, and the stuck test.
+               free, ring, slot, oldest):
+    """Free distance of every heading in ``scan`` (n,) (float32 or float64, read as float64)
+    into ``free`` (n_headings,), and the stuck test.
 
     The (heading, beam) pairs with the beam in front of the heading are grouped by beam
     (``beam_start`` (n + 1,)) and, within a beam, sorted by ``|sin(beam - heading)|``; a pair
@@ -51,11 +54,10 @@ def _scan_test(scan, beam_start, pair_head, pair_abs_sin, pair_cos, half_width, 
 
     Stuck test (when ``slot >= 0``): ``scan`` is stored in ``ring[slot]``; with ``oldest >= 0``
     the result says whether the median of ``|scan - ring[oldest]|`` exceeds 0.01 (decided by
-    counting, exactly as np.median would). Returns ``(free (n_headings,) new, moved)``, moved
-    True when not tested."""
-    free = np.full(n_headings, rmax)
+    counting, exactly as np.median would). Returns ``moved``, True when not tested."""
+    free[:] = rmax
     for j in range(scan.shape[0]):
-        r = scan[j]
+        r = np.float64(scan[j])
         if not r > 0.0:  # r <= 0 or NaN: r cos is never > 0
             continue
         for p in range(beam_start[j], beam_start[j + 1]):
@@ -67,10 +69,12 @@ def _scan_test(scan, beam_start, pair_head, pair_abs_sin, pair_cos, half_width, 
                 free[h] = forward
     moved = True
     if slot >= 0:
-        ring[slot] = scan
+        row = ring[slot]
+        for j in range(scan.shape[0]):
+            row[j] = np.float64(scan[j])
         if oldest >= 0:
-            moved = _changed(scan, ring[oldest])
-    return free, moved
+            moved = _changed(row, ring[oldest])
+    return moved
 
 
 @jit
@@ -212,10 +216,10 @@ class ExplorerPolicy:
         # the last stuck_n scans (a ring: _n_scans of them from row _first_scan on)
         self._scans = np.zeros((self._stuck_n, len(self._angles)))
         self._first_scan = self._n_scans = 0
-        # _scan_test's arguments between the scan and the ring slots
+        # _scan_test's arguments between the scan and the free distances
         self._scan_args = (self._beam_start, self._pair_head, self._pair_abs_sin,
-                           self._pair_cos, self._half_width, spec.lidar.range_max,
-                           len(self._heads), self._scans)
+                           self._pair_cos, self._half_width, spec.lidar.range_max)
+        self._free = np.empty(len(self._heads))  # free distances of the last call
         self.waypoint: np.ndarray | None = None
         self._waypoint_age = 0.0
         self._escape_left = 0.0
@@ -249,7 +253,9 @@ class ExplorerPolicy:
     def _free_distance(self, scan: np.ndarray) -> np.ndarray:
         """(n_headings,) distance the robot-wide corridor along each heading is free (m);
         ``scan`` (n_beams,) float64."""
-        return _scan_test(scan, *self._scan_args, -1, -1)[0]
+        free = np.empty(len(self._heads))
+        _scan_test(scan, *self._scan_args, free, self._scans, -1, -1)
+        return free
 
     def _push_scan(self) -> tuple[int, int]:
         """Make room for the next scan in the ring: ``(its row, row of the scan stuck_n - 1
@@ -263,10 +269,14 @@ class ExplorerPolicy:
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         cfg, spec = self.config, self.spec
-        scan = np.ascontiguousarray(obs["scan"], dtype=float)
-        pose = np.asarray(obs["pose"], dtype=float)
+        scan, pose = obs["scan"], obs["pose"]
+        if not (type(scan) is np.ndarray and scan.dtype in _SCAN_DTYPES
+                and scan.flags.c_contiguous):  # the kernel reads float32 / float64 as float64
+            scan = np.ascontiguousarray(scan, dtype=float)
+        px, py, yaw = (pose if type(pose) is np.ndarray and pose.dtype.kind == "f"
+                       else np.asarray(pose, dtype=float)).tolist()
         if self.waypoint is None:
-            self._new_waypoint(pose[:2])
+            self._new_waypoint(np.array([px, py]))
         self._waypoint_age += self.dt
 
         if self._escape_left > 0.0:
@@ -274,22 +284,22 @@ class ExplorerPolicy:
             return np.array([-0.3 * spec.v_max, self._escape_turn * 0.6 * spec.omega_max],
                             dtype=np.float32)
         slot, oldest = self._push_scan()
-        free, moved = _scan_test(scan, *self._scan_args, slot, oldest)
+        free = self._free
+        moved = _scan_test(scan, *self._scan_args, free, self._scans, slot, oldest)
         if not moved:
             self.n_escapes += 1
             self._escape_left = cfg.backup_time
             left, right = free[self._heads > 0].max(), free[self._heads < 0].max()
             self._escape_turn = 1.0 if left >= right else -1.0
             self._first_scan = self._n_scans = 0
-            self._new_waypoint(pose[:2])
+            self._new_waypoint(np.array([px, py]))
             return np.array([-0.3 * spec.v_max, 0.0], dtype=np.float32)
 
-        px, py, yaw = pose.tolist()
         wx, wy = self.waypoint.tolist()
         ok, heading, ahead = _steer(free, self._heads, wx - px, wy - py, yaw, cfg.lookahead,
                                     cfg.reach_radius, self._waypoint_age > cfg.waypoint_timeout)
         if not ok:
-            wx, wy = self._new_waypoint(pose[:2]).tolist()
+            wx, wy = self._new_waypoint(np.array([px, py])).tolist()
             ok, heading, ahead = _steer(free, self._heads, wx - px, wy - py, yaw,
                                         cfg.lookahead, -np.inf, False)
         slow = min(1.0, max(0.0, (ahead - 0.2) / 1.2))

@@ -182,3 +182,27 @@ def test_stuck_test_equals_the_median_rule():
     assert changed(a, np.array([0.0, 0.0101, 0.02, 0.03]))
     assert not changed(a, np.array([0.0, np.nan, 0.02, 0.03]))
     assert not changed(np.zeros(0), np.zeros(0))
+
+
+def test_float32_and_float64_observations_give_the_same_commands():
+    """The env's float32 scan and pose, read by the kernel as they are, steer exactly as their
+    float64 conversions (the float64 path) over an episode with waypoints and escapes."""
+    from dkcf_env.policies import ExplorerPolicy
+
+    sc = dkcf_env.get_scenario("empty")
+    pols = [ExplorerPolicy(sc, 0, np.random.default_rng(5)) for _ in range(2)]
+    rng = np.random.default_rng(11)
+    rmax = sc.robots[0].lidar.range_max
+    scan = rng.uniform(0.2, rmax, 360).astype(np.float32)
+    pose = np.array([-1.0, 0.5, 0.3], np.float32)
+    for k in range(400):
+        if k % 80 < 30:  # moving; then a still stretch that triggers the stuck test
+            scan = rng.uniform(0.2, rmax, 360).astype(np.float32)
+            pose = (pose + rng.normal(0.0, 0.05, 3)).astype(np.float32)
+        obs32 = {"scan": scan, "pose": pose}
+        obs64 = {"scan": scan.astype(float), "pose": pose.astype(float).tolist()}
+        a32, a64 = pols[0](obs32), pols[1](obs64)
+        np.testing.assert_array_equal(a32, a64)
+        np.testing.assert_array_equal(pols[0]._free, pols[1]._free)
+    assert pols[0].n_escapes >= 2 and pols[0].n_waypoints == pols[1].n_waypoints
+    np.testing.assert_array_equal(pols[0]._free_distance(scan), _brute_free(pols[0], scan))

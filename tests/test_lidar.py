@@ -248,15 +248,47 @@ def test_hit_classification_and_noise_kernel():
     np.testing.assert_array_equal(g, np.where(want_miss, -1, geom))
     np.testing.assert_array_equal(
         d, np.maximum(np.where(want_miss, rmax[:, None], dist), rmin[:, None]))
-    noise = np.random.default_rng(0).normal(0, 0.3, (3, 2, 6)).astype(np.float32)
-    dropped = np.zeros((3, 2, 6), bool)
+    noise = np.random.default_rng(0).normal(0, 0.3, (2, 3, 6)).astype(np.float32)
+    dropped = np.zeros((2, 3, 6), bool)
     dropped[1, 1, 5] = True
     d2, g2 = dist.copy(), geom.copy()
     out = _noisy_ranges(d2, g2, rmin, rmax, rmin.astype(np.float32), rmax.astype(np.float32),
                         noise, dropped, 1)
     r32, R32 = rmin.astype(np.float32)[:, None], rmax.astype(np.float32)[:, None]
-    want = np.minimum(np.maximum(d.astype(np.float32) + noise[1], r32), R32)
-    want = np.where(want_miss | dropped[1], R32, want)
+    want = np.minimum(np.maximum(d.astype(np.float32) + noise[:, 1], r32), R32)
+    want = np.where(want_miss | dropped[:, 1], R32, want)
     assert out.dtype == np.float32
     np.testing.assert_array_equal(out, want)
     np.testing.assert_array_equal(g2, g)
+
+
+def test_noise_is_the_documented_stream_across_refills():
+    """Scan k of a bank is the noise-free cast plus chunk (k // NOISE_CHUNK)'s row of
+    ``standard_normal((NOISE_CHUNK, n), float32) * noise_std`` and dropouts
+    ``random((NOISE_CHUNK, n), float32) < dropout``, drawn per robot in that order."""
+    from dkcf_env.lidar import LidarBank
+
+    specs = [LidarSpec(range_max=4.0, noise_std=0.03, dropout=0.15),
+             LidarSpec(range_max=6.0, range_min=0.2, noise_std=0.01, dropout=0.05)]
+    robots = [RobotSpec(name="a", start=(-1.0, 0.5, 0.2), lidar=specs[0]),
+              RobotSpec(name="b", start=(2.0, -1.0, 2.5), lidar=specs[1])]
+    scene, data, _ = _world(robots)
+    bank = LidarBank(scene.model, scene.lidar_site, scene.robot_body, specs)
+    truth = bank.cast(data)[0].astype(np.float32)
+    bank.reset([np.random.default_rng(21), np.random.default_rng(22)])
+    refs = [np.random.default_rng(21), np.random.default_rng(22)]
+    n = specs[0].n_beams
+    for chunk in range(3):
+        want = []
+        for spec, rng in zip(specs, refs):
+            noise = rng.standard_normal((NOISE_CHUNK, n), dtype=np.float32) * spec.noise_std
+            drop = rng.random((NOISE_CHUNK, n), dtype=np.float32) < spec.dropout
+            want.append((noise, drop))
+        for k in range(NOISE_CHUNK):
+            got, _ = bank.scan(data)
+            for i, spec in enumerate(specs):
+                noise, drop = want[i]
+                lo, hi = np.float32(spec.range_min), np.float32(spec.range_max)
+                r = np.minimum(np.maximum(truth[i] + noise[k], lo), hi)
+                r = np.where(drop[k] | (truth[i] == hi), hi, r)
+                np.testing.assert_array_equal(got[i], r, err_msg=f"chunk {chunk} scan {k}")
