@@ -63,7 +63,7 @@ class TrackLog:
         """Stack one :class:`TrackSet` per frame (frame k = ``sets[k]``)."""
         if not sets:
             return cls(np.zeros(0), np.zeros(0), np.zeros((0, 4)), np.zeros((0, 4, 4)))
-        frame = np.repeat(np.arange(len(sets)), [len(s) for s in sets])
+        frame = np.repeat(np.arange(len(sets)), [len(s.ids) for s in sets])
         merged = TrackSet.concatenate(sets)
         return cls(frame, merged.ids, merged.x, merged.P)
 

@@ -38,6 +38,7 @@ import numpy as np
 from dkcf_env.metrics import score
 from dkcf_env.recording import VIEWS, DetectionLog, Recording, TrackLog
 from dkcf_env.scenario import Scenario, get_scenario
+from trackers.agent import parse_observations
 from trackers.messages import position_sigma
 from trackers.static_map import StaticMap
 from trackers.variants import make_agent
@@ -121,6 +122,9 @@ class _Recorder:
         self.tracks = {(a, v): [] for a in agents for v in VIEWS}
         self.messages = {c: np.zeros((self.n_frames, len(agents)), np.int64)
                          for c in MESSAGE_COUNTERS}
+        # per frame from 0: the message counters (MESSAGE_COUNTERS in order, one per agent
+        # each), written into ``messages`` by finish()
+        self.counts: list[tuple] = []
         # per agent: the append methods of its detection z, R and local / global track lists
         self._logs = {a: (self.det_z[a].append, self.det_R[a].append,
                           self.tracks[(a, "local")].append, self.tracks[(a, "global")].append)
@@ -153,23 +157,35 @@ class _Recorder:
             pose_cov[k] = o["pose_cov"]
             scans[k] = o["scan"]
             vis = info["visible"]
-            if len(vis):
-                visible[k, vis if identity else [columns[int(v)] for v in vis.tolist()]] = True
+            if len(vis):  # visible[k][...], not visible[k, ...]: numpy's mixed int / array
+                # indexing costs a microsecond more
+                visible[k][vis if identity else [columns[int(v)] for v in vis.tolist()]] = True
 
-    def agents_frame(self, agents: Mapping) -> None:
-        """Append every agent's detections and local / global tracks of this frame."""
+    def frame_logger(self, agents: Mapping) -> Callable[[], None]:
+        """A function that appends every agent's detections and local / global tracks of the
+        current frame (the agents' methods looked up once)."""
         logs = self._logs
-        for a, agent in agents.items():
-            det_z, det_R, local, global_ = logs[a]
-            z, R = agent.last_detections()
-            det_z(np.asarray(z, float).reshape(-1, 2))
-            det_R(np.asarray(R, float).reshape(-1, 2, 2))
-            local(agent.local_tracks())
-            global_(agent.global_tracks())
+        rows = [(agent.last_detections, agent.local_tracks, agent.global_tracks, *logs[a])
+                for a, agent in agents.items()]
+
+        def log() -> None:
+            for last_detections, local_tracks, global_tracks, det_z, det_R, local, global_ in rows:
+                z, R = last_detections()
+                det_z(np.asarray(z, float).reshape(-1, 2))
+                det_R(np.asarray(R, float).reshape(-1, 2, 2))
+                local(local_tracks())
+                global_(global_tracks())
+
+        return log
 
     def finish(self, scenario: Scenario, variant: str, seed: int) -> Recording:
         if self._last_ids is not None:
             self.object_ids[:] = self._last_ids
+        if self.counts:
+            counts = np.array(self.counts, np.int64).reshape(len(self.counts), -1,
+                                                             len(self.agents))
+            for j, c in enumerate(MESSAGE_COUNTERS):
+                self.messages[c][: len(counts)] = counts[:, j]
         return Recording(
             scenario_name=scenario.name,
             variant=variant,
@@ -235,25 +251,33 @@ def _plain(node: Any) -> Any:
     return node
 
 
-def _communicate(k: int, t: float, agents: Mapping, network, rec: _Recorder | None) -> None:
-    """Outbox -> network -> deliver -> fuse for every agent at frame ``k``."""
-    items = list(agents.items())
-    if rec is not None:
-        messages = rec.messages
-        sent, delivered_n, rejected = (messages[c][k] for c in MESSAGE_COUNTERS)
-    for i, (a, agent) in enumerate(items):
+def _communicate(k: int, t: float, items: Sequence[tuple], network,
+                 counts: list | None) -> None:
+    """Outbox -> network -> deliver -> fuse for every agent at frame ``k``: ``items`` are
+    :func:`_agent_items` of the agents; ``counts`` (None: not recorded) receives the frame's
+    message counters, :data:`MESSAGE_COUNTERS` in order, one per agent each."""
+    sent = [0] * len(items)
+    for i, (a, agent, counted) in enumerate(items):
         msg = agent.outbox(t)
         if msg is not None:
             network.send(a, msg, t)
-            if rec is not None:
-                sent[i] = 1
-    for i, (a, agent) in enumerate(items):
+            sent[i] = 1
+    delivered_n, rejected = [], []
+    for a, agent, counted in items:
         delivered = network.deliver(a, t)
-        before = _rejected(agent)
+        before = int(agent.messages_rejected) if counted else _rejected(agent)
         agent.fuse(delivered, t)
-        if rec is not None:
-            delivered_n[i] = len(delivered)
-            rejected[i] = _rejected(agent) - before
+        delivered_n.append(len(delivered))
+        rejected.append((int(agent.messages_rejected) if counted else _rejected(agent)) - before)
+    if counts is not None:
+        counts.append((sent, delivered_n, rejected))
+
+
+def _agent_items(agents: Mapping) -> list[tuple]:
+    """``(name, agent, counted)`` per agent, ``counted`` when it has the cheap
+    ``messages_rejected`` counter (see :func:`_rejected`)."""
+    return [(a, agent, getattr(agent, "messages_rejected", None) is not None)
+            for a, agent in agents.items()]
 
 
 def _rejected(agent) -> int:
@@ -345,15 +369,17 @@ def _track_frames(sc: Scenario, seed: int, rec: _Recorder, agents: Mapping,
     network = network_for_seed(sc, seed)
     names = rec.agents
     true_pose = rec.true_pose
-    for k in range(rec.n_frames):
-        t = float(rec.t[k])
+    items = _agent_items(agents)
+    counts = rec.counts
+    agents_frame = rec.frame_logger(agents)
+    for k, t in enumerate(rec.t.tolist()):
         observe(k, t)
         if positions_trusted:
             network.update_positions_validated(true_pose[k])
         else:
             network.update_positions({a: true_pose[k, i, :2] for i, a in enumerate(names)})
-        _communicate(k, t, agents, network, rec)
-        rec.agents_frame(agents)
+        _communicate(k, t, items, network, counts)
+        agents_frame()
 
 
 def _result(sc: Scenario, variant: str, seed: int, rec: _Recorder, agents: Mapping,
@@ -391,12 +417,16 @@ def _track(simulation: Simulation, agents: Mapping, variant: str, record: bool,
     """:func:`track` with the agents made (one per robot, in the scenario's agent order)."""
     sc, seed = simulation.scenario, simulation.seed
     rec = simulation._recorder.with_fresh_outputs()
-    rows = [(agents[a], rec.scans[:, i], rec.pose[:, i], rec.pose_cov[:, i])
+    n_beams = rec.scans.shape[2]
+    # the env's observations, parsed once as a whole (the same arrays observe() would parse
+    # from each frame; observe() takes ParsedObservation as parsed)
+    rows = [(agents[a].observe,
+             parse_observations(rec.scans[:, i], rec.pose[:, i], rec.pose_cov[:, i], n_beams, a))
             for i, a in enumerate(rec.agents)]
 
     def observe(k: int, t: float) -> None:
-        for agent, scans, pose, pose_cov in rows:
-            agent.observe({"scan": scans[k], "pose": pose[k], "pose_cov": pose_cov[k]}, t)
+        for agent_observe, parsed in rows:
+            agent_observe(parsed[k], t)
 
     _track_frames(sc, seed, rec, agents, observe, positions_trusted=True)
     res = _result(sc, variant, seed, rec, agents, score_options, record)

@@ -238,3 +238,95 @@ def test_parse_observation_rejects_indefinite_pose_cov_at_any_scale(scale):
         parse_observation(obs, 8, "robot_0")
     ok = {**obs, "pose_cov": scale * np.diag([1.0, 2.0, 3.0])}
     assert np.array_equal(parse_observation(ok, 8, "robot_0")[2], ok["pose_cov"])
+
+
+def _random_covs(rng, n):
+    """``n`` symmetric 3x3 covariances: definite, rank-deficient and rounding-level negative
+    ones (the eigen-decided cases) and a few slightly asymmetric float32 ones."""
+    out = []
+    for k in range(n):
+        q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+        w = rng.uniform(1e-4, 1.0, 3) * 10.0 ** rng.integers(-6, 2)
+        if k % 3 == 1:
+            w[0] = 0.0
+        elif k % 3 == 2:
+            w[0] = -1e-9 * w.max()
+        out.append((q * w) @ q.T)
+    return np.array(out)
+
+
+def test_parse_observations_equals_parse_observation_frame_by_frame():
+    """The batch parse gives every frame exactly what the per-frame parse gives (arrays and the
+    position variance of the covariance as given), and observe() of the parsed frames drives
+    an agent to the same tracks and counters bit for bit as observe() of the raw dicts."""
+    from trackers.agent import ParsedObservation, _parse_observation, parse_observations
+
+    rng = np.random.default_rng(5)
+    n = 60
+    covs = _random_covs(rng, n).astype(np.float32)
+    scans = rng.uniform(0.2, RANGE_MAX, (n, N_BEAMS)).astype(np.float32)
+    scans[3, :5] = np.nan  # invalid beams pass through
+    poses = rng.uniform(-1.0, 1.0, (n, 3))
+    parsed = parse_observations(scans, poses, covs, N_BEAMS, "robot_0")
+    assert len(parsed) == n
+    for k, p in enumerate(parsed):
+        assert isinstance(p, ParsedObservation) and set(p) == {"scan", "pose", "pose_cov"}
+        want = _parse_observation({"scan": scans[k], "pose": poses[k], "pose_cov": covs[k]},
+                                  N_BEAMS, "robot_0")
+        for got, exp in zip((p["scan"], p["pose"], p["pose_cov"]), want[:3]):
+            assert got.dtype == exp.dtype and np.array_equal(got, exp, equal_nan=True)
+        assert p.position_variance == want[3]
+    with pytest.raises(TypeError):
+        ParsedObservation()
+
+    # an episode: the same agent fed raw dicts and parsed frames
+    stream_rng = np.random.default_rng(1)
+    raw = []
+    for k in range(80):
+        pose = (0.3 * np.cos(0.1 * k), 0.2, 0.05 * k)
+        circles = [(2.0 + 0.02 * k, 1.0), (-1.5, -2.0 + 0.03 * k)]
+        raw.append(obs_for(pose, circles, stream_rng))
+    parsed = parse_observations(np.array([o["scan"] for o in raw]),
+                                np.array([o["pose"] for o in raw]),
+                                np.array([o["pose_cov"] for o in raw]), N_BEAMS, "robot_0")
+    a1 = LocalAgent("robot_0", beam_angles=ANGLES, range_max=RANGE_MAX)
+    a2 = LocalAgent("robot_0", beam_angles=ANGLES, range_max=RANGE_MAX)
+    for k in range(80):
+        t1, t2 = a1.observe(raw[k], 0.1 * k), a2.observe(parsed[k], 0.1 * k)
+        assert np.array_equal(t1.ids, t2.ids) and np.array_equal(t1.x, t2.x)
+        assert np.array_equal(t1.P, t2.P)
+        assert a1.position_variance == a2.position_variance
+    assert a1.stats == a2.stats and a1.stats["tracks_confirmed"] > 0
+    # a parsed frame of another beam count is parsed as any observation: the same error
+    other = LocalAgent("robot_0", beam_angles=ANGLES[:10], range_max=RANGE_MAX)
+    with pytest.raises(ValueError, match=r"robot_0.*scan.*\(10,\)"):
+        other.observe(parsed[0], 0.0)
+
+
+@pytest.mark.parametrize("fault", ["nan_pose", "nan_cov", "asymmetric", "indefinite", "shape"])
+def test_parse_observations_raises_parse_observations_message(fault):
+    """A bad frame among good ones raises the ValueError parse_observation raises for it."""
+    from trackers.agent import parse_observation, parse_observations
+
+    n = 6
+    scans = np.ones((n, 4), np.float32)
+    poses = np.zeros((n, 3))
+    covs = np.tile(np.diag([1e-3, 1e-3, 1e-4]), (n, 1, 1))
+    if fault == "nan_pose":
+        poses[4, 1] = np.nan
+    elif fault == "nan_cov":
+        covs[4, 2, 2] = np.inf
+    elif fault == "asymmetric":
+        covs[4, 0, 1] = 1e-4
+    elif fault == "indefinite":
+        covs[4] = np.diag([1.0, 1.0, -1e-3])
+    else:
+        with pytest.raises(ValueError, match="robot_3.*shapes"):
+            parse_observations(scans, poses[:, :2], covs, 4, "robot_3")
+        return
+    with pytest.raises(ValueError) as want:
+        parse_observation({"scan": scans[4], "pose": poses[4], "pose_cov": covs[4]}, 4,
+                          "robot_3")
+    with pytest.raises(ValueError) as got:
+        parse_observations(scans, poses, covs, 4, "robot_3")
+    assert str(got.value) == str(want.value) and "robot_3" in str(got.value)

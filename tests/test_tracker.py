@@ -374,3 +374,23 @@ def test_confirmed_and_measured_follow_edits_and_growth():
     assert mid.tolist() == [ids[1]]
     np.testing.assert_array_equal(mz, z[:1])
     np.testing.assert_array_equal(mR, R1)
+
+
+def test_trackset_concatenate_and_trusted_agree_with_the_checked_constructor():
+    """concatenate() (built without re-checking) holds what the validating constructor makes of
+    the stacked arrays: dtypes, shapes, values, order."""
+    from trackers.tracks import TrackSet
+
+    rng = np.random.default_rng(3)
+    sets = [TrackSet(rng.integers(0, 99, n), rng.standard_normal((n, 4)),
+                     rng.standard_normal((n, 4, 4))) for n in (2, 0, 3, 1)]
+    got = TrackSet.concatenate(sets)
+    want = TrackSet(np.hstack([s.ids for s in sets]), np.vstack([s.x for s in sets]),
+                    np.vstack([s.P for s in sets]))
+    for g, w in ((got.ids, want.ids), (got.x, want.x), (got.P, want.P)):
+        assert g.dtype == w.dtype and g.shape == w.shape and np.array_equal(g, w)
+    assert len(TrackSet.concatenate([])) == 0 and TrackSet.concatenate([]).P.shape == (0, 4, 4)
+    t = TrackSet.trusted(want.ids, want.x, want.P)
+    assert t.ids is want.ids and t.x is want.x and t.P is want.P
+    with pytest.raises(AttributeError):  # still frozen
+        t.ids = want.ids

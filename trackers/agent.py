@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, NoReturn, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -35,7 +35,8 @@ from trackers.tracks import TrackSet
 if TYPE_CHECKING:
     from trackers.variants import VariantConfig
 
-__all__ = ["LocalAgent", "TrackingAgent", "parse_observation"]
+__all__ = ["LocalAgent", "ParsedObservation", "TrackingAgent", "parse_observation",
+           "parse_observations"]
 
 
 @runtime_checkable
@@ -99,7 +100,11 @@ def _parse_observation(
     obs: Mapping[str, Any], n_beams: int, agent: str
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """:func:`parse_observation` and the position variance ``(c00 + c11) / 2`` (m^2) of the
-    pose covariance as given (before any clipping)."""
+    pose covariance as given (before any clipping). A :class:`ParsedObservation` of
+    ``n_beams`` beams went through this already (:func:`parse_observations`): its parts are
+    returned as they are."""
+    if type(obs) is ParsedObservation and obs.scan.shape[0] == n_beams:
+        return obs.scan, obs.pose, obs.pose_cov, obs.position_variance
     if not isinstance(obs, Mapping):
         raise ValueError(  # noqa: TRY004 - the team contract: bad input raises ValueError
             f"agent {agent!r}: observation must be a mapping, got {type(obs).__name__}"
@@ -146,6 +151,79 @@ def _parse_observation(
 
 
 _BAD_POSE, _BAD_COV, _ASYMMETRIC_COV, _UNDECIDED_COV = 1, 2, 3, 4
+_OBS_FIELDS = ("scan", "pose", "pose_cov")
+
+
+class ParsedObservation(Mapping):
+    """One frame's observation after :func:`parse_observation`, made only by
+    :func:`parse_observations`: the mapping ``scan (n_beams,)``, ``pose (3,)``, ``pose_cov
+    (3, 3)`` of the parsed float64 arrays, plus ``position_variance`` of the covariance as
+    given. ``observe`` takes it without parsing it again (the same arrays parsing would
+    return); its arrays must not be changed."""
+
+    __slots__ = ("pose", "pose_cov", "position_variance", "scan")
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> NoReturn:
+        raise TypeError("ParsedObservation is made by parse_observations() only")
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key not in _OBS_FIELDS:
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def __iter__(self):
+        return iter(_OBS_FIELDS)
+
+    def __len__(self) -> int:
+        return len(_OBS_FIELDS)
+
+
+def parse_observations(
+    scans: np.ndarray, poses: np.ndarray, pose_covs: np.ndarray, n_beams: int, agent: str
+) -> list[ParsedObservation]:
+    """:func:`parse_observation` of every frame ``k`` of one robot's recorded observations
+    ``scans (T, n_beams)``, ``poses (T, 3)``, ``pose_covs (T, 3, 3)`` at once (one compiled
+    pass over the frames instead of one parse per frame): ``T`` observations that
+    ``observe`` takes as parsed.
+
+    Raises:
+        ValueError: naming the agent and the field at fault: the message
+            :func:`parse_observation` gives for the first bad frame.
+    """
+    try:
+        scan = np.array(scans, dtype=np.float64, order="C")
+        pose = np.array(poses, dtype=np.float64, order="C")
+        cov = np.array(pose_covs, dtype=np.float64, order="C")
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"agent {agent!r}: observation field is not numeric: {e}") from None
+    T = len(scan)
+    if scan.shape != (T, n_beams) or pose.shape != (T, 3) or cov.shape != (T, 3, 3):
+        raise ValueError(
+            f"agent {agent!r}: recorded observations must have shapes (T, {n_beams}), "
+            f"(T, 3), (T, 3, 3), got {scan.shape}, {pose.shape}, {cov.shape}"
+        )
+    out = np.empty((T, 3, 3))
+    code = np.empty(T, np.int64)
+    var = np.empty(T)
+    _pose_checks_frames(pose, cov, out, code, var)
+    for k in np.flatnonzero(code).tolist():  # raises as parse_observation, or decides eigh
+        obs = {"scan": scan[k], "pose": pose[k], "pose_cov": cov[k]}
+        _, _, out[k], var[k] = _parse_observation(obs, n_beams, agent)
+    parsed = []
+    new, cls = object.__new__, ParsedObservation
+    for parts in zip(scan, pose, out, var.tolist()):  # iterating yields the row views
+        p = new(cls)
+        p.scan, p.pose, p.pose_cov, p.position_variance = parts
+        parsed.append(p)
+    return parsed
+
+
+@jit
+def _pose_checks_frames(pose, cov, out, code, var) -> None:
+    """:func:`_pose_checks` of every frame ``k`` of ``pose (T, 3)``, ``cov (T, 3, 3)`` into
+    ``out[k]``, ``code[k]``, ``var[k]``."""
+    for k in range(pose.shape[0]):
+        code[k], var[k] = _pose_checks(pose[k], cov[k], out[k])
 
 
 @jit
@@ -215,13 +293,20 @@ def _finite_sums(z: np.ndarray, R: np.ndarray) -> bool:
     return math.isfinite(sz) and math.isfinite(sr)
 
 
+@jit
+def _valid_detections(z: np.ndarray, R: np.ndarray) -> bool:
+    """Whether ``z`` and ``R`` are finite and ``R`` symmetric positive definite (one compiled
+    call for :func:`_check_detections`)."""
+    return _finite_sums(z, R) and symmetric_positive_definite_2x2(R)
+
+
 def _check_detections(z: np.ndarray, R: np.ndarray, agent: str) -> None:
     """ValueError unless the detector's ``z`` (k, 2) is finite and ``R`` (k, 2, 2) finite,
     symmetric positive definite: a valid but extreme ``pose_cov`` (e.g. a yaw variance of
     1e307) can push R out of range, and the tracker's trusted path would not notice."""
     if len(z) == 0:
         return
-    if not (_finite_sums(z, R) and symmetric_positive_definite_2x2(R)):
+    if not _valid_detections(z, R):
         raise ValueError(
             f"agent {agent!r}: obs['pose_cov'] makes the detections' covariances R non-finite "
             "or not positive definite (is the pose covariance absurdly large?)"
@@ -302,15 +387,16 @@ class LocalAgent:
         # the inputs are validated (here and in __init__), the detections are ours: skip the
         # public entry points' checks; z and R are shared with the tracker, so read-only
         det = detect_validated(scan, self.beam_angles, pose, cov, self.detector_config)
-        _check_detections(det.z, det.R, self.name)
-        det.z.flags.writeable = False
-        det.R.flags.writeable = False
-        self._local = self.tracker.step_validated(t, det.z, det.R)
+        z, R = det.z, det.R
+        _check_detections(z, R, self.name)
+        z.setflags(write=False)  # setflags: half the cost of assigning .flags.writeable
+        R.setflags(write=False)
+        self._local = self.tracker.step_validated(t, z, R)
         self._detections = det
         self.position_variance = var
         c = self._counts
         c["scans"] += 1
-        c["detections"] += len(det.z)
+        c["detections"] += len(z)
         c["beams_invalid"] += det.n_invalid
         c["beams_no_return"] += det.n_no_return
         c["clusters_rejected"] += det.n_rejected

@@ -461,7 +461,9 @@ class LocalTracker:
         out = self._out
         if out is None:
             ids, x, P = _gather_confirmed(self._x, self._P, self._meta, self._n)
-            ids.flags.writeable = x.flags.writeable = P.flags.writeable = False
+            ids.setflags(write=False)
+            x.setflags(write=False)
+            P.setflags(write=False)
             out = self._out = TrackSet.trusted(ids, x, P)
         return out
 
@@ -528,7 +530,10 @@ class LocalTracker:
             self._fpar, self._ipar, self._code, self._counts, self._mids, self._mz, self._mR,
         )
         self._t = t
-        ids.flags.writeable = x.flags.writeable = P.flags.writeable = False
+        # setflags: half the cost of assigning .flags.writeable
+        ids.setflags(write=False)
+        x.setflags(write=False)
+        P.setflags(write=False)
         out = self._out = TrackSet.trusted(ids, x, P)
         return out
 
@@ -591,7 +596,8 @@ class LocalTracker:
         # the confirmed set keeps its ids: rebuild its states in the same call
         xc, Pc = _write_estimates(self._x, self._P, self._meta, self._n, ids, x, P,
                                   len(out.ids))
-        xc.flags.writeable = Pc.flags.writeable = False
+        xc.setflags(write=False)
+        Pc.setflags(write=False)
         self._out = TrackSet.trusted(out.ids, xc, Pc)
 
     def delete(self, ids) -> None:

@@ -46,9 +46,11 @@ class TrackSet:
         """A set of arrays the caller guarantees are already int64 (n,), float64 (n, 4) and
         float64 (n, 4, 4): taken as they are, without conversion or checks (hot paths)."""
         out = object.__new__(cls)
-        object.__setattr__(out, "ids", ids)
-        object.__setattr__(out, "x", x)
-        object.__setattr__(out, "P", P)
+        # the instance dict written directly: what object.__setattr__ stores, at half the cost
+        d = out.__dict__
+        d["ids"] = ids
+        d["x"] = x
+        d["P"] = P
         return out
 
     @classmethod
@@ -83,7 +85,9 @@ class TrackSet:
         """All tracks of ``sets`` in order (ids must stay unique: the caller's promise)."""
         if not sets:
             return TrackSet.empty()
-        return TrackSet(
+        # every set holds int64 (n,), float64 (n, 4), (n, 4, 4) arrays, so their
+        # concatenations do too
+        return TrackSet.trusted(
             np.concatenate([s.ids for s in sets]),
             np.concatenate([s.x for s in sets]),
             np.concatenate([s.P for s in sets]),
