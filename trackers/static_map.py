@@ -361,13 +361,20 @@ class _Grid:
         o = np.lexsort((ke, kc))
         kc, ke = kc[o], ke[o]
         cells, start = np.unique(kc, return_index=True)
-        bounds = np.append(start, len(kc))
-        ids: dict[tuple[int, ...], int] = {}
-        g = np.empty(len(cells), np.int64)
-        for q in range(len(cells)):
-            g[q] = ids.setdefault(tuple(ke[bounds[q] : bounds[q + 1]].tolist()), len(ids))
-        if len(ids) > _MAX_SUBSETS or len(cells) != strad.sum():
-            return np.array([1, 0, n_el, *range(n_el)], np.int64)  # one subset: everything
-        code[ix[cells], iy[cells]] = _STRADDLE + g
-        ptr = np.cumsum([0] + [len(t) for t in ids])
-        return np.array([len(ids), *ptr.tolist(), *(e for t in ids for e in t)], np.int64)
+        everything = np.array([1, 0, n_el, *range(n_el)], np.int64)  # one subset: all elements
+        if len(cells) != strad.sum() or n_el > 62:
+            return everything
+        # each cell's element set as a bit mask (its elements are distinct), the subsets
+        # numbered in the order of their first cell
+        masks = np.add.reduceat(np.left_shift(np.int64(1), ke), start) if len(kc) else kc
+        uniq, first, inverse = np.unique(masks, return_index=True, return_inverse=True)
+        if len(uniq) > _MAX_SUBSETS:
+            return everything
+        order = np.argsort(first, kind="stable")
+        rank = np.empty(len(order), np.int64)
+        rank[order] = np.arange(len(order))
+        code[ix[cells], iy[cells]] = _STRADDLE + rank[inverse]
+        subsets = [[e for e in range(n_el) if (m >> e) & 1] for m in uniq[order].tolist()]
+        ptr = np.cumsum([0] + [len(t) for t in subsets])
+        return np.array([len(subsets), *ptr.tolist(), *(e for t in subsets for e in t)],
+                        np.int64)
