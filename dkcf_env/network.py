@@ -133,6 +133,10 @@ class Network:
 
     @staticmethod
     def _check_time(t: float) -> float:
+        if type(t) is float:  # the common case: only finiteness to check
+            if math.isfinite(t):
+                return t
+            raise ValueError(f"t must be a finite number, got {t!r}")
         if not _is_real(t) or not math.isfinite(t):
             raise ValueError(f"t must be a finite number, got {t!r}")
         return float(t)

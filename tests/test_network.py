@@ -278,3 +278,25 @@ def test_trusted_positions_equal_checked_positions():
         b.update_positions_validated(xy)
         assert a.send("a", "m", 0.0) == b.send("a", "m", 0.0)
     assert a.stats == b.stats
+
+
+def test_time_types_give_the_same_schedule_and_errors():
+    """The float fast path of the time check: Python floats, ints and numpy scalars of the
+    same value deliver the same payloads at the same times, and every non-finite time is
+    refused with the same message whatever its type."""
+    def run(conv):
+        net = Network(NetworkSpec(latency_mean=0.1, latency_jitter=0.05, drop_prob=0.3),
+                      ["a", "b"], np.random.default_rng(7))
+        got = []
+        for k in range(40):
+            net.send("a", k, conv(k))
+            got.append(net.deliver("b", conv(k)))
+        return got, net.stats
+    ref = run(float)
+    for conv in (int, np.float64, np.int64, np.float32):
+        assert run(conv) == ref
+    net = Network(NetworkSpec(), ["a", "b"], np.random.default_rng(0))
+    for bad in (math.nan, np.float64(math.inf), np.float32(-math.inf)):
+        with pytest.raises(ValueError) as e:
+            net.send("a", 1, bad)
+        assert str(e.value) == f"t must be a finite number, got {bad!r}"

@@ -643,14 +643,13 @@ def validated(payload: object, *, receiver: str, now: float, limits: MessageLimi
     sigma = float(sigma)
 
     ids, x, P, info_ids, u, U = m.ids, m.x, m.P, m.info_ids, m.u, m.U
+    # (the dtypes of numba's arrays are equal to, but rarely the same object as, _F64)
     if not (type(ids) is np.ndarray and type(x) is np.ndarray and type(P) is np.ndarray
             and type(info_ids) is np.ndarray and type(u) is np.ndarray
             and type(U) is np.ndarray and ids.ndim == 1 and info_ids.ndim == 1
             and x.ndim == 2 and u.ndim == 2 and P.ndim == 3 and U.ndim == 3
-            and (ids.dtype is _I64 or ids.dtype == _I64)
-            and (info_ids.dtype is _I64 or info_ids.dtype == _I64)
-            and (x.dtype is _F64 or x.dtype == _F64) and (P.dtype is _F64 or P.dtype == _F64)
-            and (u.dtype is _F64 or u.dtype == _F64) and (U.dtype is _F64 or U.dtype == _F64)):
+            and ids.dtype == _I64 and info_ids.dtype == _I64 and x.dtype == _F64
+            and P.dtype == _F64 and u.dtype == _F64 and U.dtype == _F64):
         ids, x, P, info_ids, u, U = _checked_arrays(m, limits)
     n, k = len(ids), len(info_ids)
     if n > limits.max_tracks:  # before allocating for them
@@ -673,10 +672,11 @@ def validated(payload: object, *, receiver: str, now: float, limits: MessageLimi
         if code:
             _reject(code, int(ints[-2]), int(ints[-1]), float(floats[-1]), sender, limits)
     nu = nU + 4 * (n + k)
-    return Validated(sender, stamp, sigma, ints[:n], floats[nU:nU + 4 * n].reshape(n, 4),
-                     floats[:nP].reshape(n, 4, 4), ints[n:n + k],
-                     floats[nu + 4 * k:nu + 6 * k].reshape(k, 2),
-                     floats[nu:nu + 4 * k].reshape(k, 2, 2), ints[n + k:n + 2 * k], floats)
+    # tuple.__new__: the NamedTuple's fields in order, without its keyword-handling __new__
+    return tuple.__new__(Validated, (
+        sender, stamp, sigma, ints[:n], floats[nU:nU + 4 * n].reshape(n, 4),
+        floats[:nP].reshape(n, 4, 4), ints[n:n + k], floats[nu + 4 * k:nu + 6 * k].reshape(k, 2),
+        floats[nu:nu + 4 * k].reshape(k, 2, 2), ints[n + k:n + 2 * k], floats))
 
 
 def _checked_arrays(m: Message, limits: MessageLimits) -> tuple[np.ndarray, ...]:
