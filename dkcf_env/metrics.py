@@ -25,10 +25,11 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, fields, replace
+from functools import cached_property
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 #: Default match threshold (m). A correct track of a lidar-tracked cylinder (radius 0.2 m in the
 #: paper scenario) is off by the centroid bias of a one-sided scan (up to the radius) plus the
@@ -204,8 +205,8 @@ def _same_frame_pairs(a_frame, a_pos, b_start, b_pos):
     reps = b_start[a_frame + 1] - lo
     ia = np.repeat(np.arange(len(a_frame)), reps)
     ib = np.arange(int(reps.sum())) + np.repeat(lo - (np.cumsum(reps) - reps), reps)
-    dx = a_pos[:, 0][ia] - b_pos[:, 0][ib]
-    dy = a_pos[:, 1][ia] - b_pos[:, 1][ib]
+    dx = a_pos[:, 0].take(ia) - b_pos[:, 0].take(ib)
+    dy = a_pos[:, 1].take(ia) - b_pos[:, 1].take(ib)
     return ia, ib, np.sqrt(dx * dx + dy * dy)
 
 
@@ -252,6 +253,12 @@ class _Sequence:
     eh: np.ndarray
     ed: np.ndarray
 
+    @cached_property
+    def obj_code(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(codes, code)``: the distinct object ids and each sorted gt row's index into them
+        (``np.unique(gi, return_inverse=True)``, shared by CLEAR MOT and IDF1)."""
+        return np.unique(self.gi, return_inverse=True)
+
 
 def _prepare(gt_frame, gt_ids, gt_pos, hyp_frame, hyp_ids, hyp_pos, n_frames, radius) -> _Sequence:
     n_frames = _check_n_frames(n_frames)
@@ -259,12 +266,14 @@ def _prepare(gt_frame, gt_ids, gt_pos, hyp_frame, hyp_ids, hyp_pos, n_frames, ra
     hf, hi, hp = _check_rows("hyp", hyp_frame, hyp_ids, hyp_pos, n_frames)
     go = np.argsort(gf, kind="stable")
     ho = np.argsort(hf, kind="stable")
-    gf, gi, gp, hf, hi, hp = gf[go], gi[go], gp[go], hf[ho], hi[ho], hp[ho]
+    # take: the fancy index gf[go] etc., several times faster on (n, 2) rows.
+    gf, gi, gp = gf.take(go), gi.take(go), gp.take(go, axis=0)
+    hf, hi, hp = hf.take(ho), hi.take(ho), hp.take(ho, axis=0)
     h_start = _group_start(hf, n_frames)
     eg, eh, ed = _same_frame_pairs(gf, gp, h_start, hp)
-    keep = ed <= radius
+    keep = np.flatnonzero(ed <= radius)
     return _Sequence(n_frames, go, ho, gf, gi, gp, hf, hi, hp, _group_start(gf, n_frames),
-                     h_start, eg[keep], eh[keep], ed[keep])
+                     h_start, eg.take(keep), eh.take(keep), ed.take(keep))
 
 
 def _check_threshold(threshold) -> float:
@@ -309,10 +318,10 @@ def clear_mot(
 
 def _clear_mot(seq: _Sequence, threshold: float) -> ClearMot:
     n_frames, go, ho = seq.n_frames, seq.go, seq.ho
-    gfs, gis, his, hfs = seq.gf, seq.gi, seq.hi, seq.hf
+    gfs, his, hfs = seq.gf, seq.hi, seq.hf
     g_start, h_start = seq.g_start, seq.h_start
     G, K = len(gfs), len(hfs)
-    codes, gcode = np.unique(gis, return_inverse=True)
+    codes, gcode = seq.obj_code
     n_obj = len(codes)
 
     keep = seq.ed <= threshold
@@ -337,8 +346,10 @@ def _clear_mot(seq: _Sequence, threshold: float) -> ClearMot:
     matched = match >= 0
     n_matches = int(matched.sum())
     # Identity switch: the object's previous match (in any earlier frame) had another hyp id.
+    # Rows are frame-sorted and an object has one row per frame, so a stable sort by object
+    # orders them by (object, frame).
     mrows = np.flatnonzero(matched)
-    mrows = mrows[np.lexsort((gfs[mrows], gcode[mrows]))]
+    mrows = mrows[_stable_order(gcode[mrows], n_obj)]
     mh = his[match[mrows]]
     same_obj = gcode[mrows][1:] == gcode[mrows][:-1]
     sw_sorted = np.zeros(len(mrows), bool)
@@ -347,7 +358,7 @@ def _clear_mot(seq: _Sequence, threshold: float) -> ClearMot:
     switch[mrows] = sw_sorted
 
     # Per object over its frames (rows sorted by object, then frame).
-    orows = np.lexsort((gfs, gcode))
+    orows = _stable_order(gcode, n_obj)
     ocode = gcode[orows]
     miss = ~matched[orows]
     total = np.bincount(gcode, minlength=n_obj)
@@ -406,11 +417,24 @@ def _last_before(keys, vals, obj, frame, stride):
     return out_f, out_v
 
 
-def _history(obj, frame, hid, stride):
-    """Matches as sorted keys obj * stride + frame and their hyp ids, for :func:`_last_before`."""
+def _history(obj, frame, hid, stride, n_obj):
+    """Matches as sorted keys obj * stride + frame and their hyp ids, for :func:`_last_before`.
+
+    ``frame`` must be non-decreasing and (obj, frame) unique, so sorting by obj alone (stable)
+    sorts the keys."""
     key = obj * stride + frame
-    o = np.argsort(key, kind="stable")
-    return key[o], hid[o]
+    o = _stable_order(obj, n_obj)
+    return key.take(o), hid.take(o)
+
+
+def _stable_order(code, n_codes):
+    """``np.argsort(code, kind="stable")`` for codes in [0, n_codes), on the narrowest unsigned
+    dtype that holds them (numpy radix-sorts 8- and 16-bit keys, much faster than int64)."""
+    if n_codes <= 1 << 8:
+        code = code.astype(np.uint8)
+    elif n_codes <= 1 << 16:
+        code = code.astype(np.uint16)
+    return np.argsort(code, kind="stable")
 
 
 def _match_ambiguous(
@@ -427,12 +451,17 @@ def _match_ambiguous(
     sel = np.flatnonzero(~forced)  # the pairs of the ambiguous frames, in frame order
     bounds = np.r_[0, np.cumsum(np.bincount(ef[sel], minlength=n_frames)[bad_frames])].tolist()
     code = gcode[eg[sel]]
-    fkeys, fhid = _history(gcode[eg[forced]], ef[forced], his[eh[forced]], stride)
+    fkeys, fhid = _history(gcode[eg[forced]], ef[forced], his[eh[forced]], stride,
+                           int(gcode.max()) + 1 if len(gcode) else 0)  # fmt: skip
     pf_frame, pf_hid = _last_before(fkeys, fhid, code, ef[sel], stride)
     pairs = list(zip(eg[sel].tolist(), eh[sel].tolist(), ed[sel].tolist(), his[eh[sel]].tolist(),
                      code.tolist(), pf_frame.tolist(), pf_hid.tolist()))  # fmt: skip
     g_lo, h_lo = g_start.tolist(), h_start.tolist()
     last: dict[int, tuple[int, int]] = {}  # object code -> (frame, hyp id), ambiguous frames
+    # Matches made here, written into match / dist at the end (a gt row is matched at most once).
+    out_g: list[int] = []
+    out_h: list[int] = []
+    out_d: list[float] = []
     for n, f in enumerate(bad_frames.tolist()):
         chunk = pairs[bounds[n] : bounds[n + 1]]
         taken_g = set()
@@ -447,8 +476,9 @@ def _match_ambiguous(
             if hid == want and h not in taken_h:
                 taken_g.add(g)
                 taken_h.add(h)
-                match[g] = h
-                dist[g] = d
+                out_g.append(g)
+                out_h.append(h)
+                out_d.append(d)
                 last[obj] = (f, hid)
         # 2. assignment on the rest.
         rest = [p for p in chunk if p[0] not in taken_g and p[1] not in taken_h]
@@ -463,9 +493,12 @@ def _match_ambiguous(
                 at[(p[0] - gs, p[1] - hs)] = p
             rest = [at[ij] for ij in _motmetrics_lsa(mat)]
         for g, h, d, hid, obj, _, _ in rest:
-            match[g] = h
-            dist[g] = d
+            out_g.append(g)
+            out_h.append(h)
+            out_d.append(d)
             last[obj] = (f, hid)
+    match[out_g] = out_h
+    dist[out_g] = out_d
 
 
 # ----------------------------------------------------------------------------- IDF1
@@ -495,7 +528,7 @@ def _id_scores(seq: _Sequence, threshold: float) -> IdScores:
     keep = seq.ed <= threshold
     idtp = 0
     if np.any(keep):
-        ocode = np.unique(seq.gi, return_inverse=True)[1][seq.eg[keep]]
+        ocode = seq.obj_code[1][seq.eg[keep]]
         hcodes, hcode = np.unique(seq.hi[seq.eh[keep]], return_inverse=True)
         n_o = int(ocode.max()) + 1
         tp = np.bincount(ocode * len(hcodes) + hcode, minlength=n_o * len(hcodes))
@@ -705,7 +738,9 @@ def chi2_bounds(dof: int, n: int, confidence: float = 0.95) -> tuple[float, floa
     if n == 0:
         return float("nan"), float("nan")
     a = (1.0 - confidence) / 2.0
-    lo, hi = chi2.ppf([a, 1.0 - a], int(n) * int(dof)) / n
+    # chi2.ppf(q, k) is 2 gammaincinv(k / 2, q) (scipy's own formula); called directly it skips
+    # ~0.1 ms of scipy.stats argument handling per call.
+    lo, hi = 2 * gammaincinv(int(n) * int(dof) / 2, np.array([a, 1.0 - a])) / n
     return float(lo), float(hi)
 
 
@@ -791,10 +826,11 @@ def score_sequence(
         if hyp_cov.shape != (cm.n_hyp, 2, 2):
             raise ValueError(f"hyp_cov must have shape ({cm.n_hyp}, 2, 2), got {hyp_cov.shape}")
         if cm.n_matches:
-            m = cm.match >= 0
-            j = cm.match[m]
-            e = np.asarray(hyp_pos, np.float64)[j] - np.asarray(gt_pos, np.float64)[m]
-            nees_mean = float(nees(e, hyp_cov[j]).mean())
+            m = np.flatnonzero(cm.match >= 0)
+            j = cm.match.take(m)
+            e = (np.asarray(hyp_pos, np.float64).take(j, axis=0)
+                 - np.asarray(gt_pos, np.float64).take(m, axis=0))  # fmt: skip
+            nees_mean = float(nees(e, hyp_cov.take(j, axis=0)).mean())
             lo, hi = chi2_bounds(2, cm.n_matches, o.confidence)
     T = len(gs.distance)
     mean = (lambda a: float(a.mean())) if T else (lambda a: float("nan"))
@@ -848,22 +884,47 @@ def ground_truth(recording, agent: str, gt_set: str = "all"):
     return f, np.asarray(recording.object_ids, np.int64)[m], pos[f, m]
 
 
-def _not_distractor(recording, agent: str, frame, pos, o: ScoreOptions) -> np.ndarray:
+def _not_distractor(recording, agent: str, frame, pos, o: ScoreOptions, others=None) -> np.ndarray:
     """(K,) bool: track rows kept for scoring; False for rows on a teammate robot (within
     ``o.robot_ignore_radius`` of another robot's true position) that are not within
-    ``o.threshold`` of any object (see :class:`ScoreOptions`)."""
+    ``o.threshold`` of any object (see :class:`ScoreOptions`). ``others`` (T, R - 1, 2), the
+    teammates' true positions, may be passed in when already computed."""
     n = len(frame)
     if o.robot_ignore_radius <= 0 or n == 0 or len(recording.agents) < 2:
         return np.ones(n, bool)
-    me = recording.agent_index(agent)
-    others = np.delete(np.asarray(recording.true_pose, np.float64)[:, :, :2], me, axis=1)
-    d_rob = np.linalg.norm(pos[:, None, :] - others[frame], axis=2).min(axis=1)
-    on_robot = d_rob <= o.robot_ignore_radius
-    obj = np.asarray(recording.object_pos, np.float64)
-    if obj.shape[1]:
-        d_obj = np.linalg.norm(pos[:, None, :] - obj[frame], axis=2).min(axis=1)
-        on_robot &= d_obj > o.threshold
+    if others is None:
+        others = _teammates(recording, agent)
+    px, py = pos[:, 0], pos[:, 1]
+    # min over partners of sqrt(dx^2 + dy^2) == sqrt of the min (sqrt is monotonic), the same
+    # floats as np.linalg.norm; np.minimum propagates nan like .min().
+    d2 = _min_sq_dist(px, py, others, frame)
+    cand = np.flatnonzero(np.sqrt(d2) <= o.robot_ignore_radius)
+    on_robot = np.zeros(n, bool)
+    if len(cand):
+        obj = np.asarray(recording.object_pos, np.float64)
+        hit = np.ones(len(cand), bool)
+        if obj.shape[1]:
+            d_obj = np.sqrt(_min_sq_dist(px[cand], py[cand], obj, frame[cand]))
+            hit = d_obj > o.threshold
+        on_robot[cand[hit]] = True
     return ~on_robot
+
+
+def _teammates(recording, agent: str) -> np.ndarray:
+    """(T, R - 1, 2) true positions of the robots other than ``agent``."""
+    me = recording.agent_index(agent)
+    return np.delete(np.asarray(recording.true_pose, np.float64)[:, :, :2], me, axis=1)
+
+
+def _min_sq_dist(px, py, pts, frame) -> np.ndarray:
+    """(K,) min over j of (px - pts[frame, j, 0])^2 + (py - pts[frame, j, 1])^2 (nan if any is)."""
+    best = None
+    for j in range(pts.shape[1]):
+        dx = px - pts[:, j, 0].take(frame)
+        dy = py - pts[:, j, 1].take(frame)
+        d2 = dx * dx + dy * dy
+        best = d2 if best is None else np.minimum(best, d2)
+    return best
 
 
 def score(recording, options: ScoreOptions | None = None, **overrides) -> list[dict]:
@@ -883,29 +944,38 @@ def score(recording, options: ScoreOptions | None = None, **overrides) -> list[d
     o = replace(base, **overrides)
     n_frames = len(recording.t)
     rows = []
+    gt = None
     for agent in recording.agents:
-        gf, gi, gp = ground_truth(recording, agent, o.gt_set)
+        if gt is None or o.gt_set == "robot":  # "all" and "team" do not depend on the robot
+            gt = ground_truth(recording, agent, o.gt_set)
+        gf, gi, gp = gt
+        others = _teammates(recording, agent) if len(recording.agents) > 1 else None
         for view in o.views:
             log = recording.tracks.get((agent, view))
             if log is None:
                 raise ValueError(f"score: recording has no {view!r} tracks for {agent!r}")
-            frame, ids = log.frame, log.ids
-            x = np.asarray(log.x, np.float64)
-            P = np.asarray(log.P, np.float64)
-            keep = _not_distractor(recording, agent, frame, x[:, [0, 2]], o)
-            n_ignored = int(len(keep) - keep.sum())
-            if n_ignored:
-                frame, ids, x, P = frame[keep], ids[keep], x[keep], P[keep]
-            row = {"robot": agent, "view": view, "threshold": o.threshold, "gt_set": o.gt_set,
-                   "n_ignored": n_ignored}  # fmt: skip
-            try:
-                row.update(
-                    score_sequence(
-                        gf, gi, gp, frame, ids, x[:, [0, 2]], n_frames,
-                        hyp_cov=P[:, [0, 2]][:, :, [0, 2]], options=o,
-                    )
-                )
-            except ValueError as exc:
-                raise ValueError(f"score: {agent} {view} tracks: {exc}") from exc
-            rows.append(row)
+            res = _score_log(recording, agent, view, log, gf, gi, gp, n_frames, o, others)
+            rows.append({"robot": agent, "view": view, "threshold": o.threshold,
+                         "gt_set": o.gt_set, **res})  # fmt: skip
     return rows
+
+
+def _score_log(recording, agent, view, log, gf, gi, gp, n_frames, o, others) -> dict:
+    """``n_ignored`` and the :func:`score_sequence` keys of one (robot, view) track log."""
+    frame, ids = log.frame, log.ids
+    x = np.asarray(log.x, np.float64)
+    P = np.asarray(log.P, np.float64)
+    pos = x[:, 0::2]  # [x, y] of the [x, vx, y, vy] state (a view)
+    cov = P[:, 0::2, 0::2]
+    keep = _not_distractor(recording, agent, frame, pos, o, others)
+    n_ignored = int(len(keep) - np.count_nonzero(keep))
+    if n_ignored:
+        i = np.flatnonzero(keep)
+        frame, ids = np.asarray(frame).take(i), np.asarray(ids).take(i)
+        pos, cov = x.take(i, axis=0)[:, 0::2], P.take(i, axis=0)[:, 0::2, 0::2]
+    res = {"n_ignored": n_ignored}
+    try:
+        res.update(score_sequence(gf, gi, gp, frame, ids, pos, n_frames, hyp_cov=cov, options=o))
+    except ValueError as exc:
+        raise ValueError(f"score: {agent} {view} tracks: {exc}") from exc
+    return res

@@ -364,6 +364,15 @@ def test_chi2_bounds_cover_the_mean_of_n_nees_values_at_the_stated_level():
     assert all(np.isnan(M.chi2_bounds(2, 0)))
 
 
+def test_chi2_bounds_equal_scipy_chi2_ppf_bit_for_bit():
+    for conf in (0.5, 0.9, 0.95, 0.999):
+        a = (1.0 - conf) / 2.0
+        for dof in (1, 2, 4):
+            for n in [*range(1, 60), 999, 5000, 123_457]:
+                lo, hi = chi2.ppf([a, 1.0 - a], n * dof) / n
+                assert M.chi2_bounds(dof, n, conf) == (lo, hi), (conf, dof, n)
+
+
 # ----------------------------------------------------------------------------- recordings
 def synthetic_recording(seed=0, T=150, n_robots=2, n_obj=4) -> Recording:
     """A genuine Recording built from its documented fields: objects bouncing on straight
@@ -585,3 +594,61 @@ def test_teammate_robots_are_distractors_not_false_positives():
     assert row["fp"] == ref["num_false_positives"] and row["mota"] == ref["mota"]
     with pytest.raises(ValueError, match="robot_ignore_radius"):
         M.score(rec, robot_ignore_radius=-1.0)
+
+
+def _not_distractor_norm(rec: Recording, agent, frame, pos, o: M.ScoreOptions):
+    """The distractor rule written with np.linalg.norm over all (row, partner) pairs at once."""
+    others = np.delete(rec.true_pose[:, :, :2], rec.agent_index(agent), axis=1)
+    on_robot = np.linalg.norm(pos[:, None] - others[frame], axis=2).min(axis=1) <= (
+        o.robot_ignore_radius)
+    d_obj = np.linalg.norm(pos[:, None] - rec.object_pos[frame], axis=2).min(axis=1)
+    return ~(on_robot & (d_obj > o.threshold))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_distractor_rule_and_score_rows_equal_the_broadcast_formulas(seed):
+    """The column-wise distractor test and the view-based score path give the same bits as
+    norms over (row, partner) broadcasts and score_sequence on copied [x, y] columns, with
+    three robots, absent (nan) objects and tracks placed on teammates."""
+    rng = np.random.default_rng(seed)
+    rec = synthetic_recording(seed=seed, T=60, n_robots=3)
+    rec.object_pos[rng.random(rec.object_pos.shape[:2]) < 0.1] = np.nan
+    o = M.ScoreOptions(robot_ignore_radius=rng.uniform(0.3, 1.5), threshold=rng.uniform(0.5, 1.5))
+    for n, a in enumerate(rec.agents):
+        log = rec.tracks[(a, "local")]
+        on = rng.random(len(log.frame)) < 0.3
+        m = (n + 1) % 3
+        log.x[on, 0] = rec.true_pose[log.frame[on], m, 0] + rng.normal(0, 0.3, on.sum())
+        log.x[on, 2] = rec.true_pose[log.frame[on], m, 1] + rng.normal(0, 0.3, on.sum())
+    ignored = 0
+    for a in rec.agents:
+        for view in o.views:
+            log = rec.tracks[(a, view)]
+            pos = log.x[:, [0, 2]]
+            keep = M._not_distractor(rec, a, log.frame, pos, o)
+            ref = _not_distractor_norm(rec, a, log.frame, pos, o)
+            assert np.array_equal(keep, ref)
+            ignored += int((~ref).sum())
+    assert ignored > 0
+    rows = M.score(rec, o)
+    k = 0
+    for a in rec.agents:
+        gf, gi, gp = M.ground_truth(rec, a, o.gt_set)
+        for view in o.views:
+            log = rec.tracks[(a, view)]
+            keep = _not_distractor_norm(rec, a, log.frame, log.x[:, [0, 2]], o)
+            x, P = log.x[keep], log.P[keep]
+            ref = M.score_sequence(gf, gi, gp, log.frame[keep], log.ids[keep], x[:, [0, 2]],
+                                   len(rec.t), hyp_cov=P[:, [0, 2]][:, :, [0, 2]], options=o)
+            row = rows[k]
+            k += 1
+            assert (row["robot"], row["view"], row["n_ignored"]) == (a, view, int((~keep).sum()))
+            for key, v in ref.items():
+                assert row[key] == v or (math.isnan(v) and math.isnan(row[key])), (a, view, key)
+
+
+@pytest.mark.parametrize("n_codes", [1, 7, 256, 257, 70_000, 1 << 20])
+def test_stable_order_equals_numpy_stable_argsort(n_codes):
+    rng = np.random.default_rng(n_codes)
+    code = rng.integers(0, n_codes, 5000)
+    assert np.array_equal(M._stable_order(code, n_codes), np.argsort(code, kind="stable"))
