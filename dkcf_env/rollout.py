@@ -29,6 +29,7 @@ episodes cheap and exactly paired.
 from __future__ import annotations
 
 import copy
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -210,9 +211,13 @@ class _Recorder:
         )
 
 
+@functools.lru_cache(maxsize=8)
 def static_map_of(scenario: Scenario) -> StaticMap:
     """The arena's static structure as the robots' map: the four interior wall faces, every box's
-    faces and every pillar, in the world frame (which is each robot's map frame at t = 0)."""
+    faces and every pillar, in the world frame (which is each robot's map frame at t = 0).
+
+    The map of a scenario is made once (the last few are kept): equal scenarios share one
+    :class:`StaticMap`, which is immutable, with its lookup grids built on its first scan."""
     arena = scenario.arena
     hx, hy = arena.half_extent
     corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])

@@ -10,6 +10,9 @@ name lookup happens on the hot path.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -142,7 +145,20 @@ def _add_object(spec: mujoco.MjSpec, object_xml: str, index: int, scenario: Scen
 
 
 def build_scene(scenario: Scenario) -> Scene:
-    """Compile ``scenario`` into a MuJoCo model; robots and objects stand at their start."""
+    """Compile ``scenario`` into a MuJoCo model; robots and objects stand at their start.
+
+    The last few scenarios' compiled scenes are kept (a scenario is a frozen value, so equal
+    scenarios compile to the same model): each call returns a :class:`Scene` with a model of
+    its own (a copy), so no env sees another's changes to its model. The id arrays, shared,
+    are read-only.
+    """
+    compiled = _compiled_scene(scenario)
+    return dataclasses.replace(compiled, model=copy.copy(compiled.model))
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled_scene(scenario: Scenario) -> Scene:
+    """:func:`build_scene` without the cache and the copy."""
     spec = mujoco.MjSpec.from_file(str(asset_path("arena.xml")))
     spec.option.timestep = scenario.physics.timestep
     _add_static(spec, scenario)
@@ -176,7 +192,7 @@ def build_scene(scenario: Scenario) -> Scene:
     geom_robot = body_robot[model.geom_bodyid]
     object_body = np.array([oid(B, f"object_{k}/body") for k in range(len(scenario.objects))],
                            dtype=np.int32)
-    return Scene(
+    scene = Scene(
         model=model,
         scenario=scenario,
         robot_body=robot_body,
@@ -194,3 +210,8 @@ def build_scene(scenario: Scenario) -> Scene:
                              dtype=np.int64),
         camera=oid(mujoco.mjtObj.mjOBJ_CAMERA, "top"),
     )
+    for value in vars(scene).values():
+        for a in value if isinstance(value, tuple) else (value,):
+            if isinstance(a, np.ndarray):
+                a.setflags(write=False)
+    return scene

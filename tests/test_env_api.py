@@ -359,3 +359,31 @@ def test_kept_observations_and_infos_never_change():
             np.testing.assert_array_equal(i[a]["objects"]["pos"], si[a]["pos"])
             for arr in i[a]["objects"].values():
                 assert not arr.flags.writeable
+
+
+def test_scenes_are_compiled_once_per_scenario_but_each_env_owns_its_model():
+    """build_scene keeps compiled scenes per scenario: equal scenarios give equal models (all
+    of MuJoCo's model arrays), yet each call a copy of its own, and the shared ids read-only."""
+    import mujoco
+
+    from dkcf_env.scene import build_scene
+    from dkcf_env.scenario import get_scenario
+
+    sc = get_scenario("paper")
+    a, b = build_scene(sc), build_scene(sc.with_overrides({"seconds": sc.seconds}))
+    assert a.model is not b.model
+    for name in ("geom_size", "geom_pos", "body_pos", "body_mass", "jnt_qposadr", "opt"):
+        va, vb = getattr(a.model, name), getattr(b.model, name)
+        if isinstance(va, np.ndarray):
+            assert np.array_equal(va, vb), name
+    assert a.model.opt.timestep == b.model.opt.timestep
+    a.model.geom_size[0, 0] += 1.0  # a change to one env's model stays in it
+    assert a.model.geom_size[0, 0] != b.model.geom_size[0, 0]
+    assert not a.robot_body.flags.writeable and not a.robot_geoms[0].flags.writeable
+    other = build_scene(sc.with_overrides({"physics.timestep": 0.004}))
+    assert other.model.opt.timestep == 0.004 and b.model.opt.timestep != 0.004
+    # stepping two envs of one scenario side by side gives the same as stepping one alone
+    d1, d2 = mujoco.MjData(b.model), mujoco.MjData(build_scene(sc).model)
+    mujoco.mj_step(b.model, d1, 50)
+    mujoco.mj_step(build_scene(sc).model, d2, 50)
+    assert np.array_equal(d1.qpos, d2.qpos)

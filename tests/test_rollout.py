@@ -295,3 +295,13 @@ def test_recorder_copies_each_frame_and_maps_object_ids_to_columns():
             for o in [5, 7][: k + i]:
                 expected[k, i, [7, 2, 5].index(o)] = True
     np.testing.assert_array_equal(rec.visible, expected)
+
+
+def test_static_map_is_made_once_per_scenario():
+    from dkcf_env.scenario import get_scenario
+
+    sc = get_scenario("paper")
+    same = static_map_of(sc.with_overrides({"seconds": 7.0}))  # equal arena, other scenario
+    assert static_map_of(sc) is static_map_of(get_scenario("paper"))
+    assert len(static_map_of(sc).segments) == len(same.segments) > 4
+    assert len(static_map_of(get_scenario("empty")).segments) == 4  # only the walls
