@@ -61,11 +61,17 @@ class TrackLog:
     @classmethod
     def from_sets(cls, sets: list[TrackSet]) -> TrackLog:
         """Stack one :class:`TrackSet` per frame (frame k = ``sets[k]``)."""
-        if not sets:
+        return cls.from_frames([(s.ids, s.x, s.P) for s in sets])
+
+    @classmethod
+    def from_frames(cls, frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> TrackLog:
+        """Stack one ``(ids (n,) int64, x (n, 4), P (n, 4, 4))`` per frame (frame k =
+        ``frames[k]``), the arrays of a :class:`TrackSet`."""
+        if not frames:
             return cls(np.zeros(0), np.zeros(0), np.zeros((0, 4)), np.zeros((0, 4, 4)))
-        frame = np.repeat(np.arange(len(sets)), [len(s.ids) for s in sets])
-        merged = TrackSet.concatenate(sets)
-        return cls(frame, merged.ids, merged.x, merged.P)
+        ids, x, P = zip(*frames)
+        frame = np.repeat(np.arange(len(frames)), [len(i) for i in ids])
+        return cls(frame, np.concatenate(ids), np.concatenate(x), np.concatenate(P))
 
     def __len__(self) -> int:
         return len(self.frame)

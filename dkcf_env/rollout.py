@@ -39,7 +39,7 @@ import numpy as np
 from dkcf_env.metrics import score
 from dkcf_env.recording import VIEWS, DetectionLog, Recording, TrackLog
 from dkcf_env.scenario import Scenario, get_scenario
-from trackers.agent import parse_observations
+from trackers.agent import parsed_frames
 from trackers.messages import position_sigma
 from trackers.static_map import StaticMap
 from trackers.variants import make_agent
@@ -124,8 +124,8 @@ class _Recorder:
         self.messages = {c: np.zeros((self.n_frames, len(agents)), np.int64)
                          for c in MESSAGE_COUNTERS}
         # per frame from 0: the message counters (MESSAGE_COUNTERS in order, one per agent
-        # each), written into ``messages`` by finish()
-        self.counts: list[tuple] = []
+        # each), flat, written into ``messages`` by finish()
+        self.counts: list[int] = []
         # per agent: the append methods of its detection z, R and local / global track lists
         self._logs = {a: (self.det_z[a].append, self.det_R[a].append,
                           self.tracks[(a, "local")].append, self.tracks[(a, "global")].append)
@@ -174,8 +174,12 @@ class _Recorder:
                 z, R = last_detections()
                 det_z(np.asarray(z, float).reshape(-1, 2))
                 det_R(np.asarray(R, float).reshape(-1, 2, 2))
-                local(local_tracks())
-                global_(global_tracks())
+                # the arrays, not the TrackSet: a tuple of arrays is no object for the GC to
+                # follow (a TrackSet is, and thousands of them kept make it scan everything)
+                s = local_tracks()
+                local((s.ids, s.x, s.P))
+                s = global_tracks()
+                global_((s.ids, s.x, s.P))
 
         return log
 
@@ -183,8 +187,8 @@ class _Recorder:
         if self._last_ids is not None:
             self.object_ids[:] = self._last_ids
         if self.counts:
-            counts = np.array(self.counts, np.int64).reshape(len(self.counts), -1,
-                                                             len(self.agents))
+            n = len(self.agents)
+            counts = np.array(self.counts, np.int64).reshape(-1, len(MESSAGE_COUNTERS), n)
             for j, c in enumerate(MESSAGE_COUNTERS):
                 self.messages[c][: len(counts)] = counts[:, j]
         return Recording(
@@ -205,7 +209,7 @@ class _Recorder:
             detections={
                 a: DetectionLog.from_frames(self.det_z[a], self.det_R[a]) for a in self.agents
             },
-            tracks={key: TrackLog.from_sets(sets) for key, sets in self.tracks.items()},
+            tracks={key: TrackLog.from_frames(f) for key, f in self.tracks.items()},
             messages=self.messages,
             scenario=_plain(scenario.to_dict()),
         )
@@ -274,8 +278,10 @@ def _communicate(k: int, t: float, items: Sequence[tuple], network,
         agent.fuse(delivered, t)
         delivered_n.append(len(delivered))
         rejected.append((int(agent.messages_rejected) if counted else _rejected(agent)) - before)
-    if counts is not None:
-        counts.append((sent, delivered_n, rejected))
+    if counts is not None:  # flat ints: no per-frame container for the GC to keep track of
+        counts += sent
+        counts += delivered_n
+        counts += rejected
 
 
 def _agent_items(agents: Mapping) -> list[tuple]:
@@ -424,14 +430,14 @@ def _track(simulation: Simulation, agents: Mapping, variant: str, record: bool,
     rec = simulation._recorder.with_fresh_outputs()
     n_beams = rec.scans.shape[2]
     # the env's observations, parsed once as a whole (the same arrays observe() would parse
-    # from each frame; observe() takes ParsedObservation as parsed)
+    # from each frame; observe() takes a ParsedObservation as parsed)
     rows = [(agents[a].observe,
-             parse_observations(rec.scans[:, i], rec.pose[:, i], rec.pose_cov[:, i], n_beams, a))
+             parsed_frames(rec.scans[:, i], rec.pose[:, i], rec.pose_cov[:, i], n_beams, a))
             for i, a in enumerate(rec.agents)]
 
     def observe(k: int, t: float) -> None:
-        for agent_observe, parsed in rows:
-            agent_observe(parsed[k], t)
+        for agent_observe, frame in rows:
+            agent_observe(frame(k), t)
 
     _track_frames(sc, seed, rec, agents, observe, positions_trusted=True)
     res = _result(sc, variant, seed, rec, agents, score_options, record)

@@ -362,12 +362,12 @@ def test_kept_observations_and_infos_never_change():
 
 
 def test_scenes_are_compiled_once_per_scenario_but_each_env_owns_its_model():
-    """build_scene keeps compiled scenes per scenario: equal scenarios give equal models (all
-    of MuJoCo's model arrays), yet each call a copy of its own, and the shared ids read-only."""
+    """build_scene keeps compiled scenes per scenario: equal scenarios give equal models, yet
+    each call a copy of its own, and the shared ids read-only."""
     import mujoco
 
-    from dkcf_env.scene import build_scene
     from dkcf_env.scenario import get_scenario
+    from dkcf_env.scene import build_scene
 
     sc = get_scenario("paper")
     a, b = build_scene(sc), build_scene(sc.with_overrides({"seconds": sc.seconds}))

@@ -303,6 +303,26 @@ def test_parse_observations_equals_parse_observation_frame_by_frame():
         other.observe(parsed[0], 0.0)
 
 
+def test_parsed_frames_makes_each_frame_on_demand_as_parse_observations_does():
+    from trackers.agent import parse_observations, parsed_frames
+
+    rng = np.random.default_rng(9)
+    n = 12
+    covs = _random_covs(rng, n)
+    scans = rng.uniform(0.2, RANGE_MAX, (n, N_BEAMS)).astype(np.float32)
+    poses = rng.uniform(-1.0, 1.0, (n, 3))
+    listed = parse_observations(scans, poses, covs, N_BEAMS, "robot_0")
+    frame = parsed_frames(scans, poses, covs, N_BEAMS, "robot_0")
+    for k in (0, 5, 11, 5):
+        a, b = frame(k), listed[k]
+        assert a is not frame(k)  # made per call
+        for key in ("scan", "pose", "pose_cov"):
+            assert np.array_equal(a[key], b[key])
+        assert a.position_variance == b.position_variance
+    with pytest.raises(ValueError, match="robot_0"):
+        parsed_frames(scans[:, :5], poses, covs, N_BEAMS, "robot_0")
+
+
 @pytest.mark.parametrize("fault", ["nan_pose", "nan_cov", "asymmetric", "indefinite", "shape"])
 def test_parse_observations_raises_parse_observations_message(fault):
     """A bad frame among good ones raises the ValueError parse_observation raises for it."""

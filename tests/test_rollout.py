@@ -305,3 +305,18 @@ def test_static_map_is_made_once_per_scenario():
     assert static_map_of(sc) is static_map_of(get_scenario("paper"))
     assert len(static_map_of(sc).segments) == len(same.segments) > 4
     assert len(static_map_of(get_scenario("empty")).segments) == 4  # only the walls
+
+
+def test_track_log_from_frames_equals_from_sets():
+    from dkcf_env.recording import TrackLog
+    from trackers.tracks import TrackSet
+
+    rng = np.random.default_rng(3)
+    sets = [TrackSet(np.arange(k, dtype=np.int64) + 10 * k, rng.normal(size=(k, 4)),
+                     np.broadcast_to(np.eye(4), (k, 4, 4)).copy()) for k in (2, 0, 3, 1)]
+    a = TrackLog.from_sets(sets)
+    b = TrackLog.from_frames([(s.ids, s.x, s.P) for s in sets])
+    for name in ("frame", "ids", "x", "P"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert a.frame.tolist() == [0, 0, 2, 2, 2, 3]
+    assert len(TrackLog.from_frames([])) == 0

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, NoReturn, Protocol, runtime_checkable
 
 import numpy as np
@@ -36,7 +36,7 @@ if TYPE_CHECKING:
     from trackers.variants import VariantConfig
 
 __all__ = ["LocalAgent", "ParsedObservation", "TrackingAgent", "parse_observation",
-           "parse_observations"]
+           "parse_observations", "parsed_frames"]
 
 
 @runtime_checkable
@@ -190,6 +190,21 @@ def parse_observations(
         ValueError: naming the agent and the field at fault: the message
             :func:`parse_observation` gives for the first bad frame.
     """
+    frame = parsed_frames(scans, poses, pose_covs, n_beams, agent)
+    return [frame(k) for k in range(len(pose_covs))]
+
+
+def parsed_frames(
+    scans: np.ndarray, poses: np.ndarray, pose_covs: np.ndarray, n_beams: int, agent: str
+) -> Callable[[int], ParsedObservation]:
+    """:func:`parse_observations` made on demand: every frame is parsed at once, and
+    ``frame(k)`` returns the :class:`ParsedObservation` of frame ``k`` (a new one per call,
+    on the same arrays). Nothing per frame is kept as a Python object, so a long episode
+    leaves the garbage collector no thousands of long-lived objects to scan.
+
+    Raises:
+        ValueError: as :func:`parse_observations`.
+    """
     try:
         scan = np.array(scans, dtype=np.float64, order="C")
         pose = np.array(poses, dtype=np.float64, order="C")
@@ -209,13 +224,15 @@ def parse_observations(
     for k in np.flatnonzero(code).tolist():  # raises as parse_observation, or decides eigh
         obs = {"scan": scan[k], "pose": pose[k], "pose_cov": cov[k]}
         _, _, out[k], var[k] = _parse_observation(obs, n_beams, agent)
-    parsed = []
+    variances = var.tolist()
     new, cls = object.__new__, ParsedObservation
-    for parts in zip(scan, pose, out, var.tolist()):  # iterating yields the row views
+
+    def frame(k: int) -> ParsedObservation:
         p = new(cls)
-        p.scan, p.pose, p.pose_cov, p.position_variance = parts
-        parsed.append(p)
-    return parsed
+        p.scan, p.pose, p.pose_cov, p.position_variance = scan[k], pose[k], out[k], variances[k]
+        return p
+
+    return frame
 
 
 @jit
