@@ -23,13 +23,15 @@ the threshold of two partners); every other frame is matched in one vectorised p
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, fields, replace
 from functools import cached_property
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.special import gammaincinv
+
+from trackers.association import solve_lsap
+from trackers.jit import jit
 
 #: Default match threshold (m). A correct track of a lidar-tracked cylinder (radius 0.2 m in the
 #: paper scenario) is off by the centroid bias of a one-sided scan (up to the radius) plus the
@@ -218,18 +220,6 @@ def _ambiguous_frames(frame_g, frame_h, eg, eh, n_g, n_h, n_frames):
     return bad
 
 
-def _motmetrics_lsa(dists: np.ndarray) -> list[tuple[int, int]]:
-    """Hungarian step of motmetrics' ``lsa_solve_scipy``: nan = forbidden, maximum cardinality
-    first (forbidden pairs get a cost larger than any assignment of allowed ones), then minimum
-    total distance; returns the allowed pairs in scipy's order."""
-    valid = np.isfinite(dists)
-    r = min(dists.shape)
-    c = np.abs(dists[valid]).max() + 1
-    costs = np.where(valid, dists, 2 * r * c + 1)
-    rows, cols = linear_sum_assignment(costs)
-    return [(int(i), int(j)) for i, j in zip(rows, cols) if valid[i, j]]
-
-
 @dataclass(frozen=True)
 class _Sequence:
     """Validated rows sorted by frame (stable, so within-frame order is the input order) and
@@ -338,10 +328,7 @@ def _clear_mot(seq: _Sequence, threshold: float) -> ClearMot:
     dist[eg[forced]] = ed[forced]
 
     if np.any(bad):
-        _match_ambiguous(
-            np.flatnonzero(bad), n_frames, g_start, h_start, gcode, his, eg, eh, ed, ef, forced,
-            match, dist,
-        )
+        _match_frames(eg, eh, ed, ef, bad, gcode, his, g_start, h_start, n_obj, match, dist)
 
     matched = match >= 0
     n_matches = int(matched.sum())
@@ -404,29 +391,6 @@ def _clear_mot(seq: _Sequence, threshold: float) -> ClearMot:
     )
 
 
-def _last_before(keys, vals, obj, frame, stride):
-    """For each query (obj, frame): the frame (-1 if none) and value of the last entry of that
-    object strictly before that frame, ``keys`` = sorted obj * stride + frame."""
-    out_f = np.full(len(obj), -1, np.int64)
-    out_v = np.zeros(len(obj), np.int64)
-    if len(keys):
-        k = np.searchsorted(keys, obj * stride + frame, "left") - 1
-        has = (k >= 0) & (keys[np.maximum(k, 0)] // stride == obj)
-        out_f[has] = keys[k[has]] % stride
-        out_v[has] = vals[k[has]]
-    return out_f, out_v
-
-
-def _history(obj, frame, hid, stride, n_obj):
-    """Matches as sorted keys obj * stride + frame and their hyp ids, for :func:`_last_before`.
-
-    ``frame`` must be non-decreasing and (obj, frame) unique, so sorting by obj alone (stable)
-    sorts the keys."""
-    key = obj * stride + frame
-    o = _stable_order(obj, n_obj)
-    return key.take(o), hid.take(o)
-
-
 def _stable_order(code, n_codes):
     """``np.argsort(code, kind="stable")`` for codes in [0, n_codes), on the narrowest unsigned
     dtype that holds them (numpy radix-sorts 8- and 16-bit keys, much faster than int64)."""
@@ -437,68 +401,114 @@ def _stable_order(code, n_codes):
     return np.argsort(code, kind="stable")
 
 
-def _match_ambiguous(
-    bad_frames, n_frames, g_start, h_start, gcode, his, eg, eh, ed, ef, forced, match, dist
-) -> None:
-    """motmetrics' two-step matching on the ambiguous frames, in frame order (fills match/dist).
+@jit
+def _match_frames(eg, eh, ed, ef, bad, gcode, his, g_start, h_start, n_obj, match, dist):
+    """motmetrics' two-step matching on the ambiguous frames (fills match / dist there).
 
-    The state an object carries into a frame is its last match; that last match may come from
-    an unambiguous frame, looked up here for every candidate pair in one vectorised search, or
-    from an earlier ambiguous frame, kept in a dict by the loop (plain Python on small lists:
-    at a few pairs per frame that beats any numpy call).
+    ``eg, eh, ed, ef``: gt row, hyp row, distance and frame of every candidate pair (d <=
+    threshold), ordered by gt row then hyp row (so by frame); ``bad`` (n_frames,) the ambiguous
+    frames. Pairs of other frames are all matches (already in ``match``) and only update the
+    state an object carries forward: its last match (frame, hyp id). In an ambiguous frame:
+    1. each object, in row order, keeps the hyp id of its last match if a pair with it is
+    within the threshold and that hyp row is unclaimed; 2. the remaining pairs (neither side
+    taken) go to motmetrics' ``lsa_solve_scipy``: forbidden pairs cost ``2 r c + 1`` with
+    ``c`` = max |d| + 1, ``r`` the smaller side of the frame's matrix, and :func:`solve_lsap`
+    (scipy's algorithm, ties included) picks the assignment, of which the allowed pairs match.
     """
-    stride = n_frames + 1
-    sel = np.flatnonzero(~forced)  # the pairs of the ambiguous frames, in frame order
-    bounds = np.r_[0, np.cumsum(np.bincount(ef[sel], minlength=n_frames)[bad_frames])].tolist()
-    code = gcode[eg[sel]]
-    fkeys, fhid = _history(gcode[eg[forced]], ef[forced], his[eh[forced]], stride,
-                           int(gcode.max()) + 1 if len(gcode) else 0)  # fmt: skip
-    pf_frame, pf_hid = _last_before(fkeys, fhid, code, ef[sel], stride)
-    pairs = list(zip(eg[sel].tolist(), eh[sel].tolist(), ed[sel].tolist(), his[eh[sel]].tolist(),
-                     code.tolist(), pf_frame.tolist(), pf_hid.tolist()))  # fmt: skip
-    g_lo, h_lo = g_start.tolist(), h_start.tolist()
-    last: dict[int, tuple[int, int]] = {}  # object code -> (frame, hyp id), ambiguous frames
-    # Matches made here, written into match / dist at the end (a gt row is matched at most once).
-    out_g: list[int] = []
-    out_h: list[int] = []
-    out_d: list[float] = []
-    for n, f in enumerate(bad_frames.tolist()):
-        chunk = pairs[bounds[n] : bounds[n + 1]]
-        taken_g = set()
-        taken_h = set()
+    last_f = np.full(n_obj, -1, np.int64)
+    last_h = np.zeros(n_obj, np.int64)
+    taken_g = np.full(len(match), -1, np.int64)  # frame in which a gt row was taken
+    taken_h = np.full(len(his), -1, np.int64)
+    cnt_h = np.zeros(len(his), np.int64)
+    n_pairs = len(eg)
+    p = 0
+    while p < n_pairs:
+        f = ef[p]
+        if not bad[f]:
+            obj = gcode[eg[p]]
+            last_f[obj] = f
+            last_h[obj] = his[eh[p]]
+            p += 1
+            continue
+        q = p
+        while q < n_pairs and ef[q] == f:
+            q += 1
         # 1. keep previous correspondences still within the threshold (objects in row order).
-        row, want = -1, None
-        for g, h, d, hid, obj, pff, pfh in chunk:
+        row = -1
+        has_want = False
+        want = 0
+        for k in range(p, q):
+            g, h = eg[k], eh[k]
+            obj = gcode[g]
             if g != row:
                 row = g
-                a = last.get(obj)
-                want = a[1] if a is not None and a[0] > pff else (pfh if pff >= 0 else None)
-            if hid == want and h not in taken_h:
-                taken_g.add(g)
-                taken_h.add(h)
-                out_g.append(g)
-                out_h.append(h)
-                out_d.append(d)
-                last[obj] = (f, hid)
+                has_want = last_f[obj] >= 0
+                want = last_h[obj]
+            if has_want and his[h] == want and taken_h[h] != f:
+                taken_g[g] = f
+                taken_h[h] = f
+                match[g] = h
+                dist[g] = ed[k]
+                last_f[obj] = f
+                last_h[obj] = his[h]
         # 2. assignment on the rest.
-        rest = [p for p in chunk if p[0] not in taken_g and p[1] not in taken_h]
-        if not rest:
+        n_rest = 0
+        dup = False
+        prev_g = -1
+        for k in range(p, q):
+            g, h = eg[k], eh[k]
+            if taken_g[g] != f and taken_h[h] != f:
+                n_rest += 1
+                if g == prev_g:
+                    dup = True
+                prev_g = g
+                cnt_h[h] += 1
+                if cnt_h[h] > 1:
+                    dup = True
+        for k in range(p, q):
+            cnt_h[eh[k]] = 0
+        if n_rest == 0:
+            p = q
             continue
-        if len({p[0] for p in rest}) < len(rest) or len({p[1] for p in rest}) < len(rest):
-            gs, hs = g_lo[f], h_lo[f]
-            mat = np.full((g_lo[f + 1] - gs, h_lo[f + 1] - hs), np.nan)
-            at = {}
-            for p in rest:
-                mat[p[0] - gs, p[1] - hs] = p[2]
-                at[(p[0] - gs, p[1] - hs)] = p
-            rest = [at[ij] for ij in _motmetrics_lsa(mat)]
-        for g, h, d, hid, obj, _, _ in rest:
-            out_g.append(g)
-            out_h.append(h)
-            out_d.append(d)
-            last[obj] = (f, hid)
-    match[out_g] = out_h
-    dist[out_g] = out_d
+        if not dup:
+            for k in range(p, q):
+                g, h = eg[k], eh[k]
+                if taken_g[g] != f and taken_h[h] != f:
+                    match[g] = h
+                    dist[g] = ed[k]
+                    last_f[gcode[g]] = f
+                    last_h[gcode[g]] = his[h]
+        else:
+            gs, hs = g_start[f], h_start[f]
+            nr, nc = g_start[f + 1] - gs, h_start[f + 1] - hs
+            at = np.full((nr, nc), -1, np.int64)
+            big = 0.0
+            first = True
+            for k in range(p, q):
+                g, h = eg[k], eh[k]
+                if taken_g[g] != f and taken_h[h] != f:
+                    at[g - gs, h - hs] = k
+                    a = abs(ed[k])
+                    if first or a > big:
+                        big = a
+                        first = False
+            c = big + 1
+            forbidden = 2 * min(nr, nc) * c + 1
+            costs = np.full((nr, nc), forbidden)
+            for i in range(nr):
+                for j in range(nc):
+                    if at[i, j] >= 0:
+                        costs[i, j] = ed[at[i, j]]
+            rows, cols = solve_lsap(costs)
+            for t in range(len(rows)):
+                k = at[rows[t], cols[t]]
+                if k >= 0:
+                    g, h = eg[k], eh[k]
+                    match[g] = h
+                    dist[g] = ed[k]
+                    last_f[gcode[g]] = f
+                    last_h[gcode[g]] = his[h]
+        p = q
 
 
 # ----------------------------------------------------------------------------- IDF1
@@ -547,78 +557,164 @@ def _id_scores(seq: _Sequence, threshold: float) -> IdScores:
 
 
 # ----------------------------------------------------------------------------- GOSPA
-#: Largest ambiguous GOSPA component solved by enumerating its permutations (5! = 120 each);
-#: larger ones go to scipy's Hungarian one at a time.
+#: Largest ambiguous GOSPA component solved by enumerating its permutations (5! = 120);
+#: larger ones go to :func:`solve_lsap` (scipy's Hungarian algorithm).
 _MAX_ENUMERATED_BLOCK = 5
 
 
-def _components(r_inv, c_inv, n_rows, n_cols):
-    """Connected components of a bipartite graph given as edge lists (row, col).
+@jit
+def _reduce_sum(a, n):
+    """``a[:n].sum()`` (n >= 1) in numpy's order (its pairwise sum): one by one below 8
+    values, up to 128 8 running partial sums combined pairwise then the tail one by one,
+    beyond that the two halves (the first a multiple of 8) summed so and added."""
+    if n < 8:
+        acc = a[0]
+        for i in range(1, n):
+            acc += a[i]
+        return acc
+    if n <= 128:
+        r = a[:8].copy()
+        i = 8
+        while i <= n - 8:
+            for j in range(8):
+                r[j] += a[i + j]
+            i += 8
+        acc = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+        while i < n:
+            acc += a[i]
+            i += 1
+        return acc
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _reduce_sum(a, n2) + _reduce_sum(a[n2:], n - n2)
 
-    Returns the component label of every row and every column: the smallest row index of the
-    component (labels propagate across edges until stable, a few rounds for small clusters).
-    """
-    lab_r = np.arange(n_rows)
-    while True:
-        lab_c = np.full(n_cols, n_rows)
-        np.minimum.at(lab_c, c_inv, lab_r[r_inv])
-        new = lab_r.copy()
-        np.minimum.at(new, r_inv, lab_c[c_inv])
-        if np.array_equal(new, lab_r):
-            return lab_r, lab_c
-        lab_r = new
+
+@jit
+def _next_permutation(p) -> bool:
+    """Advance ``p`` to the next permutation in lexicographic order (itertools' order for
+    ``range(s)``); False after the last one."""
+    n = len(p)
+    i = n - 2
+    while i >= 0 and p[i] >= p[i + 1]:
+        i -= 1
+    if i < 0:
+        return False
+    j = n - 1
+    while p[j] <= p[i]:
+        j -= 1
+    p[i], p[j] = p[j], p[i]
+    lo, hi = i + 1, n - 1
+    while lo < hi:
+        p[lo], p[hi] = p[hi], p[lo]
+        lo += 1
+        hi -= 1
+    return True
 
 
-def _rank_in_group(labels):
-    """Position of every element among the elements with the same label (in index order)."""
-    o = np.argsort(labels, kind="stable")
-    srt = labels[o]
-    rank = np.empty(len(labels), np.int64)
-    rank[o] = np.arange(len(labels)) - np.searchsorted(srt, srt)
-    return rank
-
-
+@jit
 def _gospa_blocks(af, ag, ah, adp, cp, n_frames):
-    """Optimal GOSPA assignment of every ambiguous frame at once.
+    """Optimal GOSPA assignment of every ambiguous frame.
 
     ``af, ag, ah, adp``: frame, gt row, hyp row and d^p of the candidate pairs (d < c) of the
-    ambiguous frames. The pairs split into connected clusters (a gt point and the estimates
-    within c of it, and so on), each solved on its own: padded to a square s x s with cost c^p,
-    which adds the same constant to every partial assignment, so the minimiser is GOSPA's.
-    Clusters of equal s are solved together by trying every permutation. Returns per frame
-    (loc = sum of assigned d^p, n_assigned).
+    ambiguous frames, ordered by gt row then hyp row. The pairs of a frame split into connected
+    clusters (a gt point and the estimates within c of it, and so on), each solved on its own:
+    padded to a square s x s with cost c^p (rows and columns in index order), which adds the
+    same constant to every partial assignment, so the minimiser is GOSPA's. Up to
+    ``_MAX_ENUMERATED_BLOCK`` the first permutation (itertools order) of least total wins,
+    larger clusters go to :func:`solve_lsap`. Returns per frame (loc = sum of assigned d^p over
+    the clusters in order of their first gt row, n_assigned).
     """
-    rows, r_inv = np.unique(ag, return_inverse=True)
-    cols, c_inv = np.unique(ah, return_inverse=True)
-    lab_r, lab_c = _components(r_inv, c_inv, len(rows), len(cols))
-    comps, comp_of_row = np.unique(lab_r, return_inverse=True)
-    comp_of_col = np.searchsorted(comps, lab_c)
-    r_local, c_local = _rank_in_group(comp_of_row), _rank_in_group(comp_of_col)
-    n_comp = len(comps)
-    size = np.maximum(np.bincount(comp_of_row, minlength=n_comp),
-                      np.bincount(comp_of_col, minlength=n_comp))  # fmt: skip
-    e_comp = comp_of_row[r_inv]
-    comp_frame = np.zeros(n_comp, np.int64)
-    comp_frame[e_comp] = af
-    loc = np.zeros(n_comp)
-    n_assigned = np.zeros(n_comp, np.int64)
-    for s in np.unique(size).tolist():
-        cb = np.flatnonzero(size == s)  # clusters of this size
-        e = np.flatnonzero(size[e_comp] == s)
-        cost = np.full((len(cb), s, s), cp)
-        cost[np.searchsorted(cb, e_comp[e]), r_local[r_inv[e]], c_local[c_inv[e]]] = adp[e]
-        if s <= _MAX_ENUMERATED_BLOCK:
-            perms = np.array(list(itertools.permutations(range(s))))
-            chosen = cost[:, np.arange(s), perms]  # (B, s!, s)
-            chosen = chosen[np.arange(len(cb)), chosen.sum(axis=2).argmin(axis=1)]
-        else:
-            chosen = np.stack([blk[linear_sum_assignment(blk)] for blk in cost])
-        real = chosen < cp
-        loc[cb] = np.where(real, chosen, 0.0).sum(axis=1)
-        n_assigned[cb] = real.sum(axis=1)
-    frame_loc = np.bincount(comp_frame, weights=loc, minlength=n_frames)
-    return frame_loc, np.bincount(comp_frame, weights=n_assigned, minlength=n_frames).astype(
-        np.int64)
+    frame_loc = np.zeros(n_frames)
+    frame_n = np.zeros(n_frames, np.int64)
+    n_pairs = len(af)
+    p = 0
+    while p < n_pairs:
+        f = af[p]
+        q = p
+        while q < n_pairs and af[q] == f:
+            q += 1
+        # local rows (gt rows of the frame) and columns (hyp rows), offset from the smallest
+        g0 = ag[p]
+        nr = ag[q - 1] - g0 + 1
+        h0 = ah[p]
+        h1 = ah[p]
+        for k in range(p, q):
+            h0 = min(h0, ah[k])
+            h1 = max(h1, ah[k])
+        nv = nr + h1 - h0 + 1
+        # union-find over rows (0..nr) and columns (nr..nv); a root is its cluster's smallest
+        # node, so a row: the cluster's first gt row
+        parent = np.arange(nv)
+        used = np.zeros(nv, np.bool_)
+        for k in range(p, q):
+            a = ag[k] - g0
+            b = nr + ah[k] - h0
+            used[a] = True
+            used[b] = True
+            while parent[a] != a:
+                a = parent[a]
+            while parent[b] != b:
+                b = parent[b]
+            if a < b:
+                parent[b] = a
+            elif b < a:
+                parent[a] = b
+        root = np.empty(nv, np.int64)
+        for v in range(nv):
+            r = v
+            while parent[r] != r:
+                r = parent[r]
+            root[v] = r
+        local = np.zeros(nv, np.int64)  # rank of a row / column within its cluster
+        n_rows = np.zeros(nr, np.int64)  # per cluster root: its numbers of rows and columns
+        n_cols = np.zeros(nr, np.int64)
+        for v in range(nv):
+            if used[v]:
+                if v < nr:
+                    local[v] = n_rows[root[v]]
+                    n_rows[root[v]] += 1
+                else:
+                    local[v] = n_cols[root[v]]
+                    n_cols[root[v]] += 1
+        for r in range(nr):  # clusters in order of their first gt row
+            if not used[r] or root[r] != r:
+                continue
+            s = max(n_rows[r], n_cols[r])
+            cost = np.full((s, s), cp)
+            for k in range(p, q):
+                a = ag[k] - g0
+                if root[a] == r:
+                    cost[local[a], local[nr + ah[k] - h0]] = adp[k]
+            chosen = np.empty(s)
+            if s <= _MAX_ENUMERATED_BLOCK:
+                perm = np.arange(s)
+                trial = np.empty(s)
+                best = np.inf
+                first = True
+                while True:
+                    for i in range(s):
+                        trial[i] = cost[i, perm[i]]
+                    tot = _reduce_sum(trial, s)
+                    if first or tot < best:
+                        best = tot
+                        first = False
+                        chosen[:] = trial
+                    if not _next_permutation(perm):
+                        break
+            else:
+                rows, cols = solve_lsap(cost)
+                for i in range(s):
+                    chosen[rows[i]] = cost[rows[i], cols[i]]
+            n_real = 0
+            for i in range(s):
+                if chosen[i] < cp:
+                    n_real += 1
+                else:
+                    chosen[i] = 0.0
+            frame_loc[f] += _reduce_sum(chosen, s)
+            frame_n[f] += n_real
+        p = q
+    return frame_loc, frame_n
 
 
 def gospa(

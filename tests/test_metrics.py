@@ -652,3 +652,30 @@ def test_stable_order_equals_numpy_stable_argsort(n_codes):
     rng = np.random.default_rng(n_codes)
     code = rng.integers(0, n_codes, 5000)
     assert np.array_equal(M._stable_order(code, n_codes), np.argsort(code, kind="stable"))
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 8, 9, 15, 16, 17, 127, 128, 129, 300, 1031])
+def test_reduce_sum_equals_numpy_sum_bit_for_bit(n):
+    """The compiled GOSPA kernel sums a cluster's costs in numpy's (pairwise) order."""
+    from dkcf_env.metrics import _reduce_sum
+
+    rng = np.random.default_rng(n)
+    for _ in range(20):
+        a = rng.uniform(0.0, 1.0, n) * 10.0 ** rng.integers(-3, 4, n)
+        assert _reduce_sum(a, n) == a.sum()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_crowded_tied_sequences_equal_motmetrics(seed):
+    """Many ambiguous frames with exact ties (quarter-metre grid, few distinct distances), so the
+    compiled two-step matching runs its assignment branch on nearly every frame."""
+    rng = np.random.default_rng(100 + seed)
+    frames = []
+    for _ in range(25):
+        n_g, n_h = int(rng.integers(1, 7)), int(rng.integers(1, 8))
+        g = [(int(i), tuple(np.round(rng.uniform(0, 1.5, 2) * 4) / 4))
+             for i in rng.permutation(8)[:n_g]]  # fmt: skip
+        h = [(int(i), tuple(np.round(rng.uniform(0, 1.5, 2) * 4) / 4))
+             for i in rng.permutation(9)[:n_h]]  # fmt: skip
+        frames.append((g, h))
+    assert_equal_to_motmetrics(*flatten(frames), threshold=1.0)
