@@ -140,7 +140,8 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     scans and every localizer is fed the true wheel-rotation increments and the true pose.
     ``env.unwrapped`` exposes ``model``, ``data``, ``frame_skip``, ``scenario``, ``scene`` (ids),
     ``lidar_angles``, ``lidars`` (per robot, for noise-free casts), ``localizers``,
-    ``object_motion`` and ``true_poses``; ``step_validated`` is step for trusted callers.
+    ``object_motion`` and ``true_poses``; ``step_validated`` is step for trusted callers and
+    ``step_frame`` the same without the dicts (the arrays they are views of).
 
     ## Action Space
 
@@ -407,9 +408,22 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
             raise RuntimeError("the episode is over (or was never started): call reset()")
         return self._advance(self._wheel_ctrl(enumerate(map(np.ndarray.tolist, actions))))
 
-    def _advance(self, ctrl: list[float]) -> tuple[dict, dict, dict, dict, dict]:
-        """Apply the wheel commands ``ctrl`` (2N floats), simulate one control period and
-        sense."""
+    def step_frame(self, actions: Sequence[Sequence[float]]) -> tuple:
+        """:meth:`step_validated` for the harness's own episode loop, without the obs / infos /
+        rewards dicts: ``actions[i]`` robot i's (v, omega) as Python floats (clipped like
+        step's, nothing checked). Advances exactly as step does and returns ``(t, poses, banks,
+        object_ids, object_pos, object_vel)``: the time, :meth:`_measure`'s ``poses`` and
+        ``banks`` (the arrays step's obs and infos are views of) and infos' ``objects``."""
+        if not self.agents:
+            raise RuntimeError("the episode is over (or was never started): call reset()")
+        self._physics(self._wheel_ctrl(enumerate(actions)))
+        poses, banks = self._measure(first=False)
+        if self._cycle >= self.max_cycles:
+            self.agents = []
+        return self.t, poses, banks, self._object_ids, self._obj_pos, self._obj_vel
+
+    def _physics(self, ctrl: list[float]) -> None:
+        """Apply the wheel commands ``ctrl`` (2N floats) and simulate one control period."""
         data, model = self.data, self.model
         if self._ctrl_out is not None:
             self._ctrl_out[:] = ctrl
@@ -421,6 +435,10 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         self._set_objects(self._cycle)
         mujoco.mj_kinematics(model, data)  # mj_step leaves the kinematics one step behind
 
+    def _advance(self, ctrl: list[float]) -> tuple[dict, dict, dict, dict, dict]:
+        """Apply the wheel commands ``ctrl`` (2N floats), simulate one control period and
+        sense."""
+        self._physics(ctrl)
         obs, infos, rewards = self._sense(first=False)
         truncated = self._cycle >= self.max_cycles
         terminations = dict.fromkeys(self.agents, False)
@@ -506,41 +524,54 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         ``possible_agents`` order: the fresh array whose rows are infos' ``true_pose``."""
         return self._poses
 
-    def _sense(self, first: bool) -> tuple[dict, dict, dict]:
-        """Localize, scan and assemble obs, infos and rewards of the live agents (the
-        localizers and the lidars draw from their own generators: their order is free)."""
+    def _measure(self, first: bool) -> tuple:
+        """Localize and scan (the localizers and the lidars draw from their own generators:
+        their order is free). Returns ``(poses, banks)``: ``poses`` (N, 3) the true poses (a
+        fresh array, also ``true_poses``) and per lidar bank ``(members, ranges, buf, ids,
+        counts)``: the robot indices, their noisy scans (n_rob, n_beams) float32 and beliefs
+        (n_rob, 14) float32 [pose (3), pose_cov (9), odom (2)] clipped to the observation
+        bounds (fresh arrays), and robot j's visible object ids ``ids[j, :counts[j]]``
+        (``counts`` a list of ints)."""
         t, dt = self.t, self.control_period
         poses = np.empty((len(self._root_qpos), 3))  # fresh: infos hand out its rows
         _robot_state(self._qpos, self._root_qpos, self._wheel_qpos, self._prev_wheels, poses,
                      self._dphi)
         self._poses = poses
-        localizers = self.localizers
         if not first:
-            for loc, (tl, tr), (tx, ty, tyaw) in zip(localizers, self._dphi.tolist(),
+            for loc, (tl, tr), (tx, ty, tyaw) in zip(self.localizers, self._dphi.tolist(),
                                                     poses.tolist()):
                 loc.step_validated(tl, tr, tx, ty, tyaw, t, dt)
-        obs, infos, rewards = {}, {}, {}
-        agents = self.possible_agents  # all live until truncation
-        objects = {"ids": self._object_ids, "pos": self._obj_pos, "vel": self._obj_vel}
         lo, hi, geom_object = self._belief_lo, self._belief_hi, self._geom_object
         n_obj, data = len(self._object_ids), self.data
+        banks = []
         for bank, members, beliefs, counts in zip(self.lidar_banks, self._bank_members,
                                                   self._bank_beliefs, self._counts):
             ranges, geoms = bank.scan(data)
             n_rob = len(members)
             ids = np.empty((n_rob, n_obj), np.int64)
-            # per robot: pose, pose_cov, odom, views of one fresh float32 row, clipped
             buf = np.empty((n_rob, 14), np.float32)
             _observe(geoms, geom_object, ids, counts, beliefs, lo, hi, buf)
-            for j, (i, c) in enumerate(zip(members, counts.tolist())):
+            banks.append((members, ranges, buf, ids, counts.tolist()))
+        return poses, banks
+
+    def _sense(self, first: bool) -> tuple[dict, dict, dict]:
+        """:meth:`_measure`, assembled into obs, infos and rewards of the live agents."""
+        t = self.t
+        poses, banks = self._measure(first)
+        obs, infos, rewards = {}, {}, {}
+        agents = self.possible_agents  # all live until truncation
+        objects = {"ids": self._object_ids, "pos": self._obj_pos, "vel": self._obj_vel}
+        for members, ranges, buf, ids, counts in banks:
+            for j, (i, c) in enumerate(zip(members, counts)):
                 agent = agents[i]
+                # per robot: pose, pose_cov, odom, views of one fresh float32 row
                 row = buf[j]
                 obs[agent] = {"scan": ranges[j], "pose": row[:3],
                               "pose_cov": row[3:12].reshape(3, 3), "odom": row[12:]}
                 infos[agent] = {"t": t, "true_pose": poses[i], "objects": objects.copy(),
                                 "visible": ids[j, :c]}
                 rewards[agent] = float(c)
-        if len(self.lidar_banks) > 1:  # keep the agents' order
+        if len(banks) > 1:  # keep the agents' order
             obs, infos, rewards = ({a: d[a] for a in agents} for d in (obs, infos, rewards))
         return obs, infos, rewards
 

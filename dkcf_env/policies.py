@@ -268,13 +268,19 @@ class ExplorerPolicy:
         return first, self._first_scan
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        cfg, spec = self.config, self.spec
         scan, pose = obs["scan"], obs["pose"]
         if not (type(scan) is np.ndarray and scan.dtype in _SCAN_DTYPES
                 and scan.flags.c_contiguous):  # the kernel reads float32 / float64 as float64
             scan = np.ascontiguousarray(scan, dtype=float)
         px, py, yaw = (pose if type(pose) is np.ndarray and pose.dtype.kind == "f"
                        else np.asarray(pose, dtype=float)).tolist()
+        return self.command(scan, px, py, yaw)
+
+    def command(self, scan: np.ndarray, px: float, py: float, yaw: float) -> np.ndarray:
+        """The call for a trusted caller (the harness): ``scan`` a C-contiguous float32 or
+        float64 (n_beams,) array, the believed pose ``px``, ``py``, ``yaw`` Python floats;
+        returns ``np.array([v, omega], float32)`` as a call with that observation does."""
+        cfg, spec = self.config, self.spec
         if self.waypoint is None:
             self._new_waypoint(np.array([px, py]))
         self._waypoint_age += self.dt

@@ -138,19 +138,43 @@ class _Recorder:
         out._init_outputs()
         return out
 
-    def truth(self, k: int, t: float, obs: Mapping, infos: Mapping) -> None:
+    def truth(self, k: int, t: float, obs: Mapping | None, infos: Mapping | None,
+              frame: tuple | None = None) -> None:
         """Copy frame ``k``'s truth and observations into the arrays (object ids and their
-        columns from the first agent's infos: ids of the last frame, columns of the first)."""
-        objects = infos[self.agents[0]]["objects"]
-        ids = objects["ids"]
+        columns from the first agent's infos: ids of the last frame, columns of the first).
+        With ``frame`` (what the env's ``step_frame`` returns) they come from its arrays
+        instead and ``obs`` / ``infos`` are not read."""
+        if frame is None:
+            objects = infos[self.agents[0]]["objects"]
+            ids, pos, vel = objects["ids"], objects["pos"], objects["vel"]
+        else:
+            _, poses, banks, ids, pos, vel = frame
         if self._columns is None:
             self._columns = {int(o): j for j, o in enumerate(ids)}
             self._identity = all(o == j for o, j in self._columns.items())
         self._last_ids = ids
         self.t[k] = t
-        self.object_pos[k] = objects["pos"]
-        self.object_vel[k] = objects["vel"]
+        self.object_pos[k] = pos
+        self.object_vel[k] = vel
         identity, columns = self._identity, self._columns
+        if frame is not None:
+            self.true_pose[k] = poses
+            visible = self.visible[k]
+            for members, ranges, buf, vis_ids, counts in banks:
+                if len(banks) == 1:  # one bank: its rows are the agents in order
+                    self.pose[k] = buf[:, :3]
+                    self.pose_cov[k] = buf[:, 3:12].reshape(-1, 3, 3)
+                    self.scans[k] = ranges
+                else:
+                    self.pose[k, members] = buf[:, :3]
+                    self.pose_cov[k, members] = buf[:, 3:12].reshape(-1, 3, 3)
+                    self.scans[k, members] = ranges
+                for j, c in enumerate(counts):
+                    if c:
+                        vis = vis_ids[j, :c]
+                        visible[members[j]][
+                            vis if identity else [columns[int(v)] for v in vis.tolist()]] = True
+            return
         for a, true_pose, pose, pose_cov, scans, visible in self._rows:
             o, info = obs[a], infos[a]
             true_pose[k] = info["true_pose"]
@@ -356,14 +380,32 @@ def simulate(
         n_frames = sc.max_cycles
         rec = _Recorder(names, n_frames, len(sc.objects), len(u.lidar_angles))
         first = names[0]
+        policies = [p for _, p in explorers]
+        # one lidar bank (the presets): robot i is row i of step_frame's arrays, which the
+        # explorers and the recorder read without the obs / infos dicts
+        trusted = len(u.lidar_banks) == 1
+        frame = None
         for k in range(n_frames):
-            rec.truth(k, float(infos[first]["t"]), obs, infos)
+            if frame is None:
+                rec.truth(k, float(infos[first]["t"]), obs, infos)
+            else:
+                rec.truth(k, frame[0], None, None, frame)
             if capture is not None and capture(k, n_frames):
                 frames[k] = env.render()
                 world_to_pixel = u.renderer.world_to_pixel
             if k + 1 < n_frames:
-                # the explorers' own actions: finite (2,) float32, one per robot in order
-                obs, _, _, _, infos = u.step_validated([p(obs[a]) for a, p in explorers])
+                if not trusted:
+                    # the explorers' own actions: finite (2,) float32, one per robot in order
+                    obs, _, _, _, infos = u.step_validated([p(obs[a]) for a, p in explorers])
+                    continue
+                if frame is None:
+                    scans = [obs[a]["scan"] for a in names]
+                    beliefs = [obs[a]["pose"].tolist() for a in names]
+                else:
+                    _, scans, buf, _, _ = frame[2][0]
+                    beliefs = buf[:, :3].tolist()
+                frame = u.step_frame([p.command(s, *b).tolist()
+                                      for p, s, b in zip(policies, scans, beliefs)])
     finally:
         env.close()
     return Simulation(sc, int(seed), frames, world_to_pixel, rec)

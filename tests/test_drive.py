@@ -206,3 +206,26 @@ def test_float32_and_float64_observations_give_the_same_commands():
         np.testing.assert_array_equal(pols[0]._free, pols[1]._free)
     assert pols[0].n_escapes >= 2 and pols[0].n_waypoints == pols[1].n_waypoints
     np.testing.assert_array_equal(pols[0]._free_distance(scan), _brute_free(pols[0], scan))
+
+
+def test_command_is_the_call_of_a_trusted_caller():
+    """ExplorerPolicy.command(scan, x, y, yaw) gives the commands of __call__ on the same
+    observations (and keeps the same state: waypoints, escapes) over an env episode."""
+    from dkcf_env.policies import ExplorerPolicy
+
+    env = dkcf_env.parallel_env("paper", max_cycles=300)
+    obs, _ = env.reset(seed=2)
+    a = [ExplorerPolicy(env.scenario, i, env.unwrapped.policy_rng(n))
+         for i, n in enumerate(env.possible_agents)]
+    b = [ExplorerPolicy(env.scenario, i, env.unwrapped.policy_rng(n))
+         for i, n in enumerate(env.possible_agents)]
+    while env.agents:
+        acts = {}
+        for i, n in enumerate(env.possible_agents):
+            o = obs[n]
+            acts[n] = a[i](o)
+            np.testing.assert_array_equal(acts[n], b[i].command(o["scan"], *o["pose"].tolist()))
+        obs, *_ = env.step(acts)
+    for p, q in zip(a, b):
+        assert (p.n_waypoints, p.n_escapes) == (q.n_waypoints, q.n_escapes)
+        np.testing.assert_array_equal(p.waypoint, q.waypoint)

@@ -387,3 +387,45 @@ def test_scenes_are_compiled_once_per_scenario_but_each_env_owns_its_model():
     mujoco.mj_step(b.model, d1, 50)
     mujoco.mj_step(build_scene(sc).model, d2, 50)
     assert np.array_equal(d1.qpos, d2.qpos)
+
+
+@pytest.mark.parametrize("fov", [None, 4.0])
+def test_step_frame_holds_the_arrays_step_hands_out(fov):
+    """step_frame (the harness's episode loop, no dicts) advances exactly as step_validated and
+    returns the arrays behind its obs / infos / rewards, in one bank or in two (robot 1 with
+    another fov); it truncates like step and refuses to step after."""
+    sc = dkcf_env.get_scenario("paper")
+    if fov is not None:
+        sc = sc.with_overrides({"robots.1.lidar.fov": fov})
+    a = dkcf_env.parallel_env(sc, max_cycles=7)
+    b = dkcf_env.parallel_env(sc, max_cycles=7)
+    a.reset(seed=8)
+    b.reset(seed=8)
+    ua, ub = a.unwrapped, b.unwrapped
+    assert len(ub.lidar_banks) == (1 if fov is None else 2)
+    cmds = [np.array([0.4, 0.3], np.float32), np.array([-9.0, 2.0], np.float32)]
+    for k in range(7):
+        acts = [np.roll(c, k % 2) for c in cmds]
+        obs, rewards, _, trunc, infos = ua.step_validated(acts)
+        t, poses, banks, ids, pos, vel = ub.step_frame([c.tolist() for c in acts])
+        assert t == infos["robot_0"]["t"] == ub.t
+        np.testing.assert_array_equal(pos, infos["robot_0"]["objects"]["pos"])
+        np.testing.assert_array_equal(vel, infos["robot_0"]["objects"]["vel"])
+        np.testing.assert_array_equal(ids, infos["robot_0"]["objects"]["ids"])
+        seen = set()
+        for members, ranges, buf, vis, counts in banks:
+            for j, i in enumerate(members):
+                ag = a.possible_agents[i]
+                seen.add(ag)
+                np.testing.assert_array_equal(ranges[j], obs[ag]["scan"])
+                np.testing.assert_array_equal(buf[j, :3], obs[ag]["pose"])
+                np.testing.assert_array_equal(buf[j, 3:12].reshape(3, 3), obs[ag]["pose_cov"])
+                np.testing.assert_array_equal(buf[j, 12:], obs[ag]["odom"])
+                np.testing.assert_array_equal(poses[i], infos[ag]["true_pose"])
+                np.testing.assert_array_equal(vis[j, :counts[j]], infos[ag]["visible"])
+                assert rewards[ag] == float(counts[j])
+        assert seen == set(a.possible_agents)
+    np.testing.assert_array_equal(ua.data.qpos, ub.data.qpos)
+    assert all(trunc.values()) and a.agents == b.agents == []
+    with pytest.raises(RuntimeError):
+        ub.step_frame([c.tolist() for c in cmds])

@@ -320,3 +320,45 @@ def test_track_log_from_frames_equals_from_sets():
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     assert a.frame.tolist() == [0, 0, 2, 2, 2, 3]
     assert len(TrackLog.from_frames([])) == 0
+
+
+@pytest.mark.parametrize("object_ids", [[0, 1, 2], [7, 2, 5]])
+def test_recorder_frame_path_equals_dict_path(object_ids):
+    """truth() from a step_frame tuple records what truth() from the equivalent obs / infos
+    dicts records: one bank (rows in agent order) or two (members out of order), ids that are
+    or are not the columns."""
+    from dkcf_env.rollout import _Recorder
+
+    rng = np.random.default_rng(3)
+    agents = ["r0", "r1", "r2"]
+    ids = np.array(object_ids)
+    a, b = _Recorder(agents, 4, 3, 5), _Recorder(agents, 4, 3, 5)
+    for k in range(4):
+        poses = rng.normal(size=(3, 3))
+        pos, vel = rng.normal(size=(3, 2)), rng.normal(size=(3, 2))
+        layout = [[0, 1, 2]] if k % 2 == 0 else [[2, 0], [1]]
+        banks, obs, infos = [], {}, {}
+        for members in layout:
+            n = len(members)
+            ranges = rng.uniform(0, 8, (n, 5)).astype(np.float32)
+            buf = rng.normal(size=(n, 14)).astype(np.float32)
+            vis = np.empty((n, 3), np.int64)
+            counts = []
+            for j, i in enumerate(members):
+                seen = np.sort(rng.choice(ids, size=rng.integers(0, 4), replace=False))
+                vis[j, :len(seen)] = seen
+                counts.append(len(seen))
+                obs[agents[i]] = {"scan": ranges[j], "pose": buf[j, :3],
+                                  "pose_cov": buf[j, 3:12].reshape(3, 3)}
+                infos[agents[i]] = {"true_pose": poses[i], "visible": seen,
+                                    "objects": {"ids": ids, "pos": pos, "vel": vel}}
+            banks.append((members, ranges, buf, vis, counts))
+        a.truth(k, 0.1 * k, obs, infos)
+        b.truth(k, 0.1 * k, None, None, (0.1 * k, poses, banks, ids, pos, vel))
+        for members, ranges, buf, _, _ in banks:  # the caller's arrays change afterwards
+            ranges[:] = -1.0
+            buf[:] = -1.0
+    for name in ("t", "object_pos", "object_vel", "visible", "true_pose", "pose", "pose_cov",
+                 "scans"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert a.visible.any()
