@@ -868,3 +868,32 @@ def test_association_takes_ids_of_any_integer_type_alike():
                 assert own[o] == nbr[k]
     assert cas[0].stats == cas[1].stats == cas[2].stats
     assert cas[0].stats["links_created"] > 0
+
+
+@pytest.mark.parametrize("prior", [None, (0.0, 0.0, 0.0)])
+def test_update_current_equals_update_then_current(prior):
+    """The fusion agent's combined call gives bit for bit what update() then current() give,
+    and leaves the aligner in the same state, at irregular times (due and not due)."""
+    spec = SceneSpec(robots=(RobotSpec((-2.0, 0.0)), RobotSpec((2.0, 0.0), frame=FRAME_B)),
+                     duration=6.0)
+    scene = make_scene(spec, np.random.default_rng(3))
+    cfg = AlignerConfig(prior=prior, update_interval=0.35)
+    a, b = FrameAligner(cfg), FrameAligner(cfg)
+    rng = np.random.default_rng(4)
+    ra, rb = scene.robots[0], scene.robots[1]
+    seen = 0
+    for k in range(len(scene.t)):
+        for al in (a, b):
+            al.add_pairs(scene.t[k], ra.origin[k], ra.z[k], ra.R[k], rb.origin[k] + 100,
+                         rb.z[k], rb.R[k])
+        t = float(scene.t[k] + rng.uniform(0.0, 0.05))
+        a.update(t)
+        ref = a.current(t)
+        got = b._update_current(t)
+        if ref is None:
+            assert got is None
+            continue
+        seen += 1
+        assert np.array_equal(got[0], ref.params) and np.array_equal(got[1], ref.cov)
+        assert a.stats == b.stats and a._last_update == b._last_update
+    assert seen > 0 and a.stats["alignment_accepted"] > 0

@@ -340,11 +340,16 @@ class Alignment:
 
     def aged(self, t: float, drift_cov_rate: np.ndarray) -> Alignment:
         """The same transform with its covariance grown by the drift over ``t - stamp``."""
-        dt = t - self.stamp
-        if not dt > 0.0:  # max(0.0, dt), without the call
-            dt = 0.0
-        return _alignment(self.params, self.cov + dt * drift_cov_rate, self.stamp,
+        return _alignment(self.params, _aged_cov(self, t, drift_cov_rate), self.stamp,
                           self.n_pairs, self.n_objects)
+
+
+def _aged_cov(a: Alignment, t: float, drift_cov_rate: np.ndarray) -> np.ndarray:
+    """``a.cov`` grown by the drift over ``max(0, t - a.stamp)`` (a new array)."""
+    dt = t - a.stamp
+    if not dt > 0.0:  # max(0.0, dt), without the call
+        dt = 0.0
+    return a.cov + dt * drift_cov_rate
 
 
 def _alignment(params: np.ndarray, cov: np.ndarray, stamp: float, n_pairs: int,
@@ -1301,6 +1306,18 @@ class FrameAligner:
         if self._accepted is None:
             return None
         return self._accepted.aged(t, self._rate)
+
+    def _update_current(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`update` then :meth:`current` at ``t`` (s), the transform as ``(params (3,),
+        aged cov (3, 3))`` (the fusion agent's per-message call: no :class:`Alignment` is
+        built, and update is called only when it would do something)."""
+        last = self._last_update
+        if self._accepted is None or last is None or not t - last < self._interval:
+            self.update(t)
+        acc = self._accepted
+        if acc is None:
+            return None
+        return acc.params, _aged_cov(acc, t, self._rate)
 
     def _ensure_prior(self, t: float) -> None:
         c = self.config

@@ -451,13 +451,6 @@ class FusionAgent:
         counters["messages_accepted"] += len(newest)
         return newest
 
-    def _own_measurements_at(self, stamp: float):
-        tol = 1e-6 * max(1.0, abs(stamp))
-        for ts, ids, z, R in reversed(self._history):
-            if abs(ts - stamp) <= tol:
-                return ids, z, R
-        return None
-
     def _prepare(self, v: Validated, own: TrackSet, t: float) -> _Neighbour | None:
         """Align, time-compensate and associate one validated message."""
         sender, stamp = v.sender, v.stamp
@@ -465,17 +458,18 @@ class FusionAgent:
             aligner = self._aligners.get(sender)
             if aligner is None:
                 aligner = self._aligners[sender] = FrameAligner(self.aligner)
-            mine = self._own_measurements_at(stamp)
-            if mine is not None:
-                # trusted: the tracker's own measurements and the validated message's
-                aligner._add_pairs_trusted(stamp, mine[0], mine[1], mine[2], v.info_ids, v.z,
-                                           v.R)
-            aligner.update(t)
-            al = aligner.current(t)
+            # the own measurements of the message's instant (the newest within tolerance)
+            tol = 1e-6 * max(1.0, abs(stamp))
+            for ts, ids, z, R in reversed(self._history):
+                if abs(ts - stamp) <= tol:
+                    # trusted: the tracker's own measurements and the validated message's
+                    aligner._add_pairs_trusted(stamp, ids, z, R, v.info_ids, v.z, v.R)
+                    break
+            al = aligner._update_current(t)
             if al is None:
                 self._counters["messages_unaligned"] += 1
                 return None
-            params, cov = al.params, al.cov
+            params, cov = al
         else:
             params, cov = _IDENTITY.params, None
         x, P, nz, nR, rows = v.x, v.P, v.z, v.R, v.info_rows
@@ -495,9 +489,11 @@ class FusionAgent:
         res = self._assoc.associate(sender, own.ids, own.x, own.P, v.ids, xo[:, ::2],
                                     Po[:, ::2, ::2])
         to_own = res.nbr_to_own
-        return _Neighbour(sender, stamp, t if self._time_compensation else stamp, v.sigma,
-                          xo, Po, res.nbr_gids, to_own, rows, zo, Ro,
-                          [q for q, o in enumerate(to_own.tolist()) if o < 0])
+        # tuple.__new__: the NamedTuple's fields in order, without its keyword-handling __new__
+        return tuple.__new__(_Neighbour, (
+            sender, stamp, t if self._time_compensation else stamp, v.sigma, xo, Po,
+            res.nbr_gids, to_own, rows, zo, Ro,
+            [q for q, o in enumerate(to_own.tolist()) if o < 0]))
 
     def _consensus(self, own: TrackSet, nbrs: list[_Neighbour]) -> None:
         """Apply the consensus rule to the own tracks paired with some neighbour and write the
