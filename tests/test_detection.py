@@ -224,6 +224,26 @@ def test_dense_blob_many_pairs_equals_sklearn():
         np.testing.assert_array_equal(labels, ref)
 
 
+@pytest.mark.parametrize("method", ["DENSE", "GRID"])
+@pytest.mark.parametrize("seed", range(6))
+def test_shuffled_chains_merging_in_any_order_equal_sklearn(method, seed):
+    """Chains of core points listed in a random order, so the union-find joins points to
+    components already built on either side (some neighbours already under the current root,
+    some not), with borders shared by two chains and noise between them."""
+    rng = np.random.default_rng(seed)
+    chains = [np.stack([np.linspace(0, 3, 31), np.full(31, 0.5 * k)], axis=1)
+              for k in range(4)]  # fmt: skip
+    bridge = np.stack([np.full(8, 1.5), np.linspace(0.05, 1.45, 8)], axis=1)
+    noise = rng.uniform(-1, 4, (15, 2))
+    p = np.concatenate(chains + [bridge, noise])
+    p = p[rng.permutation(len(p))]
+    for eps, ms in ((0.1, 2), (0.1, 3), (0.25, 5), (0.3, 4)):
+        labels, status = dbscan_module.labels_kernel(p[:, 0].copy(), p[:, 1].copy(), eps, ms,
+                                                     getattr(dbscan_module, method))  # fmt: skip
+        assert status == dbscan_module.OK
+        np.testing.assert_array_equal(labels, sk_labels(p, eps, ms))
+
+
 def test_dbscan_large_and_empty():
     rng = np.random.default_rng(3)
     p = np.concatenate([rng.normal(0, 0.3, (3000, 2)), rng.uniform(-20, 20, (2000, 2))])

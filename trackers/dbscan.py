@@ -313,6 +313,8 @@ def labels_kernel(x, y, eps, min_samples, method):
             for q in range(lo1[s], hi1[s]):
                 t = nbr[q]
                 if deg[t] >= need:
+                    if parent[t] == a:  # already joined (a is a root): skip the walk
+                        continue
                     b = _root(parent, t)
                     if a < b:
                         parent[b] = a
