@@ -137,7 +137,7 @@ def env_vs_floor(seconds: float = 10.0, scenario: str | Scenario = "paper", roun
 
 
 def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper",
-                      variant: str = "dkcf-adaptive", rounds: int = 3, seed: int = 0,
+                      variant: str = "dkcf-adaptive", rounds: int = 5, seed: int = 0,
                       verbose: bool = True) -> dict[str, float]:
     """Time whole episodes against the MuJoCo floor of as many control periods, in one run.
 
