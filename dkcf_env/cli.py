@@ -80,8 +80,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     results = run_variants(args.scenario, args.variants, seed=args.seed, seconds=args.seconds,
                            overrides=overrides, capture=lambda k, n: k == n - 1)
     wall = time.perf_counter() - t0
-    print(f"{len(results)} variants on one simulated episode (simulated once per detector, "
-          f"the others replayed on its detections) in {wall:.1f} s", file=sys.stderr)
+    print(f"{len(results)} variants on one simulated episode (simulated once, tracked on its "
+          f"scans once per detector, the others replayed on those detections) in {wall:.1f} s",
+          file=sys.stderr)
     rows = []
     for variant, res in results.items():
         rec = res.recording
