@@ -403,9 +403,9 @@ class CrossAssociator:
         """
         given = own_ids
         # arrays that are already what the kernel takes (the fusion agent's) pass unconverted
-        if not (type(own_ids) is np.ndarray and own_ids.dtype is _I64 and own_ids.ndim == 1):
+        if not (type(own_ids) is np.ndarray and own_ids.dtype == _I64 and own_ids.ndim == 1):
             own_ids = np.asarray(own_ids, dtype=np.int64).reshape(-1)
-        if not (type(nbr_ids) is np.ndarray and nbr_ids.dtype is _I64 and nbr_ids.ndim == 1):
+        if not (type(nbr_ids) is np.ndarray and nbr_ids.dtype == _I64 and nbr_ids.ndim == 1):
             nbr_ids = np.asarray(nbr_ids, dtype=np.int64).reshape(-1)
         n, m = len(own_ids), len(nbr_ids)
         res, links, table, pruned, same = _associate(
