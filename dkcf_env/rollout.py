@@ -45,6 +45,9 @@ from trackers.static_map import StaticMap
 from trackers.variants import make_agent
 
 MESSAGE_COUNTERS = ("sent", "delivered", "rejected")
+#: the recording's arrays of truth and observations (written while simulating only)
+_TRUTH = ("t", "object_ids", "object_pos", "object_vel", "visible", "true_pose", "pose",
+          "pose_cov", "scans")
 
 __all__ = ["EpisodeResult", "Recording", "Simulation", "detection_key", "make_scenario",
            "replay", "run_episode", "run_variants", "simulate", "track"]
@@ -206,6 +209,15 @@ class _Recorder:
                 global_((s.ids, s.x, s.P))
 
         return log
+
+    def seal(self) -> None:
+        """The truth and observations are complete: write the object ids and make those
+        arrays read-only (every recording tracked on them shares them)."""
+        if self._last_ids is not None:
+            self.object_ids[:] = self._last_ids
+            self._last_ids = None
+        for name in _TRUTH:
+            getattr(self, name).setflags(write=False)
 
     def finish(self, scenario: Scenario, variant: str, seed: int) -> Recording:
         if self._last_ids is not None:
@@ -408,6 +420,7 @@ def simulate(
                                       for p, s, b in zip(policies, scans, beliefs)])
     finally:
         env.close()
+    rec.seal()
     return Simulation(sc, int(seed), frames, world_to_pixel, rec)
 
 
@@ -554,8 +567,7 @@ def replay(
             z, R = detections_at(k)
             agent.observe_detections(t, z, R, position_sigma(pose_cov[k]))
 
-    for name in ("t", "object_ids", "object_pos", "object_vel", "visible", "true_pose", "pose",
-                 "pose_cov", "scans"):
+    for name in _TRUTH:
         setattr(rec, name, getattr(recording, name))  # shared, never written
     _track_frames(sc, recording.seed, rec, agents, observe, positions_trusted=False)
     return _result(sc, variant, recording.seed, rec, agents, score_options, record=True)

@@ -319,14 +319,15 @@ def execute_shared_episodes(trials: Sequence[Trial]) -> list[dict]:
     state: dict[str, Any] = {}
 
     def simulation() -> Any:
-        if "error" in state:
-            raise state["error"]
+        if "error" in state:  # the first failure's traceback, not one grown by every trial
+            exc, tb = state["error"]
+            raise exc.with_traceback(tb)
         if "simulation" not in state:
             try:
                 state["simulation"] = simulate(first.scenario, first.seed, first.seconds,
                                                dict(first.overrides) or None)
             except Exception as exc:  # every trial of the group fails with it
-                state["error"] = exc
+                state["error"] = (exc, exc.__traceback__)
                 raise
         return state["simulation"]
 

@@ -321,6 +321,10 @@ def test_parsed_frames_makes_each_frame_on_demand_as_parse_observations_does():
         assert a.position_variance == b.position_variance
     with pytest.raises(ValueError, match="robot_0"):
         parsed_frames(scans[:, :5], poses, covs, N_BEAMS, "robot_0")
+    # what was checked cannot be changed afterwards (observe takes it as checked)
+    for key in ("scan", "pose", "pose_cov"):
+        with pytest.raises(ValueError, match="read-only"):
+            frame(0)[key][0] = np.nan
 
 
 @pytest.mark.parametrize("fault", ["nan_pose", "nan_cov", "asymmetric", "indefinite", "shape"])

@@ -195,6 +195,11 @@ def test_one_simulation_tracked_twice_gives_the_same_result_and_is_not_changed()
                                                  seconds=3.0).metrics
     assert c.metrics == run_episode("paper", "local", seed=4, seconds=3.0).metrics
     assert np.array_equal(sim._recorder.scans, scans)
+    for rec in (a.recording, c.recording):  # the shared truth cannot be changed through one
+        with pytest.raises(ValueError, match="read-only"):
+            rec.pose[0, 0, 0] = 1.0
+        with pytest.raises(ValueError, match="read-only"):
+            rec.scans[0, 0, 0] = 1.0
     assert a.recording.messages["sent"].sum() > 0 and c.recording.messages["sent"].sum() == 0
     assert sim.n_frames == a.recording.n_frames == 30
 

@@ -496,6 +496,9 @@ def test_a_failed_shared_simulation_fails_each_trial_for_its_own_reason(tmp_path
     for rec in res.failed:  # the group's simulation hit the bad override: every trial fails
         assert "latency_mean" in rec["error"], rec["trial"]["variant"]
         assert "with_overrides" in rec["traceback"]
+    # each later trial shows the one failure, not a traceback grown by the trials before it
+    lengths = sorted(len(r["traceback"].splitlines()) for r in res.failed)
+    assert lengths[-1] - lengths[0] <= 2, lengths
 
     # an unknown variant fails on its own; its seed's known variants still run
     res = run_sweep([0], ["no-such-variant", "local"], tmp_path / "unknown", seconds=2,

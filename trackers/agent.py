@@ -224,6 +224,8 @@ def parsed_frames(
     for k in np.flatnonzero(code).tolist():  # raises as parse_observation, or decides eigh
         obs = {"scan": scan[k], "pose": pose[k], "pose_cov": cov[k]}
         _, _, out[k], var[k] = _parse_observation(obs, n_beams, agent)
+    for a in (scan, pose, out):  # what the frames hand out was checked: keep it so
+        a.setflags(write=False)
     variances = var.tolist()
     new, cls = object.__new__, ParsedObservation
 
