@@ -308,7 +308,7 @@ def execute_shared_episodes(trials: Sequence[Trial]) -> list[dict]:
     track or replay fails that trial alone (the next trial then tracks the scans itself); a
     failed simulation, which no tracker can cause, fails every trial with its error.
     """
-    from dkcf_env.rollout import replay, simulate, track
+    from dkcf_env.rollout import detection_key, replay, simulate, track
 
     trials = list(trials)
     if not trials:
@@ -335,6 +335,7 @@ def execute_shared_episodes(trials: Sequence[Trial]) -> list[dict]:
         base = state.get("recording")
         if base is not None:
             return list(replay(base, trial.variant).metrics)
+        detection_key(trial.variant)  # an unknown variant fails before anything is simulated
         result = track(simulation(), trial.variant)
         state["recording"] = result.recording
         return list(result.metrics)

@@ -493,12 +493,16 @@ def test_a_failed_shared_simulation_fails_each_trial_for_its_own_reason(tmp_path
                     overrides_grid=[{"network.latency_mean": -1.0}], backend="serial",
                     progress=False, plots=False)
     assert res.n_ok == 0 and len(res.failed) == 3
-    for rec in res.failed:  # the group's simulation hit the bad override: every trial fails
+    known = [r for r in res.failed if r["trial"]["variant"] != "no-such-variant"]
+    for rec in known:  # the group's simulation hit the bad override: every trial fails
         assert "latency_mean" in rec["error"], rec["trial"]["variant"]
         assert "with_overrides" in rec["traceback"]
     # each later trial shows the one failure, not a traceback grown by the trials before it
-    lengths = sorted(len(r["traceback"].splitlines()) for r in res.failed)
+    lengths = sorted(len(r["traceback"].splitlines()) for r in known)
     assert lengths[-1] - lengths[0] <= 2, lengths
+    # the unknown variant fails for its own reason, before any simulation
+    (unknown,) = [r for r in res.failed if r["trial"]["variant"] == "no-such-variant"]
+    assert "unknown variant 'no-such-variant'" in unknown["error"]
 
     # an unknown variant fails on its own; its seed's known variants still run
     res = run_sweep([0], ["no-such-variant", "local"], tmp_path / "unknown", seconds=2,
@@ -532,3 +536,15 @@ def test_a_variant_that_fails_does_not_fail_the_variants_sharing_its_simulation(
     again = run_sweep([0], ["ci", "dkcf"], tmp_path, seconds=3, backend="serial",
                       progress=False, plots=False)
     assert again.n_run == 1 and again.n_ok == 2 and not again.failed
+
+
+def test_an_unknown_variant_fails_without_simulating(monkeypatch):
+    import dkcf_env.rollout
+    from dkcf_env.sweep import execute_shared_episodes
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("simulated")
+
+    monkeypatch.setattr(dkcf_env.rollout, "simulate", no_simulation)
+    (rec,) = execute_shared_episodes([Trial(variant="no-such-variant", seed=0, seconds=2)])
+    assert rec["status"] == "failed" and "unknown variant 'no-such-variant'" in rec["error"]
