@@ -446,3 +446,15 @@ def test_pairwise_sum_is_numpys(n):
     a = np.random.default_rng(n).normal(size=n) * 10.0 ** np.random.default_rng(n).uniform(
         -8, 8, size=n)
     assert pairwise_sum(a, 0, n) == np.add.reduce(a)
+
+
+def test_first_index_is_the_first_match_among_the_first_n_entries():
+    from trackers.kernel_utils import first_index
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        a = rng.integers(0, 6, rng.integers(0, 9))
+        n = int(rng.integers(0, len(a) + 1))
+        v = int(rng.integers(0, 7))
+        head = a[:n].tolist()
+        assert first_index(a, n, v) == (head.index(v) if v in head else -1)

@@ -43,6 +43,7 @@ from trackers.association import (
     mahalanobis_cost,
 )
 from trackers.jit import jit
+from trackers.kernel_utils import first_index
 
 __all__ = ["AssociationResult", "CrossAssociationConfig", "CrossAssociator", "track_distance2"]
 
@@ -124,16 +125,14 @@ def _own_gids(ids, table, counts):
     n_new = 0
     for i in range(n):
         g = -1
-        for j in range(t):
-            if og_ids[j] == ids[i]:
-                g = og_g[j]
-                keep[j] = True
-                break
+        j = first_index(og_ids, t, ids[i])
+        if j >= 0:
+            g = og_g[j]
+            keep[j] = True
         if g < 0:
-            for j in range(n_new):
-                if new_ids[j] == ids[i]:
-                    g = new_g[j]
-                    break
+            j = first_index(new_ids, n_new, ids[i])
+            if j >= 0:
+                g = new_g[j]
         if g < 0:
             g = next_gid
             next_gid += 1
@@ -252,11 +251,7 @@ def _associate(own_ids, own_x, own_P, nbr_ids, nbr_pos, nbr_cov, table, links, c
         for q in range(len(r_match)):
             i, k = rows[r_match[q]], cols[c_match[q]]
             nbr_to_own[k] = i
-            u = -1
-            for v in range(nl):
-                if li[v] == nbr_ids[k]:
-                    u = v
-                    break
+            u = first_index(li, nl, nbr_ids[k])
             if u < 0:
                 g = own_gid[i]
                 if g < 0:
@@ -274,17 +269,11 @@ def _associate(own_ids, own_x, own_P, nbr_ids, nbr_pos, nbr_cov, table, links, c
             if own_gid[i] < 0:
                 own_gid[i] = lg[u]
     for k in range(m):
-        if nbr_to_own[k] < 0:
-            known = False
-            for v in range(nl):
-                if li[v] == nbr_ids[k]:
-                    known = True
-                    break
-            if not known:
-                li[nl], lg[nl], lf[nl], lk[nl] = nbr_ids[k], next_gid, 0, k
-                next_gid += 1
-                nl += 1
-                created += 1
+        if nbr_to_own[k] < 0 and first_index(li, nl, nbr_ids[k]) < 0:
+            li[nl], lg[nl], lf[nl], lk[nl] = nbr_ids[k], next_gid, 0, k
+            next_gid += 1
+            nl += 1
+            created += 1
     # own tracks that got a global id now (matched, or fresh) join the own table
     n_add = 0
     add_i = np.empty(n, np.int64)

@@ -66,6 +66,7 @@ from trackers.cross_association import CrossAssociationConfig, CrossAssociator
 from trackers.detection import DetectorConfig
 from trackers.jit import jit
 from trackers.kalman import predict, process_noise, transition
+from trackers.kernel_utils import first_index
 from trackers.messages import (
     REJECTION_REASONS,
     Message,
@@ -671,15 +672,9 @@ def _extend_tracks(ids: np.ndarray, x: np.ndarray, P: np.ndarray, nb_ids: np.nda
     rows = np.empty(m, np.int64)
     k = 0
     for q in range(m):
-        if nb_to_own[q] < 0:
-            fresh = True
-            for i in range(n):
-                if ids[i] == nb_ids[q]:
-                    fresh = False
-                    break
-            if fresh:
-                rows[k] = q
-                k += 1
+        if nb_to_own[q] < 0 and first_index(ids, n, nb_ids[q]) < 0:
+            rows[k] = q
+            k += 1
     total = n + k if take else n
     out_ids = np.empty(total, np.int64)
     out_x = np.empty((total, 4))

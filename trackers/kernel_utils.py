@@ -1,5 +1,5 @@
-"""Small compiled helpers that several kernels share: numpy's pairwise summation order and a
-stable argsort.
+"""Small compiled helpers that several kernels share: numpy's pairwise summation order, a
+stable argsort and the linear search of a value in a short id list.
 
 Kernels that must give the numpy versions' results bit for bit sum in numpy's order:
 ``np.add.reduce`` of a contiguous float64 array adds blocks of up to 128 terms with eight
@@ -15,7 +15,8 @@ import numpy as np
 
 from trackers.jit import jit
 
-__all__ = ["argsort_stable", "leaf_sum", "pairwise_plan", "pairwise_sum", "run_plan"]
+__all__ = ["argsort_stable", "first_index", "leaf_sum", "pairwise_plan", "pairwise_sum",
+           "run_plan"]
 
 
 @jit
@@ -139,3 +140,13 @@ def argsort_stable(keys):
         idx, tmp = tmp, idx
         width *= 2
     return idx
+
+
+@jit(inline="always")
+def first_index(a, n, value):
+    """The first ``j < n`` with ``a[j] == value``, or -1 (a linear scan: the id lists it serves
+    hold a handful of entries)."""
+    for j in range(n):
+        if a[j] == value:
+            return j
+    return -1
