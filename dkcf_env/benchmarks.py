@@ -46,14 +46,14 @@ def _floor_loop(env, data: mujoco.MjData, periods: int, ctrl: np.ndarray | None 
     return time.perf_counter() - t0
 
 
-def _explorer_loop(sc: Scenario, seed: int) -> tuple[float, mujoco.MjData, np.ndarray]:
-    """One episode of env + explorers alone (no agents, no recording): what every episode
-    costs before any tracking.
+def _explorer_loop(sc: Scenario, seed: int) -> tuple[mujoco.MjData, np.ndarray]:
+    """The start state and the wheel commands of seed ``seed``'s episode, from one episode of
+    env + explorers alone (untimed).
 
     Returns:
-        (wall seconds, a copy of the MjData right after reset, (periods, nu) wheel commands the
-        env applied each period); the explorer never sees tracks, so these are the commands
-        and the start state of every variant's episode of this seed.
+        (a copy of the MjData right after reset, (periods, nu) wheel commands the env applied
+        each period); the explorer never sees tracks, so these are the commands and the start
+        state of every variant's episode of this seed.
     """
     import copy
 
@@ -62,19 +62,17 @@ def _explorer_loop(sc: Scenario, seed: int) -> tuple[float, mujoco.MjData, np.nd
 
     env = parallel_env(scenario=sc)
     try:
-        t0 = time.perf_counter()
         obs, _ = env.reset(seed=seed)
         start = copy.copy(env.data)
         policies = make_explorers(env)
         explorers = [(a, policies[a]) for a in env.possible_agents]
         ctrl = []
-        while env.agents:  # stepped as run_episode steps the env
+        while env.agents:
             obs, *_ = env.unwrapped.step_validated([p(obs[a]) for a, p in explorers])
             ctrl.append(env.data.ctrl.copy())
-        wall = time.perf_counter() - t0
     finally:
         env.close()
-    return wall, start, np.array(ctrl)
+    return start, np.array(ctrl)
 
 
 def env_vs_floor(seconds: float = 10.0, scenario: str | Scenario = "paper", rounds: int = 7,
@@ -165,12 +163,13 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
         ``ratio_median``, ``episode_s`` and ``episode_s_median`` (wall s of one episode),
         ``replay_s`` (best wall s of :func:`~dkcf_env.rollout.replay` of the episode with the
         same variant: the agents, network, recording and scoring without the simulation),
-        ``explorer_ratio`` (env + explorers alone, no agents, per period / floor: the ratio
-        the pipeline would have with agents that cost nothing),
+        ``explorer_ratio`` (:func:`~dkcf_env.rollout.simulate` alone, the episode's first
+        phase: env, explorers and the recording of observations, no agents; per period /
+        floor: the ratio the pipeline would have with agents that cost nothing),
         ``realtime_factor`` (simulated s per wall s, best round) and ``periods``.
     """
     from dkcf_env.env import parallel_env
-    from dkcf_env.rollout import make_scenario, replay, run_episode
+    from dkcf_env.rollout import make_scenario, replay, run_episode, simulate
 
     sc = make_scenario(scenario, seconds)
     env = parallel_env(scenario=sc)
@@ -187,8 +186,10 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
             t0 = time.perf_counter()
             replay(res.recording, variant)
             replay_times.append(time.perf_counter() - t0)
-            wall, start, ctrl = _explorer_loop(sc, seed + k)
-            explore_times.append(wall)
+            t0 = time.perf_counter()
+            simulate(sc, seed + k)
+            explore_times.append(time.perf_counter() - t0)
+            start, ctrl = _explorer_loop(sc, seed + k)
             floor_times.append(_floor_loop(env, start, len(ctrl), ctrl) * periods / len(ctrl))
     finally:
         env.close()
@@ -221,7 +222,7 @@ def pipeline_vs_floor(seconds: float = 120.0, scenario: str | Scenario = "paper"
               f"{out['floor_ms_per_step']:.3f} ms/step")
         print(f"ratio pipeline/floor: {out['ratio']:.2f} best, {out['ratio_median']:.2f} median "
               "(target <= 2)")
-        print(f"ratio (env + explorers, no agents)/floor: {out['explorer_ratio']:.2f} "
+        print(f"ratio (simulate: env + explorers, no agents)/floor: {out['explorer_ratio']:.2f} "
               "(the pipeline's ratio if tracking cost nothing)")
     return out
 
