@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import sys
 
-from dkcf_env.cli import run_benchmarks
+from dkcf_env.harness.cli import run_benchmarks
 
 if __name__ == "__main__":
     sys.exit(run_benchmarks(sys.argv[1:]))

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from dkcf_env.policies import run_explorer_episode
+from dkcf_env.world.policies import run_explorer_episode
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from trackers.alignment import rotation
+from trackers.fusion.alignment import rotation
 from trackers.synthetic import StreamSpec, make_stream
 from trackers.tracks import TrackSet
 

@@ -1,9 +1,9 @@
 """Speed benchmarks of the perception/tracking hot paths, each measured side by side with its
 reference implementation in one run (ratios, not absolute times, are what carry over).
 
-* :func:`dbscan_vs_sklearn` -- :func:`trackers.dbscan.dbscan` against
+* :func:`dbscan_vs_sklearn` -- :func:`trackers.perception.dbscan.dbscan` against
   ``sklearn.cluster.DBSCAN`` on synthetic 360-beam scans (labels checked equal).
-* :func:`tracker_vs_stonesoup` -- :class:`trackers.tracker.LocalTracker` against Stone Soup's
+* :func:`tracker_vs_stonesoup` -- :class:`trackers.perception.tracker.LocalTracker` against Stone Soup's
   standard pipeline (Kalman predictor/updater with a constant-velocity model, Mahalanobis
   ``DistanceHypothesiser``, ``GNNWith2DAssignment``, ``MultiMeasurementInitiator``, a
   time-steps deleter) on identical detection streams, with MOTA (py-motmetrics) of both.
@@ -21,8 +21,8 @@ from types import ModuleType
 
 import numpy as np
 
-from trackers.dbscan import dbscan
-from trackers.tracker import DEFAULT_TRACKER, LocalTracker, TrackerConfig
+from trackers.perception.dbscan import dbscan
+from trackers.perception.tracker import DEFAULT_TRACKER, LocalTracker, TrackerConfig
 from trackers.tracks import TrackSet
 
 __all__ = ["dbscan_vs_sklearn", "tracker_vs_stonesoup"]
@@ -110,7 +110,7 @@ def _stonesoup_tracker(scans, accel_var: float, dt: float, cfg: TrackerConfig):
     from stonesoup.types.state import GaussianState
     from stonesoup.updater.kalman import KalmanUpdater
 
-    from trackers.association import gate_threshold
+    from trackers.perception.association import gate_threshold
 
     # Stone Soup's CV model is the continuous white-noise acceleration one; its spectral
     # density q_c = accel_var * dt gives the same velocity-noise variance per period.

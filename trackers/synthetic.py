@@ -48,7 +48,7 @@ class StreamSpec:
         length: (min, max) segment length, m, uniform ("lines" motion).
         clearance: minimum distance between any two segments, m ("lines" motion).
         accel_std: 0 -> "lines" motion; > 0 -> targets follow the discrete white-noise
-            acceleration model of :mod:`trackers.kalman` with this acceleration standard
+            acceleration model of :mod:`trackers.perception.kalman` with this acceleration standard
             deviation (m/s^2), starting at random positions in ``area`` and random headings.
     """
 

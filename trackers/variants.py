@@ -1,10 +1,12 @@
 """Named tracking variants: each name maps to a frozen configuration of parts.
 
-A variant is data (:class:`VariantConfig`): the factory of its agent class and the frozen
-configs of its parts (detector, tracker, aligner, consensus rule, weight rule). Adding a
-variant is one entry in :data:`VARIANTS`, not a subclass. A factory is called as
-``factory(name, variant, *, beam_angles, range_max)`` and returns a
-:class:`~trackers.agent.TrackingAgent`; it reads the parts it needs from ``variant``.
+A variant is data (:class:`VariantConfig`): the factory of its agent (usually the agent class
+itself) and the frozen configs of its parts (detector, tracker, aligner, consensus rule, weight
+rule). Adding a variant is one entry in :data:`VARIANTS`, not a subclass. The registry builds
+agents, the agents know nothing of it: :func:`make_agent` calls
+``factory(name, beam_angles=..., range_max=..., **parts)`` with the parts the variant sets
+(those that are not None) as keyword arguments, and gets a
+:class:`~trackers.protocol.TrackingAgent`.
 
 Overrides given to :func:`make_agent` change parts without touching the registry:
 
@@ -22,11 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from trackers.agent import LocalAgent, TrackingAgent
-from trackers.alignment import AlignerConfig
-from trackers.detection import DetectorConfig
-from trackers.fusion import ConsensusConfig, FusionAgent, WeightConfig
-from trackers.tracker import TrackerConfig
+from trackers.fusion.agent import ConsensusConfig, FusionAgent, WeightConfig
+from trackers.fusion.alignment import AlignerConfig
+from trackers.perception.agent import LocalAgent
+from trackers.perception.detection import DetectorConfig
+from trackers.perception.tracker import TrackerConfig
+from trackers.protocol import TrackingAgent
 
 __all__ = ["PARTS", "VARIANTS", "VariantConfig", "configure", "make_agent", "variant_names"]
 
@@ -51,7 +54,8 @@ class VariantConfig:
     """One tracking pipeline.
 
     Attributes:
-        factory: builds the agent: ``factory(name, variant, *, beam_angles, range_max)``.
+        factory: builds the agent: ``factory(name, *, beam_angles, range_max, **parts)``
+            with the parts set below (not None) as keywords; an agent class is one.
         detector: scan -> detections parameters.
         tracker: local tracker thresholds.
         aligner: frame-alignment config (fusion variants), None when unused.
@@ -73,17 +77,17 @@ class VariantConfig:
 VARIANTS: Mapping[str, VariantConfig] = MappingProxyType(
     {
         "local": VariantConfig(
-            factory=LocalAgent.from_variant,
+            factory=LocalAgent,
             description="single-robot detection + KF/GNN tracking, no communication",
         ),
         "dkcf": VariantConfig(
-            factory=FusionAgent.from_variant,
+            factory=FusionAgent,
             aligner=AlignerConfig(),
             consensus=ConsensusConfig(rule="dkcf"),
             description="standard DKCF (paper) with MOTLEE frame alignment",
         ),
         "dkcf-adaptive": VariantConfig(
-            factory=FusionAgent.from_variant,
+            factory=FusionAgent,
             aligner=AlignerConfig(),
             consensus=ConsensusConfig(rule="adaptive",
                                       extension_min_weight=ADAPTIVE_EXTENSION_WEIGHT),
@@ -92,7 +96,7 @@ VARIANTS: Mapping[str, VariantConfig] = MappingProxyType(
             "untrusted neighbours left out of the field-of-view extension",
         ),
         "dkcf-adaptive-tc": VariantConfig(
-            factory=FusionAgent.from_variant,
+            factory=FusionAgent,
             aligner=AlignerConfig(),
             consensus=ConsensusConfig(rule="adaptive", time_compensation=True,
                                       extension_min_weight=ADAPTIVE_EXTENSION_WEIGHT),
@@ -100,7 +104,7 @@ VARIANTS: Mapping[str, VariantConfig] = MappingProxyType(
             description="adaptive DKCF with neighbour estimates predicted to the receive time",
         ),
         "dkcf-adaptive-info": VariantConfig(
-            factory=FusionAgent.from_variant,
+            factory=FusionAgent,
             aligner=AlignerConfig(),
             consensus=ConsensusConfig(rule="adaptive", weight_information=True,
                                       extension_min_weight=ADAPTIVE_EXTENSION_WEIGHT),
@@ -109,7 +113,7 @@ VARIANTS: Mapping[str, VariantConfig] = MappingProxyType(
             "of less trusted neighbours",
         ),
         "ci": VariantConfig(
-            factory=FusionAgent.from_variant,
+            factory=FusionAgent,
             aligner=AlignerConfig(),
             consensus=ConsensusConfig(rule="ci"),
             description="covariance intersection of own and aligned neighbour tracks (baseline)",
@@ -189,4 +193,5 @@ def make_agent(
             sensor arguments (from the agent).
     """
     cfg = configure(variant, **overrides)
-    return cfg.factory(name, cfg, beam_angles=beam_angles, range_max=range_max)
+    parts = {p: getattr(cfg, p) for p in PARTS if getattr(cfg, p) is not None}
+    return cfg.factory(name, beam_angles=beam_angles, range_max=range_max, **parts)

@@ -1,0 +1,624 @@
+"""One episode of the experiment: env + explorer + one tracking agent per robot + the network.
+
+An episode runs in two phases over the same control periods, frame ``k`` at simulated time
+``t = k * control_period``:
+
+1. **Simulate** (:func:`simulate`): the explorer picks each robot's command from its own
+   observation only and the env steps; ground truth and every robot's observation (lidar scan,
+   believed pose and covariance) are recorded frame by frame.
+2. **Track**: for every frame in order, every agent observes its robot's recorded observation,
+   every agent's outbox message is broadcast on :class:`dkcf_env.world.network.Network`, every agent
+   fuses what the network delivers to it by ``t`` (late messages arrive later), and detections,
+   local and global tracks and message counters are recorded.
+
+This is the interleaved loop (observe, send, deliver, fuse, step) with its two halves run one
+after the other: the explorer never sees tracks, so the physics does not depend on the agents
+and no agent sees anything of a later frame; the tracks are the interleaved loop's, bit for
+bit. Running the phases apart keeps MuJoCo's and the agents' working sets out of each other's
+caches, which makes an episode about a fifth cheaper.
+
+Every random stream (sensor noise, localization, network, policy) is a child of the episode
+seed, so for one scenario and seed every variant sees bit-identical scans and poses:
+comparisons between variants are paired.
+
+:func:`replay` runs any variant on the detections of a :class:`Recording` without simulating
+again (same poses, same network realisation), which makes variant sweeps over a fixed set of
+episodes cheap and exactly paired.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from dkcf_env.harness.metrics import score
+from dkcf_env.harness.recording import VIEWS, DetectionLog, Recording, TrackLog
+from dkcf_env.world.network import Network
+from dkcf_env.world.scenario import Scenario, get_scenario
+from dkcf_env.world.seeding import network_rng
+from trackers.fusion.messages import position_sigma
+from trackers.perception.observation import parsed_frames
+from trackers.perception.static_map import StaticMap
+from trackers.variants import make_agent
+
+MESSAGE_COUNTERS = ("sent", "delivered", "rejected")
+#: the recording's arrays of truth and observations (written while simulating only)
+_TRUTH = ("t", "object_ids", "object_pos", "object_vel", "visible", "true_pose", "pose",
+          "pose_cov", "scans")
+
+__all__ = ["EpisodeResult", "Recording", "Simulation", "detection_key", "make_scenario",
+           "replay", "run_episode", "run_variants", "simulate", "track"]
+
+
+@dataclass
+class EpisodeResult:
+    """What :func:`run_episode` returns.
+
+    Attributes:
+        scenario: scenario name. variant: tracker variant. seed: episode seed.
+        metrics: one row per (robot, view) for view in ("local", "global"), see
+            :func:`dkcf_env.harness.metrics.score` (keys robot, view, mota, motp, idf1, idsw, fp, fn,
+            gt, gospa, nees, ...), plus ``variant`` and ``seed``.
+        recording: the :class:`Recording` (None when ``record=False``).
+        agent_stats: each agent's counters at the end (messages rejected by reason, ...).
+        frames: ``{frame index: (H, W, 3) uint8 top-down image}`` for the frames asked for
+            with ``capture``; empty otherwise.
+        world_to_pixel: the camera's world (m) -> pixel (column, row) mapping of ``frames``.
+    """
+
+    scenario: str
+    variant: str
+    seed: int
+    metrics: list[dict]
+    recording: Recording | None
+    agent_stats: dict[str, dict] = field(default_factory=dict)
+    frames: dict[int, np.ndarray] = field(default_factory=dict)
+    world_to_pixel: Any = None
+
+
+def make_scenario(
+    scenario: str | Scenario = "paper",
+    seconds: float | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> Scenario:
+    """Resolve a preset name or Scenario, then apply ``seconds`` and dotted ``overrides``."""
+    sc = get_scenario(scenario)
+    changes = dict(overrides or {})
+    if seconds is not None:
+        changes["seconds"] = seconds
+    return sc.with_overrides(changes) if changes else sc
+
+
+class _Recorder:
+    """Accumulates one episode frame by frame: the truth and observations copied into
+    preallocated arrays as each frame arrives (so later changes to the caller's arrays cannot
+    reach the recording); agents' outputs in per-frame lists."""
+
+    def __init__(self, agents: Sequence[str], n_frames: int, n_objects: int, n_beams: int):
+        n = len(agents)
+        self.agents = list(agents)
+        self.n_frames = n_frames
+        self.t = np.zeros(n_frames)
+        self.object_ids = np.zeros(n_objects, np.int64)
+        self.object_pos = np.zeros((n_frames, n_objects, 2))
+        self.object_vel = np.zeros((n_frames, n_objects, 2))
+        self.visible = np.zeros((n_frames, n, n_objects), bool)
+        self.true_pose = np.zeros((n_frames, n, 3))
+        self.pose = np.zeros((n_frames, n, 3))
+        self.pose_cov = np.zeros((n_frames, n, 3, 3))
+        self.scans = np.zeros((n_frames, n, n_beams), np.float32)
+        # per agent: (name, true_pose, pose, pose_cov, scans, visible) views (frame-major)
+        self._rows = [(a, self.true_pose[:, i], self.pose[:, i], self.pose_cov[:, i],
+                       self.scans[:, i], self.visible[:, i]) for i, a in enumerate(agents)]
+        self._columns: dict[int, int] | None = None  # object id -> column, from the first frame
+        self._identity = False  # the first frame's ids are 0..M-1 (columns == ids)
+        self._last_ids: np.ndarray | None = None
+        self._init_outputs()
+
+    def _init_outputs(self) -> None:
+        """Empty agent outputs: detections, tracks and message counters."""
+        agents = self.agents
+        self.det_z = {a: [] for a in agents}
+        self.det_R = {a: [] for a in agents}
+        self.tracks = {(a, v): [] for a in agents for v in VIEWS}
+        self.messages = {c: np.zeros((self.n_frames, len(agents)), np.int64)
+                         for c in MESSAGE_COUNTERS}
+        # per frame from 0: the message counters (MESSAGE_COUNTERS in order, one per agent
+        # each), flat, written into ``messages`` by finish()
+        self.counts: list[int] = []
+        # per agent: the append methods of its detection z, R and local / global track lists
+        self._logs = {a: (self.det_z[a].append, self.det_R[a].append,
+                          self.tracks[(a, "local")].append, self.tracks[(a, "global")].append)
+                      for a in agents}
+
+    def with_fresh_outputs(self) -> _Recorder:
+        """A recorder sharing this one's truth and observation arrays (which tracking never
+        writes) with empty agent outputs: one per variant tracked on one simulation."""
+        out = copy.copy(self)
+        out._init_outputs()
+        return out
+
+    def truth(self, k: int, t: float, obs: Mapping | None, infos: Mapping | None,
+              frame: tuple | None = None) -> None:
+        """Copy frame ``k``'s truth and observations into the arrays (object ids and their
+        columns from the first agent's infos: ids of the last frame, columns of the first).
+        With ``frame`` (what the env's ``step_frame`` returns) they come from its arrays
+        instead and ``obs`` / ``infos`` are not read."""
+        if frame is None:
+            objects = infos[self.agents[0]]["objects"]
+            ids, pos, vel = objects["ids"], objects["pos"], objects["vel"]
+        else:
+            _, poses, banks, ids, pos, vel = frame
+        if self._columns is None:
+            self._columns = {int(o): j for j, o in enumerate(ids)}
+            self._identity = all(o == j for o, j in self._columns.items())
+        self._last_ids = ids
+        self.t[k] = t
+        self.object_pos[k] = pos
+        self.object_vel[k] = vel
+        identity, columns = self._identity, self._columns
+        if frame is not None:
+            self.true_pose[k] = poses
+            visible = self.visible[k]
+            for members, ranges, buf, vis_ids, counts in banks:
+                if len(banks) == 1:  # one bank: its rows are the agents in order
+                    self.pose[k] = buf[:, :3]
+                    self.pose_cov[k] = buf[:, 3:12].reshape(-1, 3, 3)
+                    self.scans[k] = ranges
+                else:
+                    self.pose[k, members] = buf[:, :3]
+                    self.pose_cov[k, members] = buf[:, 3:12].reshape(-1, 3, 3)
+                    self.scans[k, members] = ranges
+                for j, c in enumerate(counts):
+                    if c:
+                        vis = vis_ids[j, :c]
+                        visible[members[j]][
+                            vis if identity else [columns[int(v)] for v in vis.tolist()]] = True
+            return
+        for a, true_pose, pose, pose_cov, scans, visible in self._rows:
+            o, info = obs[a], infos[a]
+            true_pose[k] = info["true_pose"]
+            pose[k] = o["pose"]
+            pose_cov[k] = o["pose_cov"]
+            scans[k] = o["scan"]
+            vis = info["visible"]
+            if len(vis):  # visible[k][...], not visible[k, ...]: numpy's mixed int / array
+                # indexing costs a microsecond more
+                visible[k][vis if identity else [columns[int(v)] for v in vis.tolist()]] = True
+
+    def frame_logger(self, agents: Mapping) -> Callable[[], None]:
+        """A function that appends every agent's detections and local / global tracks of the
+        current frame (the agents' methods looked up once)."""
+        logs = self._logs
+        rows = [(agent.last_detections, agent.local_tracks, agent.global_tracks, *logs[a])
+                for a, agent in agents.items()]
+
+        def log() -> None:
+            for last_detections, local_tracks, global_tracks, det_z, det_R, local, global_ in rows:
+                z, R = last_detections()
+                det_z(np.asarray(z, float).reshape(-1, 2))
+                det_R(np.asarray(R, float).reshape(-1, 2, 2))
+                # the arrays, not the TrackSet: a tuple of arrays is no object for the GC to
+                # follow (a TrackSet is, and thousands of them kept make it scan everything)
+                s = local_tracks()
+                local((s.ids, s.x, s.P))
+                s = global_tracks()
+                global_((s.ids, s.x, s.P))
+
+        return log
+
+    def seal(self) -> None:
+        """The truth and observations are complete: write the object ids and make those
+        arrays read-only (every recording tracked on them shares them)."""
+        if self._last_ids is not None:
+            self.object_ids[:] = self._last_ids
+            self._last_ids = None
+        for name in _TRUTH:
+            getattr(self, name).setflags(write=False)
+
+    def finish(self, scenario: Scenario, variant: str, seed: int) -> Recording:
+        if self._last_ids is not None:
+            self.object_ids[:] = self._last_ids
+        if self.counts:
+            n = len(self.agents)
+            counts = np.array(self.counts, np.int64).reshape(-1, len(MESSAGE_COUNTERS), n)
+            for j, c in enumerate(MESSAGE_COUNTERS):
+                self.messages[c][: len(counts)] = counts[:, j]
+        return Recording(
+            scenario_name=scenario.name,
+            variant=variant,
+            seed=int(seed),
+            dt=scenario.physics.control_period,
+            agents=self.agents,
+            t=self.t,
+            object_ids=self.object_ids,
+            object_pos=self.object_pos,
+            object_vel=self.object_vel,
+            visible=self.visible,
+            true_pose=self.true_pose,
+            pose=self.pose,
+            pose_cov=self.pose_cov,
+            scans=self.scans,
+            detections={
+                a: DetectionLog.from_frames(self.det_z[a], self.det_R[a]) for a in self.agents
+            },
+            tracks={key: TrackLog.from_frames(f) for key, f in self.tracks.items()},
+            messages=self.messages,
+            scenario=_plain(scenario.to_dict()),
+        )
+
+
+@functools.lru_cache(maxsize=8)
+def static_map_of(scenario: Scenario) -> StaticMap:
+    """The arena's static structure as the robots' map: the four interior wall faces, every box's
+    faces and every pillar, in the world frame (which is each robot's map frame at t = 0).
+
+    The map of a scenario is made once (the last few are kept): equal scenarios share one
+    :class:`StaticMap`, which is immutable, with its lookup grids built on its first scan."""
+    arena = scenario.arena
+    hx, hy = arena.half_extent
+    corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+    walls = np.stack([corners, np.roll(corners, -1, axis=0)], axis=1)
+    boxes = [[*b.center, *b.half_size, b.yaw] for b in arena.boxes]
+    circles = [[*c.center, c.radius] for c in arena.cylinders]
+    return StaticMap.from_boxes(boxes=boxes, circles=circles, walls=walls)
+
+
+def _make_agents(sc: Scenario, agents: Sequence[str], variant: str, use_map: bool,
+                 agent_overrides: Mapping[str, Any] | None) -> dict:
+    """One ``variant`` agent per robot; the detector gets the arena map unless ``use_map`` is
+    False; ``agent_overrides`` (make_agent keywords) come last and win."""
+    from dkcf_env.world.lidar import beam_angles
+
+    kw: dict[str, Any] = {"detector__static_map": static_map_of(sc)} if use_map else {}
+    kw.update(agent_overrides or {})
+    return {
+        a: make_agent(variant, a, beam_angles=beam_angles(sc.robots[i].lidar),
+                      range_max=sc.robots[i].lidar.range_max, **kw)
+        for i, a in enumerate(agents)
+    }  # fmt: skip
+
+
+def _plain(node: Any) -> Any:
+    """The scenario dict as JSON-ready data (tuples -> lists, numpy scalars -> Python floats).
+
+    Infinite values stay floats: Python's json writes and reads them as ``Infinity``.
+    """
+    if isinstance(node, Mapping):
+        return {str(k): _plain(v) for k, v in node.items()}
+    if isinstance(node, (list, tuple)):
+        return [_plain(v) for v in node]
+    if isinstance(node, np.generic):
+        return node.item()
+    return node
+
+
+def _communicate(k: int, t: float, items: Sequence[tuple], network,
+                 counts: list | None) -> None:
+    """Outbox -> network -> deliver -> fuse for every agent at frame ``k``: ``items`` are
+    :func:`_agent_items` of the agents; ``counts`` (None: not recorded) receives the frame's
+    message counters, :data:`MESSAGE_COUNTERS` in order, one per agent each."""
+    sent = [0] * len(items)
+    for i, (a, agent, counted) in enumerate(items):
+        msg = agent.outbox(t)
+        if msg is not None:
+            network.send(a, msg, t)
+            sent[i] = 1
+    delivered_n, rejected = [], []
+    for a, agent, counted in items:
+        delivered = network.deliver(a, t)
+        before = int(agent.messages_rejected) if counted else _rejected(agent)
+        agent.fuse(delivered, t)
+        delivered_n.append(len(delivered))
+        rejected.append((int(agent.messages_rejected) if counted else _rejected(agent)) - before)
+    if counts is not None:  # flat ints: no per-frame container for the GC to keep track of
+        counts += sent
+        counts += delivered_n
+        counts += rejected
+
+
+def _agent_items(agents: Mapping) -> list[tuple]:
+    """``(name, agent, counted)`` per agent, ``counted`` when it has the cheap
+    ``messages_rejected`` counter (see :func:`_rejected`)."""
+    return [(a, agent, getattr(agent, "messages_rejected", None) is not None)
+            for a, agent in agents.items()]
+
+
+def _rejected(agent) -> int:
+    """Messages ``agent`` rejected so far: the sum of its ``messages_rejected*`` counters (read
+    from a cheap ``messages_rejected`` attribute when the agent has one)."""
+    n = getattr(agent, "messages_rejected", None)
+    if n is not None:
+        return int(n)
+    return int(sum(v for k, v in agent.stats.items() if k.startswith("messages_rejected")))
+
+
+@dataclass
+class Simulation:
+    """Phase 1 of an episode (:func:`simulate`): the physics, explorers and sensors of a whole
+    episode, recorded, with no agents. Track it with :func:`track`, once per variant.
+
+    Attributes:
+        scenario: the resolved :class:`Scenario`. seed: the episode seed.
+        frames: ``{frame index: (H, W, 3) uint8 top-down image}`` captured while simulating.
+        world_to_pixel: the camera's world (m) -> pixel (column, row) mapping of ``frames``.
+    """
+
+    scenario: Scenario
+    seed: int
+    frames: dict[int, np.ndarray]
+    world_to_pixel: Any
+    _recorder: _Recorder = field(repr=False)
+
+    @property
+    def n_frames(self) -> int:
+        """Control periods (frames) simulated."""
+        return self._recorder.n_frames
+
+
+def simulate(
+    scenario: str | Scenario = "paper",
+    seed: int = 0,
+    seconds: float | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    capture: Callable[[int, int], bool] | None = None,
+) -> Simulation:
+    """Simulate one episode's world without agents: env + one explorer per robot, every frame's
+    truth and observations recorded (phase 1 of :func:`run_episode`).
+
+    Args:
+        scenario: preset name ("paper", "empty") or a :class:`Scenario`.
+        seed: episode seed; the whole episode is a function of (scenario, seed).
+        seconds: episode length override (s of simulated time).
+        overrides: dotted scenario overrides, e.g. ``{"network.latency_mean": 0.3}``.
+        capture: ``capture(k, n_frames) -> bool`` selects frames to render top-down into
+            ``Simulation.frames`` (rendering never changes the episode).
+    """
+    from dkcf_env.world.env import parallel_env
+    from dkcf_env.world.policies import ExplorerPolicy
+
+    sc = make_scenario(scenario, seconds, overrides)
+    env = parallel_env(scenario=sc, render_mode="rgb_array" if capture else None)
+    frames: dict[int, np.ndarray] = {}
+    world_to_pixel = None
+    try:
+        obs, infos = env.reset(seed=seed)
+        u = env.unwrapped
+        names = env.possible_agents  # all live until the truncating step, which is not taken
+        explorers = [(a, ExplorerPolicy(sc, a, u.policy_rng(a))) for a in names]
+        n_frames = sc.max_cycles
+        rec = _Recorder(names, n_frames, len(sc.objects), len(u.lidar_angles))
+        first = names[0]
+        policies = [p for _, p in explorers]
+        # one lidar bank (the presets): robot i is row i of step_frame's arrays, which the
+        # explorers and the recorder read without the obs / infos dicts
+        trusted = len(u.lidar_banks) == 1
+        frame = None
+        for k in range(n_frames):
+            if frame is None:
+                rec.truth(k, float(infos[first]["t"]), obs, infos)
+            else:
+                rec.truth(k, frame[0], None, None, frame)
+            if capture is not None and capture(k, n_frames):
+                frames[k] = env.render()
+                world_to_pixel = u.renderer.world_to_pixel
+            if k + 1 < n_frames:
+                if not trusted:
+                    # the explorers' own actions: finite (2,) float32, one per robot in order
+                    obs, _, _, _, infos = u.step_trusted([p(obs[a]) for a, p in explorers])
+                    continue
+                if frame is None:
+                    scans = [obs[a]["scan"] for a in names]
+                    beliefs = [obs[a]["pose"].tolist() for a in names]
+                else:
+                    _, scans, buf, _, _ = frame[2][0]
+                    beliefs = buf[:, :3].tolist()
+                frame = u.step_frame([p.command(s, *b).tolist()
+                                      for p, s, b in zip(policies, scans, beliefs)])
+    finally:
+        env.close()
+    rec.seal()
+    return Simulation(sc, int(seed), frames, world_to_pixel, rec)
+
+
+def _track_frames(sc: Scenario, seed: int, rec: _Recorder, agents: Mapping,
+                  observe: Callable[[int, float], None], positions_trusted: bool) -> None:
+    """Phase 2: for every frame ``k`` of ``rec`` in order, ``observe(k, t)`` feeds the agents,
+    then the network (realised from ``seed``, as the env's) carries their messages and every
+    agent fuses; the agents' outputs go into ``rec``. Robot positions for the network come from
+    ``rec.true_pose``, checked unless ``positions_trusted`` (the env's own poses)."""
+    network = Network(sc.network, sc.agents, network_rng(seed, len(sc.robots)))
+    names = rec.agents
+    true_pose = rec.true_pose
+    items = _agent_items(agents)
+    counts = rec.counts
+    agents_frame = rec.frame_logger(agents)
+    for k, t in enumerate(rec.t.tolist()):
+        observe(k, t)
+        if positions_trusted:
+            network.update_positions_trusted(true_pose[k])
+        else:
+            network.update_positions({a: true_pose[k, i, :2] for i, a in enumerate(names)})
+        _communicate(k, t, items, network, counts)
+        agents_frame()
+
+
+def _result(sc: Scenario, variant: str, seed: int, rec: _Recorder, agents: Mapping,
+            score_options: Mapping[str, Any] | None, record: bool) -> EpisodeResult:
+    """Score the tracked recorder ``rec`` and wrap it as an :class:`EpisodeResult`."""
+    recording = rec.finish(sc, variant, seed)
+    rows = _label(score(recording, **dict(score_options or {})), variant, seed)
+    stats = {a: dict(agents[a].stats) for a in agents}
+    return EpisodeResult(sc.name, variant, int(seed), rows, recording if record else None, stats)
+
+
+def track(
+    simulation: Simulation,
+    variant: str = "dkcf-adaptive",
+    record: bool = True,
+    agent_overrides: Mapping[str, Any] | None = None,
+    score_options: Mapping[str, Any] | None = None,
+    use_map: bool = True,
+) -> EpisodeResult:
+    """Run one ``variant`` agent per robot on a :class:`Simulation` and score it (phase 2 of
+    :func:`run_episode`): every frame, each agent observes its robot's recorded scan, pose and
+    pose covariance, then messages travel and are fused. The simulation is not changed, so
+    one simulation can be tracked by any number of variants, each getting the result of its
+    own :func:`run_episode`.
+
+    Args: as :func:`run_episode`'s.
+    """
+    agents = _make_agents(simulation.scenario, simulation.scenario.agents, variant, use_map,
+                          agent_overrides)
+    return _track(simulation, agents, variant, record, score_options)
+
+
+def _track(simulation: Simulation, agents: Mapping, variant: str, record: bool,
+           score_options: Mapping[str, Any] | None) -> EpisodeResult:
+    """:func:`track` with the agents made (one per robot, in the scenario's agent order)."""
+    sc, seed = simulation.scenario, simulation.seed
+    rec = simulation._recorder.with_fresh_outputs()
+    n_beams = rec.scans.shape[2]
+    # the env's observations, parsed once as a whole (the same arrays observe() would parse
+    # from each frame; observe() takes a ParsedObservation as parsed)
+    rows = [(agents[a].observe,
+             parsed_frames(rec.scans[:, i], rec.pose[:, i], rec.pose_cov[:, i], n_beams, a))
+            for i, a in enumerate(rec.agents)]
+
+    def observe(k: int, t: float) -> None:
+        for agent_observe, frame in rows:
+            agent_observe(frame(k), t)
+
+    _track_frames(sc, seed, rec, agents, observe, positions_trusted=True)
+    res = _result(sc, variant, seed, rec, agents, score_options, record)
+    res.frames, res.world_to_pixel = simulation.frames, simulation.world_to_pixel
+    return res
+
+
+def run_episode(
+    scenario: str | Scenario = "paper",
+    variant: str = "dkcf-adaptive",
+    seed: int = 0,
+    seconds: float | None = None,
+    record: bool = True,
+    overrides: Mapping[str, Any] | None = None,
+    agent_overrides: Mapping[str, Any] | None = None,
+    score_options: Mapping[str, Any] | None = None,
+    capture: Callable[[int, int], bool] | None = None,
+    use_map: bool = True,
+) -> EpisodeResult:
+    """Simulate one episode with one ``variant`` agent per robot and score it:
+    :func:`simulate`, then :func:`track` (see the module docstring for why in two phases).
+
+    Args:
+        scenario: preset name ("paper", "empty") or a :class:`Scenario`.
+        variant: a name from :func:`trackers.variants.variant_names`.
+        seed: episode seed; the whole episode is a function of (scenario, seed).
+        seconds: episode length override (s of simulated time).
+        record: keep the :class:`Recording` in the result (metrics are computed either way).
+        overrides: dotted scenario overrides, e.g. ``{"network.latency_mean": 0.3}``.
+        agent_overrides: keyword overrides passed to :func:`trackers.variants.make_agent`.
+        score_options: keyword options of :func:`dkcf_env.harness.metrics.score`.
+        capture: ``capture(k, n_frames) -> bool`` selects frames to render top-down into
+            ``EpisodeResult.frames`` (rendering never changes the episode).
+        use_map: give each robot's detector the arena's static structure
+            (:func:`static_map_of`) so lidar points on walls and obstacles are not clustered
+            as objects (the robots of the paper localize in a map). Default True.
+    """
+    sc = make_scenario(scenario, seconds, overrides)
+    # the agents first: a bad variant or override fails before anything is simulated
+    agents = _make_agents(sc, sc.agents, variant, use_map, agent_overrides)
+    return _track(simulate(sc, seed, capture=capture), agents, variant, record, score_options)
+
+
+def _label(rows: list[dict], variant: str, seed: int) -> list[dict]:
+    return [{"variant": variant, "seed": int(seed), **r} for r in rows]
+
+
+def replay(
+    recording: Recording,
+    variant: str,
+    agent_overrides: Mapping[str, Any] | None = None,
+    score_options: Mapping[str, Any] | None = None,
+    use_map: bool = True,
+) -> EpisodeResult:
+    """Run ``variant`` on the detections and poses of ``recording`` without re-simulating.
+
+    The agents receive the recorded detections (``observe_detections``) with the position
+    sigma of the recorded pose covariance, and messages travel on a network realised from the
+    recording's seed exactly as in the original run, so replaying a recording with its own
+    variant reproduces its tracks.
+    The returned recording shares the ground truth and poses of ``recording``.
+    """
+    sc = Scenario.from_dict(recording.scenario)
+    agents = _make_agents(sc, recording.agents, variant, use_map, agent_overrides)
+    rec = _Recorder(recording.agents, recording.n_frames, len(recording.object_ids),
+                    recording.scans.shape[2])
+    rows = [(agents[a], recording.detections[a].at, recording.pose_cov[:, i])
+            for i, a in enumerate(recording.agents)]
+
+    def observe(k: int, t: float) -> None:
+        for agent, detections_at, pose_cov in rows:
+            z, R = detections_at(k)
+            agent.observe_detections(t, z, R, position_sigma(pose_cov[k]))
+
+    for name in _TRUTH:
+        setattr(rec, name, getattr(recording, name))  # shared, never written
+    _track_frames(sc, recording.seed, rec, agents, observe, positions_trusted=False)
+    return _result(sc, variant, recording.seed, rec, agents, score_options, record=True)
+
+
+def detection_key(variant: str) -> str:
+    """Variants with equal keys see bit-identical detections of a given episode (the repr of
+    their detector configuration; everything else about an episode is independent of the
+    variant), so one simulation serves them all through :func:`replay`. ValueError on an
+    unknown variant."""
+    from trackers.variants import configure
+
+    return repr(configure(variant).detector)
+
+
+def run_variants(
+    scenario: str | Scenario = "paper",
+    variants: Sequence[str] = ("local", "dkcf", "dkcf-adaptive"),
+    seed: int = 0,
+    seconds: float | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    capture: Callable[[int, int], bool] | None = None,
+) -> dict[str, EpisodeResult]:
+    """One episode per variant on one scenario and seed, simulated once.
+
+    The world is simulated once (:func:`simulate`): it does not depend on the trackers. The
+    first variant of each detector configuration is tracked on the simulation's scans
+    (:func:`track`); variants whose detector configurations are equal see bit-identical
+    detections, so the others are :func:`replay` ed on its recording. Either way every
+    variant gets the tracks and metrics of its own :func:`run_episode`. The captured
+    ``frames`` (top-down pictures of the world) are shared by all results.
+
+    Returns:
+        ``{variant: EpisodeResult}`` in the order of ``variants``; every result has its
+        recording.
+    """
+    variants = list(dict.fromkeys(variants))
+    if not variants:
+        raise ValueError("run_variants: variants is empty")
+    for variant in variants:
+        detection_key(variant)  # an unknown variant fails before anything is simulated
+    simulation = simulate(scenario, seed, seconds, overrides, capture)
+    tracked: dict[str, EpisodeResult] = {}  # repr(detector config) -> result tracked on scans
+    out: dict[str, EpisodeResult] = {}
+    for variant in variants:
+        key = detection_key(variant)
+        base = tracked.get(key)
+        if base is None:
+            out[variant] = tracked[key] = track(simulation, variant)
+        else:
+            res = replay(base.recording, variant)
+            res.frames, res.world_to_pixel = simulation.frames, simulation.world_to_pixel
+            out[variant] = res
+    return out
