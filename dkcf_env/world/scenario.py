@@ -1,4 +1,5 @@
-"""What a simulated world is made of: frozen configuration dataclasses and presets.
+"""What a simulated world is: the :class:`Scenario` (its parts from :mod:`dkcf_env.world.specs`,
+re-exported here), its TOML / dict forms and the presets.
 
 Frames and units: the arena is centred on the world origin, x east, y north, z up; metres,
 radians, seconds of simulated time, yaw in (-pi, pi]. Every dataclass validates itself on
@@ -27,7 +28,19 @@ from typing import Any
 
 from dkcf_env.world.localization import FixRegion, LocalizationSpec
 from dkcf_env.world.network import NetworkSpec
-from trackers.numerics.angles import wrap_exact
+from dkcf_env.world.specs import (
+    ROBOT_BODY_RADIUS,
+    Arena,
+    BoxObstacle,
+    CylinderObstacle,
+    LidarSpec,
+    ObjectPath,
+    PhysicsSpec,
+    RobotSpec,
+    check_number,
+    point_segment_distance,
+    set_field,
+)
 from trackers.numerics.checks import is_real
 
 if sys.version_info >= (3, 11):
@@ -51,371 +64,6 @@ __all__ = [
     "Scenario",
     "get_scenario",
 ]
-
-#: Radius (m) of the robot's chassis in assets/robot.xml; the footprint also includes the wheels.
-ROBOT_BODY_RADIUS = 0.14
-
-
-# ---------------------------------------------------------------------------- validation helpers
-def _num(name: str, value: object, *, lo: float | None = None, hi: float | None = None,
-         lo_open: bool = False, allow_inf: bool = False) -> float:
-    """Check a real number (finite unless allow_inf) inside [lo, hi] (lo open if lo_open)."""
-    if not is_real(value):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    v = float(value)
-    if math.isnan(v) or (math.isinf(v) and not allow_inf):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    if lo is not None and (v < lo or (lo_open and v == lo)):
-        raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {value!r}")
-    if hi is not None and v > hi:
-        raise ValueError(f"{name} must be <= {hi}, got {value!r}")
-    return v
-
-
-def _vec(name: str, value: object, n: int) -> tuple[float, ...]:
-    """Check a length-n sequence of finite numbers; return it as a float tuple."""
-    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
-        raise ValueError(f"{name} must be a sequence of {n} numbers, got {value!r}")
-    if len(value) != n:
-        raise ValueError(f"{name} must have {n} entries, got {value!r}")
-    return tuple(_num(f"{name}[{i}]", v) for i, v in enumerate(value))
-
-
-def _set(obj: object, name: str, value: object) -> None:
-    object.__setattr__(obj, name, value)
-
-
-# ---------------------------------------------------------------------------- geometry helpers
-def _point_segment_dist(p: tuple[float, float], a: tuple[float, float],
-                        b: tuple[float, float]) -> float:
-    ax, ay = a
-    dx, dy = b[0] - ax, b[1] - ay
-    ll = dx * dx + dy * dy
-    u = 0.0 if ll == 0.0 else min(1.0, max(0.0, ((p[0] - ax) * dx + (p[1] - ay) * dy) / ll))
-    return math.hypot(p[0] - ax - u * dx, p[1] - ay - u * dy)
-
-
-def _segments_intersect(a, b, c, d) -> bool:
-    def cross(o, p, q):
-        return (p[0] - o[0]) * (q[1] - o[1]) - (p[1] - o[1]) * (q[0] - o[0])
-
-    d1, d2 = cross(c, d, a), cross(c, d, b)
-    d3, d4 = cross(a, b, c), cross(a, b, d)
-    return (d1 * d2 < 0) and (d3 * d4 < 0)
-
-
-# ---------------------------------------------------------------------------- the dataclasses
-@dataclass(frozen=True)
-class BoxObstacle:
-    """A static box standing on the floor.
-
-    Attributes:
-        center: (x, y) of its centre in m.
-        half_size: (half length along its own x, half width along its own y) in m, each > 0.
-        yaw: rotation about z in rad. Default 0.
-        height: in m (> 0). Default 0.5.
-    """
-
-    center: tuple[float, float]
-    half_size: tuple[float, float]
-    yaw: float = 0.0
-    height: float = 0.5
-
-    def __post_init__(self) -> None:
-        _set(self, "center", _vec("BoxObstacle.center", self.center, 2))
-        hs = _vec("BoxObstacle.half_size", self.half_size, 2)
-        for i, v in enumerate(hs):
-            _num(f"BoxObstacle.half_size[{i}]", v, lo=0.0, lo_open=True)
-        _set(self, "half_size", hs)
-        _set(self, "yaw", wrap_exact(_num("BoxObstacle.yaw", self.yaw)))
-        _set(self, "height", _num("BoxObstacle.height", self.height, lo=0.0, lo_open=True))
-
-    def corners(self) -> tuple[tuple[float, float], ...]:
-        """The four footprint corners (x, y) in m, counter-clockwise."""
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        hx, hy = self.half_size
-        return tuple(
-            (self.center[0] + c * u - s * v, self.center[1] + s * u + c * v)
-            for u, v in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
-        )
-
-    def distance(self, p: tuple[float, float]) -> float:
-        """Distance in m from the point p to the footprint (0 inside)."""
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        dx, dy = p[0] - self.center[0], p[1] - self.center[1]
-        u, v = c * dx + s * dy, -s * dx + c * dy
-        ex = max(abs(u) - self.half_size[0], 0.0)
-        ey = max(abs(v) - self.half_size[1], 0.0)
-        return math.hypot(ex, ey)
-
-    def segment_distance(self, a: tuple[float, float], b: tuple[float, float]) -> float:
-        """Distance in m from the segment a-b to the footprint (0 when they touch or cross)."""
-        cs = self.corners()
-        edges = [(cs[i], cs[(i + 1) % 4]) for i in range(4)]
-        if self.distance(a) == 0.0 or any(_segments_intersect(a, b, e0, e1) for e0, e1 in edges):
-            return 0.0
-        return min(self.distance(a), self.distance(b),
-                   *(_point_segment_dist(cn, a, b) for cn in cs))
-
-
-@dataclass(frozen=True)
-class CylinderObstacle:
-    """A static upright cylinder (a pillar).
-
-    Attributes:
-        center: (x, y) in m.
-        radius: in m (> 0).
-        height: in m (> 0). Default 0.5.
-    """
-
-    center: tuple[float, float]
-    radius: float
-    height: float = 0.5
-
-    def __post_init__(self) -> None:
-        _set(self, "center", _vec("CylinderObstacle.center", self.center, 2))
-        _set(self, "radius", _num("CylinderObstacle.radius", self.radius, lo=0.0, lo_open=True))
-        _set(self, "height", _num("CylinderObstacle.height", self.height, lo=0.0, lo_open=True))
-
-    def distance(self, p: tuple[float, float]) -> float:
-        """Distance in m from the point p to the footprint (0 inside)."""
-        return max(math.hypot(p[0] - self.center[0], p[1] - self.center[1]) - self.radius, 0.0)
-
-    def segment_distance(self, a: tuple[float, float], b: tuple[float, float]) -> float:
-        """Distance in m from the segment a-b to the footprint (0 when they touch or cross)."""
-        return max(_point_segment_dist(self.center, a, b) - self.radius, 0.0)
-
-
-@dataclass(frozen=True)
-class Arena:
-    """The bounded floor: walls around a rectangle centred on the origin, plus static obstacles.
-
-    Attributes:
-        size: interior (width along x, depth along y) in m, each > 0. Default 10 m x 10 m.
-        wall_thickness: in m (> 0). Default 0.1.
-        wall_height: in m (> 0). Default 0.5.
-        boxes: static boxes. Default none.
-        cylinders: static pillars. Default none.
-    """
-
-    size: tuple[float, float] = (10.0, 10.0)
-    wall_thickness: float = 0.1
-    wall_height: float = 0.5
-    boxes: tuple[BoxObstacle, ...] = ()
-    cylinders: tuple[CylinderObstacle, ...] = ()
-
-    def __post_init__(self) -> None:
-        size = _vec("Arena.size", self.size, 2)
-        for i, v in enumerate(size):
-            _num(f"Arena.size[{i}]", v, lo=0.0, lo_open=True)
-        _set(self, "size", size)
-        _set(self, "wall_thickness",
-             _num("Arena.wall_thickness", self.wall_thickness, lo=0.0, lo_open=True))
-        _set(self, "wall_height", _num("Arena.wall_height", self.wall_height, lo=0.0, lo_open=True))
-        for name, kind in (("boxes", BoxObstacle), ("cylinders", CylinderObstacle)):
-            items = getattr(self, name)
-            if not isinstance(items, (tuple, list)) or not all(isinstance(o, kind) for o in items):
-                raise ValueError(f"Arena.{name} must be a tuple of {kind.__name__}, got {items!r}")
-            _set(self, name, tuple(items))
-        for i, b in enumerate(self.boxes):
-            for cx, cy in b.corners():
-                if not self.inside((cx, cy), 0.0):
-                    raise ValueError(f"Arena.boxes[{i}] sticks out of the arena (corner "
-                                     f"({cx:.3f}, {cy:.3f}), half size {self.half_extent})")
-        for i, c in enumerate(self.cylinders):
-            if not self.inside(c.center, c.radius):
-                raise ValueError(f"Arena.cylinders[{i}] sticks out of the arena (center "
-                                 f"{c.center}, radius {c.radius})")
-
-    @property
-    def half_extent(self) -> tuple[float, float]:
-        """Half the interior size (m): the interior is [-hx, hx] x [-hy, hy]."""
-        return (0.5 * self.size[0], 0.5 * self.size[1])
-
-    def inside(self, p: tuple[float, float], margin: float) -> bool:
-        """True when the disc of radius ``margin`` (m) at p lies in the interior."""
-        hx, hy = self.half_extent
-        return abs(p[0]) <= hx - margin and abs(p[1]) <= hy - margin
-
-    def obstacle_clearance(self, p: tuple[float, float]) -> float:
-        """Distance in m from p to the nearest static obstacle (inf if there are none)."""
-        return min((o.distance(p) for o in (*self.boxes, *self.cylinders)), default=math.inf)
-
-    def free(self, p: tuple[float, float], margin: float) -> bool:
-        """True when a disc of radius ``margin`` at p touches neither a wall nor an obstacle."""
-        return self.inside(p, margin) and self.obstacle_clearance(p) > margin
-
-
-@dataclass(frozen=True)
-class LidarSpec:
-    """A planar (2D) scanning lidar; one scan per control period.
-
-    Beam ``i`` points at ``-fov/2 + (i + 0.5) * fov / n_beams`` rad in the robot frame, or at
-    ``-pi + i * 2 pi / n_beams`` when the scan is a full circle (fov == 2 pi).
-
-    Attributes:
-        n_beams: number of beams (>= 1). Default 360.
-        fov: field of view in rad, (0, 2 pi]. Default 2 pi.
-        range_min: m, >= 0; shorter true ranges read range_min. Default 0.12.
-        range_max: m, > range_min; no return (nothing within range_max, or a dropout) reads
-            exactly range_max. Default 8.0.
-        noise_std: std in m of the additive Gaussian range noise on every return. Default 0.01.
-        dropout: probability in [0, 1) that a beam gives no return. Default 0.01.
-    """
-
-    n_beams: int = 360
-    fov: float = 2.0 * math.pi
-    range_min: float = 0.12
-    range_max: float = 8.0
-    noise_std: float = 0.01
-    dropout: float = 0.01
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.n_beams, int) or isinstance(self.n_beams, bool) or self.n_beams < 1:
-            raise ValueError(f"LidarSpec.n_beams must be an int >= 1, got {self.n_beams!r}")
-        _set(self, "fov", _num("LidarSpec.fov", self.fov, lo=0.0, lo_open=True,
-                               hi=2.0 * math.pi + 1e-12))
-        _set(self, "range_min", _num("LidarSpec.range_min", self.range_min, lo=0.0))
-        rmax = _num("LidarSpec.range_max", self.range_max, lo=0.0, lo_open=True)
-        if rmax <= self.range_min:
-            raise ValueError(f"LidarSpec.range_max must be > range_min ({self.range_min}), "
-                             f"got {self.range_max!r}")
-        _set(self, "range_max", rmax)
-        _set(self, "noise_std", _num("LidarSpec.noise_std", self.noise_std, lo=0.0))
-        d = _num("LidarSpec.dropout", self.dropout, lo=0.0)
-        if d >= 1.0:
-            raise ValueError(f"LidarSpec.dropout must be < 1, got {self.dropout!r}")
-        _set(self, "dropout", d)
-
-
-@dataclass(frozen=True)
-class RobotSpec:
-    """One differential-drive robot (geometry of assets/robot.xml, resized by the wheel fields).
-
-    Attributes:
-        name: agent name, unique in the scenario. Default "robot_0".
-        start: true start pose (x m, y m, yaw rad); the robot's map frame equals the world
-            frame at t = 0. Default (0, 0, 0).
-        wheel_radius: m, in (0, 0.09] (the wheel stays below the lidar plane). Default 0.05.
-        wheel_base: distance between the wheel centres in m, in [0.1, 1]. Default 0.32.
-        v_max: forward speed limit |v| in m/s (> 0). Default 0.5.
-        omega_max: turn rate limit |omega| in rad/s (> 0). Default 1.5.
-        lidar: the lidar. Default :class:`LidarSpec()`.
-        localization: localization quality. Default :meth:`LocalizationSpec.accurate`.
-    """
-
-    name: str = "robot_0"
-    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    wheel_radius: float = 0.05
-    wheel_base: float = 0.32
-    v_max: float = 0.5
-    omega_max: float = 1.5
-    lidar: LidarSpec = field(default_factory=LidarSpec)
-    localization: LocalizationSpec = field(default_factory=LocalizationSpec.accurate)
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name.isidentifier():
-            raise ValueError(f"RobotSpec.name must be an identifier string, got {self.name!r}")
-        x, y, yaw = _vec("RobotSpec.start", self.start, 3)
-        _set(self, "start", (x, y, wrap_exact(yaw)))
-        _set(self, "wheel_radius",
-             _num("RobotSpec.wheel_radius", self.wheel_radius, lo=0.0, lo_open=True, hi=0.09))
-        _set(self, "wheel_base", _num("RobotSpec.wheel_base", self.wheel_base, lo=0.1, hi=1.0))
-        _set(self, "v_max", _num("RobotSpec.v_max", self.v_max, lo=0.0, lo_open=True))
-        _set(self, "omega_max", _num("RobotSpec.omega_max", self.omega_max, lo=0.0, lo_open=True))
-        if not isinstance(self.lidar, LidarSpec):
-            raise ValueError(f"RobotSpec.lidar must be a LidarSpec, got {self.lidar!r}")
-        if not isinstance(self.localization, LocalizationSpec):
-            raise ValueError(f"RobotSpec.localization must be a LocalizationSpec, "
-                             f"got {self.localization!r}")
-
-    @property
-    def radius(self) -> float:
-        """Radius in m of the disc around the robot origin that holds chassis and wheels (the
-        wheels collide as spheres of ``wheel_radius`` centred on the axle)."""
-        return max(ROBOT_BODY_RADIUS, 0.5 * self.wheel_base + self.wheel_radius)
-
-
-@dataclass(frozen=True)
-class ObjectPath:
-    """A moving cylinder that shuttles along a straight segment, reversing at both ends.
-
-    Its arc length from ``start`` is a triangle wave of time (see :mod:`dkcf_env.world.objects`):
-    with ``L = |end - start|`` and the cycle ``T = 2 L / speed``, at time t it is at
-    ``L * tri(t / T + phase)`` with ``tri(u) = 1 - |1 - 2 (u mod 1)|``.
-
-    Attributes:
-        start, end: segment end points (x, y) in m, distinct.
-        speed: m/s (>= 0; 0 = standing still at the phase's point). Default 0.4.
-        radius: m (> 0). Default 0.2.
-        height: m (> 0). Default 1.0.
-        phase: fraction of a cycle in [0, 1) at t = 0 (0 = at start, heading to end). Default 0.
-        phase_jitter: half width of a uniform random offset of the phase drawn at every reset
-            from the objects' generator, in [0, 0.5]. Default 0 (deterministic motion).
-    """
-
-    start: tuple[float, float]
-    end: tuple[float, float]
-    speed: float = 0.4
-    radius: float = 0.2
-    height: float = 1.0
-    phase: float = 0.0
-    phase_jitter: float = 0.0
-
-    def __post_init__(self) -> None:
-        _set(self, "start", _vec("ObjectPath.start", self.start, 2))
-        _set(self, "end", _vec("ObjectPath.end", self.end, 2))
-        if self.length == 0.0:
-            raise ValueError(f"ObjectPath.end must differ from start, both are {self.start}")
-        _set(self, "speed", _num("ObjectPath.speed", self.speed, lo=0.0))
-        _set(self, "radius", _num("ObjectPath.radius", self.radius, lo=0.0, lo_open=True))
-        _set(self, "height", _num("ObjectPath.height", self.height, lo=0.0, lo_open=True))
-        ph = _num("ObjectPath.phase", self.phase, lo=0.0)
-        if ph >= 1.0:
-            raise ValueError(f"ObjectPath.phase must be in [0, 1), got {self.phase!r}")
-        _set(self, "phase", ph)
-        _set(self, "phase_jitter",
-             _num("ObjectPath.phase_jitter", self.phase_jitter, lo=0.0, hi=0.5))
-
-    @property
-    def length(self) -> float:
-        """Segment length in m."""
-        return math.hypot(self.end[0] - self.start[0], self.end[1] - self.start[1])
-
-
-@dataclass(frozen=True)
-class PhysicsSpec:
-    """Simulation clock.
-
-    Attributes:
-        timestep: MuJoCo step in s, in (0, 0.02]. Default 0.005.
-        control_period: one env step (one action, one scan) in s, an integer multiple of the
-            timestep. Default 0.1 (10 Hz).
-    """
-
-    timestep: float = 0.005
-    control_period: float = 0.1
-
-    def __post_init__(self) -> None:
-        _set(self, "timestep", _num("PhysicsSpec.timestep", self.timestep, lo=0.0, lo_open=True,
-                                    hi=0.02))
-        cp = _num("PhysicsSpec.control_period", self.control_period, lo=0.0, lo_open=True)
-        ratio = cp / self.timestep
-        if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-6:
-            raise ValueError(f"PhysicsSpec.control_period must be an integer multiple of the "
-                             f"timestep ({self.timestep}), got {self.control_period!r}")
-        _set(self, "control_period", cp)
-
-    @property
-    def frame_skip(self) -> int:
-        """MuJoCo steps per control period."""
-        return round(self.control_period / self.timestep)
-
-    @property
-    def control_rate(self) -> float:
-        """Control (and lidar) rate in Hz."""
-        return 1.0 / self.control_period
-
 
 @dataclass(frozen=True)
 class Scenario:
@@ -456,14 +104,14 @@ class Scenario:
             if not isinstance(items, (tuple, list)) or not all(isinstance(o, kind) for o in items):
                 raise ValueError(f"Scenario.{fname} must be a tuple of {kind.__name__}, "
                                  f"got {items!r}")
-            _set(self, fname, tuple(items))
+            set_field(self, fname, tuple(items))
         if not self.robots:
             raise ValueError("Scenario.robots must hold at least one robot")
-        secs = _num("Scenario.seconds", self.seconds, lo=0.0, lo_open=True)
+        secs = check_number("Scenario.seconds", self.seconds, lo=0.0, lo_open=True)
         if secs < self.physics.control_period:
             raise ValueError(f"Scenario.seconds must be >= one control period "
                              f"({self.physics.control_period}), got {self.seconds!r}")
-        _set(self, "seconds", secs)
+        set_field(self, "seconds", secs)
         self._check_layout()
 
     def _check_layout(self) -> None:
@@ -495,7 +143,7 @@ class Scenario:
                         raise ValueError(f"objects[{k}] path {o.start}->{o.end} runs through "
                                          f"arena.{kind}[{m}]")
             for i, r in enumerate(self.robots):
-                if _point_segment_dist(r.start[:2], o.start, o.end) <= o.radius + r.radius:
+                if point_segment_distance(r.start[:2], o.start, o.end) <= o.radius + r.radius:
                     raise ValueError(f"robots[{i}].start {r.start} overlaps the path of "
                                      f"objects[{k}]")
 
