@@ -18,7 +18,10 @@ Layout ("long" format for the ragged parts, like MOT challenge files):
 from __future__ import annotations
 
 import json
+import math
 import os
+import secrets
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -172,8 +175,9 @@ class Recording:
     def save(self, path: str | os.PathLike) -> Path:
         """Write the recording to exactly ``path`` (a compressed ``.npz``) and return it.
 
-        The file is written to a temporary sibling first and renamed, so a crash never leaves a
-        half-written recording at ``path``.
+        The file is written to a uniquely named temporary sibling first and renamed, so a crash
+        never leaves a half-written recording at ``path`` and concurrent saves to one path
+        each write a complete file (the last rename wins).
         """
         path = Path(path)
         arrays: dict[str, np.ndarray] = {
@@ -209,53 +213,208 @@ class Recording:
             "scenario": self.scenario,
         }
         arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        os.replace(tmp, path)
+        # a temporary name of our own in the same folder (concurrent saves to one path never
+        # share it), created like any file (the umask applies), then renamed over ``path``
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+        try:
+            with open(tmp, "xb") as fh:
+                np.savez_compressed(fh, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         return path
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Recording:
-        """Read a recording written by :meth:`save` (ValueError on an unknown format version)."""
-        with np.load(Path(path), allow_pickle=False) as npz:
-            meta = json.loads(npz["__meta__"].tobytes().decode())
-            if meta.get("format") != "dkcf-env recording":
-                raise ValueError(f"Recording.load: {path} is not a dkcf-env recording")
-            if meta.get("version") != FORMAT_VERSION:
-                raise ValueError(
-                    f"Recording.load: format version {meta.get('version')!r} of {path} is not "
-                    f"supported (this build reads version {FORMAT_VERSION})"
-                )
-            agents = meta["agents"]
-            detections = {
-                a: DetectionLog(*(npz[f"det/{a}/{n}"] for n in ("frame", "z", "R")))
-                for a in agents
-                if f"det/{a}/frame" in npz
-            }
-            tracks = {
-                (a, v): TrackLog(*(npz[f"trk/{a}/{v}/{n}"] for n in ("frame", "ids", "x", "P")))
-                for a, v in meta["tracks"]
-            }
-            messages = {name: npz[f"msg/{name}"] for name in meta["messages"]}
-            return cls(
-                scenario_name=meta["scenario_name"],
-                variant=meta["variant"],
-                seed=meta["seed"],
-                dt=meta["dt"],
-                agents=agents,
-                t=npz["t"],
-                object_ids=npz["object_ids"],
-                object_pos=npz["object_pos"],
-                object_vel=npz["object_vel"],
-                visible=npz["visible"],
-                true_pose=npz["true_pose"],
-                pose=npz["pose"],
-                pose_cov=npz["pose_cov"],
-                scans=npz.get("scans"),
-                detections=detections,
-                tracks=tracks,
-                messages=messages,
-                scenario=meta["scenario"],
-                version=meta["version"],
-            )
+        """Read a recording written by :meth:`save`, checking everything before use.
+
+        Every array's dtype and shape is checked against the metadata (T frames from ``t``,
+        N robots from ``agents``, M objects from ``object_ids``), frame indices against
+        ``[0, T)``, and the metadata's fields against their types; what a file can make this
+        allocate is bounded (:data:`MAX_EXPANSION`): each array's header is read and checked
+        against its stored size before its data.
+
+        Raises:
+            ValueError: naming the file and the key at fault; "is not a valid dkcf-env
+                recording" for anything that is not a readable archive of this format (an
+                empty, truncated or random file, a missing key, metadata that is not JSON);
+                an unsupported format version says so.
+        """
+        path = Path(path)
+        try:
+            size = path.stat().st_size
+            zf = zipfile.ZipFile(path)
+        except FileNotFoundError:
+            raise
+        except (OSError, zipfile.BadZipFile, EOFError, ValueError) as e:
+            raise ValueError(f"Recording.load: {path} is not a valid dkcf-env recording "
+                             f"({type(e).__name__}: {e})") from None
+        with zf:
+            return _load_checked(cls, path, zf, size)
+
+
+#: Bound on what :meth:`Recording.load` decompresses: at most this many times the file's size
+#: (or :data:`MIN_LOAD_BUDGET`, whichever is larger). Real recordings expand 2-10x; a crafted
+#: archive of zeros can claim 600x and more.
+MAX_EXPANSION = 64
+MIN_LOAD_BUDGET = 64 * 2**20
+
+_META_FIELDS = {"format": str, "version": int, "scenario_name": str, "variant": str,
+                "seed": int, "dt": float, "agents": list, "tracks": list, "messages": list,
+                "scenario": dict}
+
+
+class _Reader:
+    """Reads the ``.npy`` members of an open archive, checking each header against the
+    member's stored size and the whole against the load budget before any data is read."""
+
+    def __init__(self, path: Path, zf: zipfile.ZipFile, file_size: int):
+        self.path, self.zf = path, zf
+        self.members = {n[:-4] for n in zf.namelist() if n.endswith(".npy")}
+        self.budget = max(MIN_LOAD_BUDGET, MAX_EXPANSION * file_size)
+
+    def invalid(self, why: str) -> ValueError:
+        return ValueError(f"Recording.load: {self.path} is not a valid dkcf-env recording: {why}")
+
+    def has(self, key: str) -> bool:
+        return key in self.members
+
+    def read(self, key: str, kinds: str, shape: tuple) -> np.ndarray:
+        """The array ``key``, whose dtype kind is one of ``kinds`` ("f" float, "i" integer,
+        "b" bool, "u" unsigned) and whose shape matches ``shape`` (None: any length)."""
+        if key not in self.members:
+            raise self.invalid(f"array {key!r} is missing")
+        info = self.zf.getinfo(key + ".npy")
+        try:
+            with self.zf.open(info) as fh:
+                version = np.lib.format.read_magic(fh)
+                header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                          else np.lib.format.read_array_header_2_0)
+                arr_shape, fortran, dtype = header(fh, max_header_size=10_000)
+                if dtype.hasobject:
+                    raise ValueError(f"array {key!r} holds Python objects")
+                nbytes = int(np.prod(arr_shape, dtype=np.int64)) * dtype.itemsize
+                if nbytes > info.file_size:
+                    raise ValueError(f"array {key!r} claims {nbytes} bytes, stores "
+                                     f"{info.file_size}")
+                self.budget -= info.file_size
+                if self.budget < 0:
+                    raise ValueError(f"the archive expands to more than {MAX_EXPANSION}x its "
+                                     f"size ({key!r})")
+                fh.seek(0)
+                arr = np.lib.format.read_array(fh, allow_pickle=False)
+        except (OSError, EOFError, zipfile.BadZipFile, ValueError, RuntimeError) as e:
+            raise self.invalid(f"{e}") from None
+        _check_array(self.path, key, arr, kinds, shape)
+        return arr
+
+
+def _check_array(path: Path, key: str, arr: np.ndarray, kinds: str, shape: tuple) -> None:
+    if arr.dtype.kind not in kinds:
+        raise ValueError(f"Recording.load: {path}: array {key!r} has dtype {arr.dtype}, "
+                         f"expected kind {kinds!r}")
+    want = tuple("?" if d is None else d for d in shape)
+    if arr.ndim != len(shape) or any(d is not None and d != n for d, n in zip(shape, arr.shape)):
+        raise ValueError(f"Recording.load: {path}: array {key!r} has shape {arr.shape}, "
+                         f"expected {want}")
+    if arr.dtype.kind == "f" and key != "scans" and not np.isfinite(arr).all():
+        raise ValueError(f"Recording.load: {path}: array {key!r} holds non-finite values")
+
+
+def _check_meta(path: Path, meta: object) -> dict:
+    if not isinstance(meta, dict):
+        raise ValueError(f"Recording.load: {path} is not a valid dkcf-env recording: "
+                         "its metadata is not a JSON object")
+    if meta.get("format") != "dkcf-env recording":
+        raise ValueError(f"Recording.load: {path} is not a dkcf-env recording")
+    if meta.get("version") != FORMAT_VERSION:
+        raise ValueError(
+            f"Recording.load: format version {meta.get('version')!r} of {path} is not "
+            f"supported (this build reads version {FORMAT_VERSION})")
+    for key, kind in _META_FIELDS.items():
+        value = meta.get(key)
+        ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
+              if kind is float else isinstance(value, kind) and not isinstance(value, bool))
+        if not ok:
+            raise ValueError(f"Recording.load: {path}: metadata {key!r} must be a "
+                             f"{kind.__name__}, got {value!r}")
+    if not (math.isfinite(meta["dt"]) and meta["dt"] > 0):
+        raise ValueError(f"Recording.load: {path}: metadata 'dt' must be finite and > 0, "
+                         f"got {meta['dt']!r}")
+    if meta["seed"] < 0:
+        raise ValueError(f"Recording.load: {path}: metadata 'seed' must be >= 0, "
+                         f"got {meta['seed']!r}")
+    agents = meta["agents"]
+    if not agents or not all(isinstance(a, str) and a for a in agents) \
+            or len(set(agents)) != len(agents):
+        raise ValueError(f"Recording.load: {path}: metadata 'agents' must be distinct "
+                         f"non-empty names, got {agents!r}")
+    for entry in meta["tracks"]:
+        if not (isinstance(entry, list) and len(entry) == 2 and entry[0] in agents
+                and entry[1] in VIEWS):
+            raise ValueError(f"Recording.load: {path}: metadata 'tracks' entry {entry!r} is "
+                             f"not [agent, view] of agents {agents} and views {list(VIEWS)}")
+    if not all(isinstance(m, str) for m in meta["messages"]):
+        raise ValueError(f"Recording.load: {path}: metadata 'messages' must be names")
+    return meta
+
+
+def _check_frames(path: Path, key: str, frame: np.ndarray, n_frames: int) -> None:
+    if len(frame) and (frame[0] < 0 or frame[-1] >= n_frames or np.any(np.diff(frame) < 0)):
+        raise ValueError(f"Recording.load: {path}: array {key!r} must hold non-decreasing "
+                         f"frame indices in [0, {n_frames})")
+
+
+def _load_checked(cls: type[Recording], path: Path, zf: zipfile.ZipFile,
+                  file_size: int) -> Recording:
+    """:meth:`Recording.load` of the open archive ``zf`` (see there)."""
+    r = _Reader(path, zf, file_size)
+    raw = r.read("__meta__", "u", (None,))
+    if raw.dtype != np.uint8 or len(raw) > 16 * 2**20:
+        raise r.invalid("'__meta__' is not a JSON document of bytes")
+    try:
+        meta = json.loads(raw.tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise r.invalid(f"'__meta__' is not JSON ({e})") from None
+    meta = _check_meta(path, meta)
+    agents = meta["agents"]
+    t = r.read("t", "f", (None,))
+    n_frames, n = len(t), len(agents)
+    if n_frames and np.any(np.diff(t) < 0):
+        raise ValueError(f"Recording.load: {path}: array 't' must be non-decreasing")
+    object_ids = r.read("object_ids", "iu", (None,))
+    m = len(object_ids)
+    arrays = {
+        "object_pos": r.read("object_pos", "f", (n_frames, m, 2)),
+        "object_vel": r.read("object_vel", "f", (n_frames, m, 2)),
+        "visible": r.read("visible", "b", (n_frames, n, m)),
+        "true_pose": r.read("true_pose", "f", (n_frames, n, 3)),
+        "pose": r.read("pose", "f", (n_frames, n, 3)),
+        "pose_cov": r.read("pose_cov", "f", (n_frames, n, 3, 3)),
+    }
+    scans = r.read("scans", "f", (n_frames, n, None)) if r.has("scans") else None
+    detections = {}
+    for a in agents:
+        if not r.has(f"det/{a}/frame"):
+            continue
+        frame = r.read(f"det/{a}/frame", "iu", (None,))
+        d = len(frame)
+        _check_frames(path, f"det/{a}/frame", frame, n_frames)
+        detections[a] = DetectionLog(frame, r.read(f"det/{a}/z", "f", (d, 2)),
+                                     r.read(f"det/{a}/R", "f", (d, 2, 2)))
+    tracks = {}
+    for a, v in meta["tracks"]:
+        key = f"trk/{a}/{v}"
+        frame = r.read(f"{key}/frame", "iu", (None,))
+        k = len(frame)
+        _check_frames(path, f"{key}/frame", frame, n_frames)
+        tracks[(a, v)] = TrackLog(frame, r.read(f"{key}/ids", "iu", (k,)),
+                                  r.read(f"{key}/x", "f", (k, 4)),
+                                  r.read(f"{key}/P", "f", (k, 4, 4)))
+    messages = {name: r.read(f"msg/{name}", "iu", (n_frames, n)) for name in meta["messages"]}
+    return cls(scenario_name=meta["scenario_name"], variant=meta["variant"],
+               seed=meta["seed"], dt=float(meta["dt"]), agents=list(agents), t=t,
+               object_ids=object_ids, scans=scans, detections=detections, tracks=tracks,
+               messages=messages, scenario=meta["scenario"], version=meta["version"],
+               **arrays)
