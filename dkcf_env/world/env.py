@@ -345,7 +345,11 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     def reset(self, seed: int | None = None, options: dict | None = None
               ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
         if seed is not None:
-            self._root_seq = np.random.SeedSequence(seed)
+            # an int >= 0 (numpy's own error for -1 or "3" does not mention the seed, and a
+            # float seed would be a different stream than the int a user meant)
+            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+                raise ValueError(f"reset: seed must be an int >= 0 or None, got {seed!r}")
+            self._root_seq = np.random.SeedSequence(int(seed))
         elif self._root_seq is None:
             self._root_seq = np.random.SeedSequence()
         else:  # continue deterministically from the previous episode's sequence
@@ -440,6 +444,9 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
             if agent not in self.agents:
                 raise ValueError(f"agent {agent!r} is not live")
             if not (isinstance(a, np.ndarray) and a.dtype.kind == "f"):
+                if np.iscomplexobj(a):  # asarray would drop the imaginary part with a warning
+                    raise ValueError(f"action of agent {agent!r} must be real [v, omega], "
+                                     f"got {a!r}")
                 try:
                     a = np.asarray(a, dtype=float)
                 except (TypeError, ValueError):
@@ -557,7 +564,8 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     # ------------------------------------------------------------------ truth, render, close
     def state(self) -> np.ndarray:
         """Global truth as float32 (see ``state_space``): per robot [x, y, yaw, vx, vy, omega],
-        per object [x, y, vx, vy], then t."""
+        per object [x, y, vx, vy], then t. RuntimeError before the first reset()."""
+        self._require_reset()
         poses = self._true_poses()
         qv = self.data.qvel
         dof = self.scene.root_dof

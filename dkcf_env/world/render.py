@@ -15,6 +15,7 @@ only OSMesa is installed.
 from __future__ import annotations
 
 import itertools
+import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -43,7 +44,15 @@ class TopDownRenderer:
                 raise ValueError(f"{name} must be an int in [16, {cap}], got {v!r}")
         self.scene = scene
         self.width, self.height = width, height
-        self._renderer = mujoco.Renderer(model, height=height, width=width)
+        try:
+            self._renderer = mujoco.Renderer(model, height=height, width=width)
+        except Exception as e:  # noqa: BLE001 - any GL failure: say what to try
+            backend = os.environ.get("MUJOCO_GL", "<unset>")
+            raise RuntimeError(
+                f"rendering needs a working OpenGL backend; MUJOCO_GL={backend} failed "
+                f"({type(e).__name__}: {e}). Try MUJOCO_GL=egl (GPU or Mesa), "
+                "MUJOCO_GL=osmesa (software; apt-get install libosmesa6) or MUJOCO_GL=glfw "
+                "(a display), set before mujoco is first imported") from e
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = 1
         self._option.geomgroup[GROUP_COLLISION] = 0  # wheel collision spheres: not visual

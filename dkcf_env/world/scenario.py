@@ -29,6 +29,9 @@ from typing import Any
 from dkcf_env.world.localization import FixRegion, LocalizationSpec
 from dkcf_env.world.network import NetworkSpec
 from dkcf_env.world.specs import (
+    MAX_ARENA_SIZE,
+    MAX_BEAMS,
+    MAX_LIDAR_RANGE,
     ROBOT_BODY_RADIUS,
     Arena,
     BoxObstacle,
@@ -48,7 +51,15 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - python 3.10
     import tomli as tomllib
 
+#: Longest episode (s of simulated time): a year, far beyond any experiment, and a bound
+#: that keeps ``max_cycles`` an exact integer.
+MAX_SECONDS = 365 * 24 * 3600.0
+
 __all__ = [
+    "MAX_ARENA_SIZE",
+    "MAX_BEAMS",
+    "MAX_LIDAR_RANGE",
+    "MAX_SECONDS",
     "PRESETS",
     "ROBOT_BODY_RADIUS",
     "Arena",
@@ -76,8 +87,8 @@ class Scenario:
         objects: moving cylinders. Default none.
         physics: default :class:`PhysicsSpec()`.
         network: default :class:`NetworkSpec()`.
-        seconds: episode length in simulated s (> 0); ``max_cycles`` control periods.
-            Default 120.
+        seconds: episode length in simulated s, in [one control period, MAX_SECONDS];
+            ``max_cycles`` control periods. Default 120.
 
     Cross-checks (ValueError naming the field): robots start inside the arena clear of walls,
     obstacles, each other and every object's path; object paths stay inside the arena and
@@ -107,7 +118,8 @@ class Scenario:
             set_field(self, fname, tuple(items))
         if not self.robots:
             raise ValueError("Scenario.robots must hold at least one robot")
-        secs = check_number("Scenario.seconds", self.seconds, lo=0.0, lo_open=True)
+        secs = check_number("Scenario.seconds", self.seconds, lo=0.0, lo_open=True,
+                            hi=MAX_SECONDS)
         if secs < self.physics.control_period:
             raise ValueError(f"Scenario.seconds must be >= one control period "
                              f"({self.physics.control_period}), got {self.seconds!r}")
@@ -188,7 +200,7 @@ class Scenario:
         try:
             with path.open("rb") as fh:
                 data = tomllib.load(fh)
-        except tomllib.TOMLDecodeError as exc:
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ValueError(f"{path}: invalid TOML: {exc}") from None
         base_name = data.pop("base", None)
         overrides = data.pop("overrides", {})
@@ -319,7 +331,10 @@ def _convert(hint: Any, value: Any, path: str) -> Any:
     if hint is float:
         if not is_real(value):
             raise ValueError(f"{path} must be a number, got {value!r}")
-        return float(value)
+        try:
+            return float(value)  # the field's own check bounds it (NaN, inf, range)
+        except OverflowError:  # an int beyond float range
+            raise ValueError(f"{path} must be finite, got {value!r}") from None
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ValueError(f"{path} must be an integer, got {value!r}")

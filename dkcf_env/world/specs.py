@@ -13,18 +13,29 @@ each other and is their public face (it re-exports every part). Frames and units
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from dkcf_env.world.localization import LocalizationSpec
 from trackers.numerics.angles import wrap_exact
 from trackers.numerics.checks import is_real
 
-__all__ = ["ROBOT_BODY_RADIUS", "Arena", "BoxObstacle", "CylinderObstacle", "LidarSpec",
+__all__ = ["MAX_ARENA_SIZE", "MAX_BEAMS", "MAX_LIDAR_RANGE", "ROBOT_BODY_RADIUS", "Arena", "BoxObstacle", "CylinderObstacle", "LidarSpec",
            "ObjectPath", "PhysicsSpec", "RobotSpec", "check_number", "check_vector",
            "point_segment_distance", "segments_intersect", "set_field"]
 
 #: Radius (m) of the robot's chassis in assets/robot.xml; the footprint also includes the wheels.
 ROBOT_BODY_RADIUS = 0.14
+
+# Documented bounds of values that would otherwise fail late inside MuJoCo, gymnasium or numpy
+# (a camera that cannot frame the arena, an observation Box beyond float32, a scan buffer that
+# does not fit in memory): far above any lab or field setup this bench models.
+#: Largest arena side (m).
+MAX_ARENA_SIZE = 1000.0
+#: Largest lidar range (m).
+MAX_LIDAR_RANGE = 1000.0
+#: Most beams per lidar.
+MAX_BEAMS = 8192
 
 
 # ---------------------------------------------------------------------------- validation helpers
@@ -34,7 +45,10 @@ def check_number(name: str, value: object, *, lo: float | None = None, hi: float
     """Check a real number (finite unless allow_inf) inside [lo, hi] (lo open if lo_open)."""
     if not is_real(value):
         raise ValueError(f"{name} must be a number, got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an int beyond float range
+        raise ValueError(f"{name} must be finite, got {value!r}") from None
     if math.isnan(v) or (math.isinf(v) and not allow_inf):
         raise ValueError(f"{name} must be finite, got {value!r}")
     if lo is not None and (v < lo or (lo_open and v == lo)):
@@ -45,8 +59,9 @@ def check_number(name: str, value: object, *, lo: float | None = None, hi: float
 
 
 def check_vector(name: str, value: object, n: int) -> tuple[float, ...]:
-    """Check a length-n sequence of finite numbers; return it as a float tuple."""
-    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+    """Check a length-n sequence (list, tuple or 1-D array) of finite numbers; return it as a
+    float tuple. Mappings and sets are refused: their order is not the field's order."""
+    if isinstance(value, (str, bytes, Mapping, set, frozenset)) or not hasattr(value, "__len__"):
         raise ValueError(f"{name} must be a sequence of {n} numbers, got {value!r}")
     if len(value) != n:
         raise ValueError(f"{name} must have {n} entries, got {value!r}")
@@ -163,7 +178,8 @@ class Arena:
     """The bounded floor: walls around a rectangle centred on the origin, plus static obstacles.
 
     Attributes:
-        size: interior (width along x, depth along y) in m, each > 0. Default 10 m x 10 m.
+        size: interior (width along x, depth along y) in m, each in (0, MAX_ARENA_SIZE].
+            Default 10 m x 10 m.
         wall_thickness: in m (> 0). Default 0.1.
         wall_height: in m (> 0). Default 0.5.
         boxes: static boxes. Default none.
@@ -179,7 +195,7 @@ class Arena:
     def __post_init__(self) -> None:
         size = check_vector("Arena.size", self.size, 2)
         for i, v in enumerate(size):
-            check_number(f"Arena.size[{i}]", v, lo=0.0, lo_open=True)
+            check_number(f"Arena.size[{i}]", v, lo=0.0, lo_open=True, hi=MAX_ARENA_SIZE)
         set_field(self, "size", size)
         set_field(self, "wall_thickness",
              check_number("Arena.wall_thickness", self.wall_thickness, lo=0.0, lo_open=True))
@@ -226,10 +242,10 @@ class LidarSpec:
     ``-pi + i * 2 pi / n_beams`` when the scan is a full circle (fov == 2 pi).
 
     Attributes:
-        n_beams: number of beams (>= 1). Default 360.
+        n_beams: number of beams, in [1, MAX_BEAMS]. Default 360.
         fov: field of view in rad, (0, 2 pi]. Default 2 pi.
         range_min: m, >= 0; shorter true ranges read range_min. Default 0.12.
-        range_max: m, > range_min; no return (nothing within range_max, or a dropout) reads
+        range_max: m, > range_min and <= MAX_LIDAR_RANGE; no return (nothing within range_max, or a dropout) reads
             exactly range_max. Default 8.0.
         noise_std: std in m of the additive Gaussian range noise on every return. Default 0.01.
         dropout: probability in [0, 1) that a beam gives no return. Default 0.01.
@@ -243,12 +259,14 @@ class LidarSpec:
     dropout: float = 0.01
 
     def __post_init__(self) -> None:
-        if not isinstance(self.n_beams, int) or isinstance(self.n_beams, bool) or self.n_beams < 1:
-            raise ValueError(f"LidarSpec.n_beams must be an int >= 1, got {self.n_beams!r}")
+        n = self.n_beams
+        if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= MAX_BEAMS:
+            raise ValueError(f"LidarSpec.n_beams must be an int in [1, {MAX_BEAMS}], got {n!r}")
         set_field(self, "fov", check_number("LidarSpec.fov", self.fov, lo=0.0, lo_open=True,
                                hi=2.0 * math.pi + 1e-12))
         set_field(self, "range_min", check_number("LidarSpec.range_min", self.range_min, lo=0.0))
-        rmax = check_number("LidarSpec.range_max", self.range_max, lo=0.0, lo_open=True)
+        rmax = check_number("LidarSpec.range_max", self.range_max, lo=0.0, lo_open=True,
+                            hi=MAX_LIDAR_RANGE)
         if rmax <= self.range_min:
             raise ValueError(f"LidarSpec.range_max must be > range_min ({self.range_min}), "
                              f"got {self.range_max!r}")
