@@ -36,7 +36,9 @@ ALLOWED = {
     "package": {"trackers.numerics", "trackers.core", "trackers.perception", "trackers.fusion",
                 "trackers.variants", "dkcf_env.world", "dkcf_env.harness"},
 }
-DEV_ONLY = ("motmetrics", "stonesoup", "pytest", "hypothesis", "ray", "supersuit")
+#: packages of the ``dev`` extra only (``ray`` is the optional ``distributed`` extra, imported by
+#: the Ray backend alone, when asked for)
+DEV_ONLY = ("motmetrics", "stonesoup", "pytest", "hypothesis", "supersuit")
 
 
 def _modules() -> dict[str, Path]:

@@ -430,3 +430,15 @@ def test_step_frame_holds_the_arrays_step_hands_out(fov):
     assert all(trunc.values()) and a.agents == b.agents == []
     with pytest.raises(RuntimeError):
         ub.step_frame([c.tolist() for c in cmds])
+
+
+def test_versioned_module_matches_metadata_name():
+    """PettingZoo's convention: ``from dkcf_env import dkcf_tracking_v0`` gives env,
+    parallel_env and raw_env, and the module's name is the env's ``metadata["name"]``."""
+    from dkcf_env import dkcf_tracking_v0
+
+    par = dkcf_tracking_v0.parallel_env(scenario="paper")
+    assert isinstance(par, ParallelEnv) and isinstance(dkcf_tracking_v0.env(), AECEnv)
+    assert isinstance(dkcf_tracking_v0.raw_env(), dkcf_tracking_v0.raw_env)
+    assert dkcf_tracking_v0.__name__.rsplit(".", 1)[1] == par.metadata["name"]
+    parallel_api_test(dkcf_tracking_v0.parallel_env("paper", max_cycles=20), num_cycles=20)
