@@ -13,14 +13,16 @@ from gymnasium.utils import EzPickle
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from dkcf_env.world.flat_obs import OBS_MODES, FlatLayout
 from dkcf_env.world.lidar import Lidar, LidarBank
 from dkcf_env.world.localization import Localizer
 from dkcf_env.world.network import Network
 from dkcf_env.world.objects import ObjectMotion
-from dkcf_env.world.scenario import Scenario, get_scenario
+from dkcf_env.world.rewards import REWARD_KINDS, RewardSpec, TeamReward
+from dkcf_env.world.scenario import ROBOT_BODY_RADIUS, Scenario, get_scenario
 from dkcf_env.world.scene import build_scene
 from dkcf_env.world.seeding import EpisodeSeeds, episode_seeds
-from trackers.numerics.jit import jit
+from dkcf_env.world.sensing import observe_bank, robot_state
 
 __all__ = ["DEFAULT_RENDER_SIZE", "DkcfTrackingEnv", "env", "parallel_env"]
 
@@ -32,72 +34,6 @@ COV_BOUND = 1.0e6
 ODOM_BOUND = 100.0
 #: Control periods of object motion evaluated per vectorised call.
 OBJECT_CHUNK = 256
-
-
-@jit
-def _robot_state(qpos, root_adr, wheel_adr, prev_wheels, poses, dphi):
-    """True robot poses and wheel increments from the MuJoCo ``qpos``, in place.
-
-    Fills ``poses`` (N, 3) [x, y, yaw] and ``dphi`` (N, 2) [left, right]: x, y of each
-    freejoint at ``root_adr`` and the yaw of its body's x axis projected on the floor; the
-    wheel hinges at ``wheel_adr`` (2N,) minus ``prev_wheels`` (2N,), which is set to them."""
-    n = root_adr.shape[0]
-    for i in range(n):
-        a = root_adr[i]
-        w, x, y, z = qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]
-        poses[i, 0] = qpos[a]
-        poses[i, 1] = qpos[a + 1]
-        poses[i, 2] = math.atan2(w * z + x * y, 0.5 - (y * y + z * z))
-    for j in range(wheel_adr.shape[0]):
-        v = qpos[wheel_adr[j]]
-        dphi[j // 2, j % 2] = v - prev_wheels[j]
-        prev_wheels[j] = v
-
-
-@jit
-def _visible(geom, geom_object, ids, counts):
-    """Objects hit by each robot's beams, in place: row i of ``ids`` (N, M) int64 gets in its
-    first ``counts[i]`` entries the ids (== indices) of the objects that some beam of robot i
-    hit, in increasing order (``counts`` (N,) int64). ``geom`` (N, n) hit geom ids (-1: no
-    hit); ``geom_object`` maps a geom id to its object index, or to M for every other geom."""
-    n_rob, n = geom.shape
-    n_objects = ids.shape[1]
-    seen = np.zeros((n_rob, n_objects + 1), dtype=np.bool_)
-    for i in range(n_rob):
-        for j in range(n):
-            g = geom[i, j]
-            if g >= 0:
-                seen[i, geom_object[g]] = True
-    for i in range(n_rob):
-        c = 0
-        for o in range(n_objects):
-            if seen[i, o]:
-                ids[i, c] = o
-                c += 1
-        counts[i] = c
-
-
-@jit
-def _belief32(belief, lo, hi, out):
-    """``belief`` (14,) float64 into ``out`` (14,) float32, clipped to [lo, hi] (NaN stays
-    NaN, as with np.maximum / np.minimum)."""
-    for i in range(belief.shape[0]):
-        x = np.float32(belief[i])
-        if x < lo[i]:
-            x = lo[i]
-        elif x > hi[i]:
-            x = hi[i]
-        out[i] = x
-
-
-@jit
-def _observe(geom, geom_object, ids, counts, beliefs, lo, hi, buf):
-    """One bank's part of an observation in one call: :func:`_visible` of ``geom`` into
-    ``ids`` / ``counts``, and :func:`_belief32` of robot j's ``beliefs[j]`` (a tuple of (14,)
-    float64) into row j of ``buf`` (N, 14) float32."""
-    _visible(geom, geom_object, ids, counts)
-    for j in range(len(beliefs)):
-        _belief32(beliefs[j], lo, hi, buf[j])
 
 
 class DkcfTrackingEnv(ParallelEnv, EzPickle):
@@ -142,15 +78,24 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     | pose_cov | (3, 3)          | covariance of ``pose``                                      |
     | odom     | (2,)            | measured [v, omega] over the last period (m/s, rad/s)       |
 
-    Beam angles (robot frame, rad) are ``env.unwrapped.lidar_angles``. The map frame equals the
+    With ``obs_mode="flat"`` every robot's observation is one float32 ``Box`` vector instead
+    (scan padded to the team's largest beam count, then pose, pose_cov, odom; layout in
+    :mod:`dkcf_env.world.flat_obs`), the same space for every robot, as SuperSuit's wrappers
+    and vector envs need.
+
+    Beam angles (robot frame, rad) are ``env.unwrapped.beam_angles[agent]`` (robot 0's also as
+    ``lidar_angles``). The map frame equals the
     world frame at t = 0. Bounds: pose x, y in +-1e3 m, pose_cov in +-1e6, odom in +-100;
     values beyond are clipped (they never occur in the presets).
 
     ## Rewards
 
-    The number of objects visible to that robot this step: objects hit by at least one of its
-    noise-free lidar beams (line of sight and within range_max). A coverage signal for
-    exploration policies; tracking quality is measured outside the env.
+    ``reward="visible"`` (default, v0's): the number of objects visible to that robot this step,
+    objects hit by at least one of its noise-free lidar beams (line of sight and within
+    range_max). ``"team_coverage"``: objects seen by any robot, paid to all; ``"new_coverage"``:
+    objects a robot sees that no robot saw the step before; ``RewardSpec(kind,
+    collision_penalty)`` also subtracts a penalty for every step that ends in a collision
+    (``collisions()``). See :mod:`dkcf_env.world.rewards`.
 
     ## Starting State
 
@@ -174,15 +119,17 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
 
     ## Arguments
 
-    ``parallel_env(scenario="paper", render_mode=None, max_cycles=None)``: ``scenario`` a preset
+    ``parallel_env(scenario="paper", render_mode=None, max_cycles=None, reward="visible",
+    obs_mode="dict")``: ``scenario`` a preset
     name ("paper", "empty") or a :class:`~dkcf_env.world.scenario.Scenario`; ``render_mode`` None or
     "rgb_array" (top-down (H, W, 3) uint8 frames, headless through ``MUJOCO_GL=egl``);
-    ``max_cycles`` overrides the episode length in control periods. ``env(...)`` is the AEC
+    ``max_cycles`` overrides the episode length in control periods; ``reward`` and ``obs_mode``
+    as above. ``env(...)`` is the AEC
     version (``pettingzoo.utils.conversions.parallel_to_aec``).
 
     ## Version History
 
-    * v0: initial version.
+    * v0: initial version (the reward and observation options leave the defaults unchanged).
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -193,8 +140,17 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     }
 
     def __init__(self, scenario: str | Scenario = "paper", render_mode: str | None = None,
-                 max_cycles: int | None = None) -> None:
-        EzPickle.__init__(self, scenario=scenario, render_mode=render_mode, max_cycles=max_cycles)
+                 max_cycles: int | None = None, reward: str | RewardSpec = "visible",
+                 obs_mode: str = "dict") -> None:
+        EzPickle.__init__(self, scenario=scenario, render_mode=render_mode, max_cycles=max_cycles,
+                          reward=reward, obs_mode=obs_mode)
+        if isinstance(reward, str):
+            reward = RewardSpec(kind=reward)
+        if not isinstance(reward, RewardSpec):
+            raise ValueError(  # noqa: TRY004 - the contract: bad input raises ValueError
+                f"reward must be one of {REWARD_KINDS} or a RewardSpec, got {reward!r}")
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
         if not isinstance(scenario, (str, Scenario)):
             raise ValueError(  # noqa: TRY004 - the contract: bad input raises ValueError
                 f"scenario must be a preset name or a Scenario, got {scenario!r}")
@@ -306,9 +262,23 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         self._obj_pos = self._obj_vel = np.empty((len(sc.objects), 2))
         self._poses = np.empty((0, 3))
         self._renderer = None
+        self.reward_spec, self.obs_mode = reward, obs_mode
+        self._reward = None if reward.is_default else TeamReward(reward, m)
+        # contacts: geom id -> robot index (-1 for every other geom), and the floor's geom id
+        self._geom_robot = np.full(self.model.ngeom, -1, np.int64)
+        for i, geoms in enumerate(self.scene.robot_geoms):
+            self._geom_robot[geoms] = i
+        self._floor = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        self._touch = np.array([o.radius for o in sc.objects]) + ROBOT_BODY_RADIUS
+        self._flat = None
+        if obs_mode == "flat":
+            self._flat = FlatLayout([r.lidar.n_beams for r in sc.robots],
+                                    [r.lidar.range_max for r in sc.robots],
+                                    POSE_BOUND, COV_BOUND, ODOM_BOUND)
+            self._observation_spaces = {a: self._flat.space for a in self.possible_agents}
 
     # ------------------------------------------------------------------ spaces
-    def observation_space(self, agent: str) -> spaces.Dict:
+    def observation_space(self, agent: str) -> spaces.Space:
         try:
             return self._observation_spaces[agent]
         except KeyError:
@@ -374,6 +344,8 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         mujoco.mj_forward(self.model, self.data)
         self._prev_wheels = self.data.qpos[self._wheel_qpos].copy()
         self.agents = self.possible_agents[:]
+        if self._reward is not None:
+            self._reward.reset()
         obs, infos, _ = self._sense(first=True)
         return obs, infos
 
@@ -498,9 +470,9 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     def _true_poses(self) -> np.ndarray:
         """(N, 3) true [x, y, yaw] of the robots from the freejoint qpos (yaw of the body's
         x axis projected on the floor)."""
-        prev = self._qpos[self._wheel_qpos]  # a copy: _robot_state must not advance it
+        prev = self._qpos[self._wheel_qpos]  # a copy: robot_state must not advance it
         poses = np.empty((len(self._root_qpos), 3))
-        _robot_state(self._qpos, self._root_qpos, self._wheel_qpos, prev, poses,
+        robot_state(self._qpos, self._root_qpos, self._wheel_qpos, prev, poses,
                      np.empty((len(self._root_qpos), 2)))
         return poses
 
@@ -520,7 +492,7 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         (``counts`` a list of ints)."""
         t, dt = self.t, self.control_period
         poses = np.empty((len(self._root_qpos), 3))  # fresh: infos hand out its rows
-        _robot_state(self._qpos, self._root_qpos, self._wheel_qpos, self._prev_wheels, poses,
+        robot_state(self._qpos, self._root_qpos, self._wheel_qpos, self._prev_wheels, poses,
                      self._dphi)
         self._poses = poses
         if not first:
@@ -536,7 +508,7 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
             n_rob = len(members)
             ids = np.empty((n_rob, n_obj), np.int64)
             buf = np.empty((n_rob, 14), np.float32)
-            _observe(geoms, geom_object, ids, counts, beliefs, lo, hi, buf)
+            observe_bank(geoms, geom_object, ids, counts, beliefs, lo, hi, buf)
             banks.append((members, ranges, buf, ids, counts.tolist()))
         return poses, banks
 
@@ -559,7 +531,30 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
                 rewards[agent] = float(c)
         if len(banks) > 1:  # keep the agents' order
             obs, infos, rewards = ({a: d[a] for a in agents} for d in (obs, infos, rewards))
+        if self._reward is not None:
+            values = self._reward([infos[a]["visible"] for a in agents], self.collisions())
+            rewards = dict(zip(agents, values))
+        if self._flat is not None:
+            obs = {a: self._flat.flatten(o) for a, o in obs.items()}
         return obs, infos, rewards
+
+    def collisions(self) -> np.ndarray:
+        """(N,) bool: whether each robot touches a wall, an obstacle or another robot (a MuJoCo
+        contact of its geoms with anything but the floor) or has a moving object's cylinder
+        within its footprint (``ROBOT_BODY_RADIUS`` + the object's radius), now."""
+        out = np.zeros(len(self.possible_agents), bool)
+        gr, floor = self._geom_robot, self._floor
+        for c in self.data.contact[:self.data.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if floor in (g1, g2):
+                continue
+            for a, b in ((g1, g2), (g2, g1)):
+                if gr[a] >= 0 and gr[b] != gr[a]:
+                    out[gr[a]] = True
+        if len(self._touch):
+            d = np.linalg.norm(self._poses[:, None, :2] - self._obj_pos[None], axis=2)
+            out |= (d < self._touch).any(axis=1)
+        return out
 
     # ------------------------------------------------------------------ truth, render, close
     def state(self) -> np.ndarray:
@@ -596,13 +591,17 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
 
 
 def parallel_env(scenario: str | Scenario = "paper", render_mode: str | None = None,
-                 max_cycles: int | None = None) -> DkcfTrackingEnv:
+                 max_cycles: int | None = None, reward: str | RewardSpec = "visible",
+                 obs_mode: str = "dict") -> DkcfTrackingEnv:
     """The parallel environment (see :class:`DkcfTrackingEnv`)."""
-    return DkcfTrackingEnv(scenario=scenario, render_mode=render_mode, max_cycles=max_cycles)
+    return DkcfTrackingEnv(scenario=scenario, render_mode=render_mode, max_cycles=max_cycles,
+                           reward=reward, obs_mode=obs_mode)
 
 
 def env(scenario: str | Scenario = "paper", render_mode: str | None = None,
-        max_cycles: int | None = None):
+        max_cycles: int | None = None, reward: str | RewardSpec = "visible",
+        obs_mode: str = "dict"):
     """The AEC version of :func:`parallel_env` (``parallel_to_aec``)."""
     return parallel_to_aec(parallel_env(scenario=scenario, render_mode=render_mode,
-                                        max_cycles=max_cycles))
+                                        max_cycles=max_cycles, reward=reward,
+                                        obs_mode=obs_mode))

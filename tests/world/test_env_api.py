@@ -263,25 +263,25 @@ def test_visible_and_belief_kernels():
     ignored); the belief buffer is the float32 clip of the filter's 14 floats, NaN kept."""
     import importlib
 
-    envmod = importlib.import_module("dkcf_env.world.env")
+    envmod = importlib.import_module("dkcf_env.world.sensing")
     geom_object = np.array([3, 0, 3, 2, 1, 3, 3])  # 3 objects; 3 = not an object
     geom = np.array([[-1, 4, 4, 1, 5], [-1, -1, -1, -1, -1], [3, 2, 0, 6, 1]], dtype=np.int32)
     ids, counts = np.full((3, 3), -7, np.int64), np.full(3, -7, np.int64)
-    envmod._visible(geom, geom_object, ids, counts)
+    envmod.visible_objects(geom, geom_object, ids, counts)
     got = [ids[i, :counts[i]].tolist() for i in range(3)]
     assert got == [[0, 1], [], [0, 2]]
     hi = np.array([1.0, 2.0, 3.0], np.float32)
     out = np.zeros(3, np.float32)
-    envmod._belief32(np.array([5.0, -5.0, np.nan]), -hi, hi, out)
+    envmod.pack_belief(np.array([5.0, -5.0, np.nan]), -hi, hi, out)
     assert out[0] == 1.0 and out[1] == -2.0 and np.isnan(out[2])
     x = np.array([0.1, -1.5, 2.999999999])
-    envmod._belief32(x, -hi, hi, out)
+    envmod.pack_belief(x, -hi, hi, out)
     np.testing.assert_array_equal(out, x.astype(np.float32))
     # both in one call, one buffer row per robot
     beliefs = (np.array([5.0, -5.0, np.nan]), x, np.array([-0.5, 9.0, 1.0]))
     ids2, counts2, buf = np.empty((3, 3), np.int64), np.empty(3, np.int64), np.empty((3, 3),
                                                                                      np.float32)
-    envmod._observe(geom, geom_object, ids2, counts2, beliefs, -hi, hi, buf)
+    envmod.observe_bank(geom, geom_object, ids2, counts2, beliefs, -hi, hi, buf)
     assert [ids2[i, :counts2[i]].tolist() for i in range(3)] == got
     np.testing.assert_array_equal(
         buf, np.clip(np.array(beliefs), -hi.astype(float), hi.astype(float)).astype(np.float32))
