@@ -147,15 +147,6 @@ class LocalizationSpec:
         # Normalise to plain float tuples so equality/hash do not depend on the input type.
         object.__setattr__(self, "fix_std", tuple(float(v) for v in self.fix_std))
         object.__setattr__(self, "initial_std", tuple(float(v) for v in self.initial_std))
-        if (max(self.initial_std[:2]) == 0 and self.encoder_noise == 0
-                and self.encoder_floor == 0 and self.unmodelled_slip == 0):
-            # the EKF's position covariance would stay exactly zero (a fix cannot move a
-            # zero prior), so every message would carry sigma = 0, which receivers reject
-            raise ValueError(
-                "LocalizationSpec: the position covariance would stay zero (initial_std x, y, "
-                "encoder_noise, encoder_floor and unmodelled_slip are all 0); messages with a "
-                "zero position sigma are rejected by every receiver, so give initial_std or an "
-                "encoder noise a value > 0 (e.g. initial_std=(1e-3, 1e-3, 1e-3))")
 
     @classmethod
     def accurate(cls) -> LocalizationSpec:

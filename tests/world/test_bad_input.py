@@ -102,19 +102,3 @@ def test_rendering_without_a_working_gl_backend_says_what_to_try():
     last = res.stderr.strip().splitlines()[-1]
     assert last.startswith("RuntimeError: rendering needs a working OpenGL backend")
     assert "MUJOCO_GL=osmesa failed" in last and "MUJOCO_GL=egl" in last
-
-
-def test_localization_without_any_position_noise_is_refused():
-    """All-zero noise would make every message's sigma 0, which every receiver rejects (fusion
-    would silently become local tracking): the spec says so when it is made."""
-    from dkcf_env.world.localization import LocalizationSpec
-
-    with pytest.raises(ValueError, match="position covariance would stay zero"):
-        LocalizationSpec(encoder_noise=0.0, encoder_floor=0.0, unmodelled_slip=0.0,
-                         initial_std=(0.0, 0.0, 0.0))
-    with pytest.raises(ValueError, match=r"robots\[0\].localization"):
-        get_scenario("paper").with_overrides({"robots.0.localization": {
-            "encoder_noise": 0.0, "encoder_floor": 0.0, "unmodelled_slip": 0.0,
-            "initial_std": [0.0, 0.0, 0.0]}})
-    LocalizationSpec(encoder_noise=0.0, encoder_floor=0.0, unmodelled_slip=0.0,
-                     initial_std=(1e-3, 1e-3, 0.0))  # any position noise is enough
