@@ -11,6 +11,7 @@ Sections (run all, or name some: ``python scripts/bench_speed.py env tracker``):
                 simulation per trial, and the 100-seed time extrapolated from it
 
 Each section prints its own lines; nothing here asserts a speed (tests never time anything).
+The sections are the modules of ``scripts/benchmarks`` (the same as ``dkcf bench``).
 """
 
 from __future__ import annotations

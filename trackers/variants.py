@@ -8,10 +8,16 @@ agents, the agents know nothing of it: :func:`make_agent` calls
 (those that are not None) as keyword arguments, and gets a
 :class:`~trackers.protocol.TrackingAgent`.
 
-Overrides given to :func:`make_agent` change parts without touching the registry:
+Overrides given to :func:`configure` and :func:`make_agent` change parts without touching the
+registry. They are one mapping of dotted paths, the grammar of the scenario overrides
+(``network.latency_mean``), whose first segment is a part (:data:`PARTS`):
 
-* ``part=config`` replaces a whole part (``detector=DetectorConfig(eps=0.2)``);
-* ``part__field=value`` replaces one field of a part (``tracker__max_misses=10``).
+* ``{"detector": DetectorConfig(eps=0.2)}`` replaces a whole part;
+* ``{"tracker.max_misses": 10, "detector.eps": 0.2}`` replaces one field of a part (a whole
+  part given in the same mapping is replaced first, then its fields).
+
+The keyword spelling of earlier versions (``tracker__max_misses``) is refused with a
+ValueError that names the dotted path to use.
 """
 
 from __future__ import annotations
@@ -24,8 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from trackers.fusion.agent import ConsensusConfig, FusionAgent, WeightConfig
+from trackers.fusion.agent import FusionAgent
 from trackers.fusion.alignment import AlignerConfig
+from trackers.fusion.config import ConsensusConfig, WeightConfig
 from trackers.perception.agent import LocalAgent
 from trackers.perception.detection import DetectorConfig
 from trackers.perception.tracker import TrackerConfig
@@ -127,11 +134,14 @@ def variant_names() -> list[str]:
     return list(VARIANTS)
 
 
-def configure(variant: str | VariantConfig, **overrides: Any) -> VariantConfig:
-    """The variant's configuration with ``overrides`` applied (see the module docstring).
+def configure(variant: str | VariantConfig,
+              overrides: Mapping[str, Any] | None = None) -> VariantConfig:
+    """The variant's configuration with ``overrides`` applied (dotted paths, see the module
+    docstring): ``configure("dkcf", {"detector.eps": 0.2, "tracker.max_misses": 10})``.
 
     Raises:
-        ValueError: on an unknown variant, part or field, or a part of the wrong type.
+        ValueError: on an unknown variant, part or field, a part of the wrong type, an invalid
+            field value (from the part's own validation) or a ``part__field`` key.
     """
     if isinstance(variant, VariantConfig):
         cfg = variant
@@ -139,33 +149,41 @@ def configure(variant: str | VariantConfig, **overrides: Any) -> VariantConfig:
         cfg = VARIANTS[variant]
     else:
         raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
-    whole = {k: v for k, v in overrides.items() if "__" not in k}
-    fieldwise = {k: v for k, v in overrides.items() if "__" in k}
+    if overrides is not None and not isinstance(overrides, Mapping):
+        raise ValueError(f"agent overrides must be a mapping of dotted paths, got "  # noqa: TRY004
+                         f"{type(overrides).__name__}")
     changes: dict[str, Any] = {}
-    for key, value in whole.items():
-        if key not in PARTS:
-            raise ValueError(f"unknown override {key!r}; parts are {', '.join(PARTS)}")
-        current = getattr(cfg, key)
-        if current is not None and not isinstance(value, type(current)):
-            raise ValueError(
-                f"override {key!r} must be a {type(current).__name__}, got {type(value).__name__}"
-            )
-        changes[key] = value
     per_part: dict[str, dict[str, Any]] = {}
-    for key, value in fieldwise.items():
-        part, field = key.split("__", 1)
+    for key, value in (overrides or {}).items():
+        if not isinstance(key, str):
+            raise ValueError(f"agent override key {key!r} is not a string")  # noqa: TRY004
+        if "__" in key:
+            raise ValueError(f"agent override {key!r}: overrides are dotted paths now, use "
+                             f"{key.replace('__', '.')!r}")
+        part, dot, field = key.partition(".")
         if part not in PARTS:
-            raise ValueError(f"unknown override {key!r}; parts are {', '.join(PARTS)}")
-        per_part.setdefault(part, {})[field] = value
+            raise ValueError(f"unknown agent override {key!r}; its first segment must be a "
+                             f"part: {', '.join(PARTS)}")
+        if not dot:
+            current = getattr(cfg, part)
+            if current is not None and not isinstance(value, type(current)):
+                raise ValueError(f"agent override {key!r} must be a {type(current).__name__}, "
+                                 f"got {type(value).__name__}")
+            changes[part] = value
+        elif not field or "." in field:
+            raise ValueError(f"agent override {key!r}: expected 'part' or 'part.field'")
+        else:
+            per_part.setdefault(part, {})[field] = value
     for part, kw in per_part.items():
         base = changes.get(part, getattr(cfg, part))
         if base is None or not dataclasses.is_dataclass(base):
-            raise ValueError(f"override {part}__...: variant has no {part} config to modify")
+            raise ValueError(f"agent override {part}.{next(iter(kw))}: variant has no {part} "
+                             f"config to modify")
         known = {f.name for f in dataclasses.fields(base)}
         for field in kw:
             if field not in known:
                 raise ValueError(
-                    f"override {part}__{field}: {type(base).__name__} has no field {field!r}"
+                    f"agent override {part}.{field}: {type(base).__name__} has no field {field!r}"
                 )
         changes[part] = dataclasses.replace(base, **kw)
     return dataclasses.replace(cfg, **changes) if changes else cfg
@@ -177,7 +195,7 @@ def make_agent(
     *,
     beam_angles: np.ndarray,
     range_max: float,
-    **overrides: Any,
+    overrides: Mapping[str, Any] | None = None,
 ) -> TrackingAgent:
     """Build the agent of ``variant`` for robot ``name``.
 
@@ -186,12 +204,13 @@ def make_agent(
         name: the robot/agent name (e.g. ``"robot_0"``).
         beam_angles: (n_beams,) lidar beam angles in the laser frame, rad.
         range_max: lidar maximum range, m.
-        **overrides: part replacements, see the module docstring.
+        overrides: dotted-path part overrides, e.g. ``{"detector.eps": 0.2}`` or
+            ``{"detector": DetectorConfig(eps=0.2)}``; see the module docstring.
 
     Raises:
         ValueError: on an unknown variant or a bad override (see :func:`configure`), or bad
             sensor arguments (from the agent).
     """
-    cfg = configure(variant, **overrides)
+    cfg = configure(variant, overrides)
     parts = {p: getattr(cfg, p) for p in PARTS if getattr(cfg, p) is not None}
     return cfg.factory(name, beam_angles=beam_angles, range_max=range_max, **parts)

@@ -17,14 +17,15 @@ from pathlib import Path
 
 DEFAULT_VARIANTS = ("local", "dkcf", "dkcf-adaptive")
 
-#: Benchmark sections of ``dkcf bench`` / ``scripts/bench_speed.py``: name -> "module:function".
+#: Benchmark sections of ``dkcf bench`` / ``scripts/bench_speed.py``: name -> "module:function"
+#: of the ``benchmarks`` package in the source checkout's ``scripts/`` (see :func:`bench_scripts`).
 BENCH_SECTIONS = {
-    "env": "dkcf_env.harness.benchmarks:env_vs_floor",
-    "detection": "trackers.benchmarks:dbscan_vs_sklearn",
-    "tracker": "trackers.benchmarks:tracker_vs_stonesoup",
-    "scoring": "dkcf_env.harness.metrics_benchmark:scoring_vs_motmetrics",
-    "pipeline": "dkcf_env.harness.benchmarks:pipeline_vs_floor",
-    "sweep": "dkcf_env.harness.benchmarks:sweep_shared_vs_per_trial",
+    "env": "benchmarks.world:env_vs_floor",
+    "detection": "benchmarks.detection:dbscan_vs_sklearn",
+    "tracker": "benchmarks.tracker:tracker_vs_stonesoup",
+    "scoring": "benchmarks.scoring:scoring_vs_motmetrics",
+    "pipeline": "benchmarks.pipeline:pipeline_vs_floor",
+    "sweep": "benchmarks.pipeline:sweep_shared_vs_per_trial",
 }
 
 
@@ -71,14 +72,15 @@ TABLE_COLUMNS = ("robot", "view", "variant", "mota", "motp", "idf1", "idsw", "fp
 # ------------------------------------------------------------------------------- run
 def cmd_run(args: argparse.Namespace) -> int:
     from dkcf_env.harness import plots
-    from dkcf_env.harness.rollout import run_variants
+    from dkcf_env.harness.rollout import run_variants, split_overrides
 
     out = Path(args.out_dir) / args.name
     out.mkdir(parents=True, exist_ok=True)
-    overrides = dict(args.override or [])
+    overrides, agent_overrides = split_overrides(dict(args.override or []))
     t0 = time.perf_counter()
     results = run_variants(args.scenario, args.variants, seed=args.seed, seconds=args.seconds,
-                           overrides=overrides, capture=lambda k, n: k == n - 1)
+                           overrides=overrides, capture=lambda k, n: k == n - 1,
+                           agent_overrides=agent_overrides)
     wall = time.perf_counter() - t0
     print(f"{len(results)} variants on one simulated episode (simulated once, tracked on its "
           f"scans once per detector, the others replayed on those detections) in {wall:.1f} s",
@@ -104,13 +106,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------- sweep
 def cmd_sweep(args: argparse.Namespace) -> int:
+    from dkcf_env.harness.rollout import split_overrides
     from dkcf_env.harness.sweep import run_sweep
 
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    grid = [dict(args.override)] if args.override else None
+    overrides, agent_overrides = split_overrides(dict(args.override or []))
     res = run_sweep(seeds, args.variants, args.out, scenario=args.scenario, seconds=args.seconds,
-                    overrides_grid=grid, backend=args.backend, workers=args.workers,
-                    address=args.address)  # fmt: skip
+                    overrides_grid=[overrides] if overrides else None, backend=args.backend,
+                    workers=args.workers, address=args.address,
+                    agent_overrides=agent_overrides or None)  # fmt: skip
     print((Path(args.out) / "summary.md").read_text())
     print(f"{res.n_run} trials run, {res.n_skipped} already done, {len(res.failed)} failed; "
           f"outputs in {res.out_dir}/ (trials.csv, summary.md, box plots)")
@@ -118,18 +122,59 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------- bench
+DEV_INSTALL = 'pip install -e ".[dev]"'
+
+
+def bench_scripts() -> Path:
+    """``scripts/`` of the source checkout the package runs from (an editable install), which
+    holds the ``benchmarks`` package; a wheel install has none."""
+    import dkcf_env
+
+    return Path(dkcf_env.__file__).resolve().parents[1] / "scripts"
+
+
+def load_benchmark(name: str):
+    """The function of benchmark section ``name``, imported from ``bench_scripts()``.
+
+    Raises FileNotFoundError without a source checkout, ModuleNotFoundError when a package
+    the benchmark needs (a dev-only one: Stone Soup, py-motmetrics) is not installed.
+    """
+    scripts = bench_scripts()
+    if not (scripts / "benchmarks" / "__init__.py").is_file():
+        raise FileNotFoundError(str(scripts / "benchmarks"))
+    if str(scripts) not in sys.path:
+        sys.path.insert(0, str(scripts))
+    module, func = BENCH_SECTIONS[name].split(":")
+    return getattr(importlib.import_module(module), func)
+
+
 def run_benchmarks(sections: Sequence[str]) -> int:
-    """Run the named benchmark sections (all when empty); each prints its own lines."""
+    """Run the named benchmark sections (all when empty); each prints its own lines.
+
+    Every section is imported before any runs; without a source checkout or with a package
+    missing this prints one line saying what to install and returns 2.
+    """
     names = list(sections) or list(BENCH_SECTIONS)
     unknown = [n for n in names if n not in BENCH_SECTIONS]
     if unknown:
         print(f"unknown benchmark section(s) {unknown}; choose from {list(BENCH_SECTIONS)}",
               file=sys.stderr)  # fmt: skip
         return 2
-    for name in names:
-        module, func = BENCH_SECTIONS[name].split(":")
+    try:
+        funcs = [load_benchmark(name) for name in names]
+    except FileNotFoundError as exc:
+        print(f"dkcf bench needs a source checkout (no benchmarks at {exc.args[0]}): clone the "
+              f"repository and install it with {DEV_INSTALL}", file=sys.stderr)  # fmt: skip
+        return 2
+    except ModuleNotFoundError as exc:
+        if (exc.name or "").split(".")[0] in ("dkcf_env", "trackers", "benchmarks"):
+            raise
+        print(f"dkcf bench: the benchmarks need {exc.name!r}, which is not installed (a dev-only "
+              f"package): {DEV_INSTALL}", file=sys.stderr)  # fmt: skip
+        return 2
+    for name, func in zip(names, funcs):
         print(f"== {name} ==", flush=True)
-        getattr(importlib.import_module(module), func)()
+        func()
     return 0
 
 
@@ -139,10 +184,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------- render
 def cmd_render(args: argparse.Namespace) -> int:
+    from dkcf_env.harness.rollout import split_overrides
     from dkcf_env.harness.video import write_episode_video
 
+    overrides, agent_overrides = split_overrides(dict(args.override or []))
     path = write_episode_video(args.out, scenario=args.scenario, variant=args.variant,
-                               seed=args.seed, seconds=args.seconds, every=args.every)  # fmt: skip
+                               seed=args.seed, seconds=args.seconds, every=args.every,
+                               overrides=overrides or None,
+                               agent_overrides=agent_overrides or None)  # fmt: skip
     print(f"wrote {path}")
     return 0
 
@@ -157,7 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--seconds", type=float, default=seconds_default,
                         help="episode length in simulated seconds (default: the scenario's)")
         sp.add_argument("--override", type=_override, action="append", metavar="PATH=VALUE",
-                        help="scenario override, e.g. network.latency_mean=0.3 (repeatable)")
+                        help="scenario or agent override, a dotted path: e.g. "
+                             "network.latency_mean=0.3 or detector.eps=0.3 (a path starting "
+                             "with a variant part, detector, tracker, aligner, consensus or "
+                             "weights, changes the agents; repeatable)")
 
     r = sub.add_parser("run", help="the main job: one episode per variant, MOTA table, figures")
     common(r, None)
@@ -178,7 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
     s.set_defaults(func=cmd_sweep)
 
-    b = sub.add_parser("bench", help="speed benchmarks (ratios measured side by side)")
+    b = sub.add_parser("bench", help="speed benchmarks (ratios measured side by side; needs a "
+                                     "source checkout installed with the dev extra)")
     b.add_argument("sections", nargs="*", help=f"any of {list(BENCH_SECTIONS)} (default all)")
     b.set_defaults(func=cmd_bench)
 

@@ -23,36 +23,37 @@ comparisons between variants are paired.
 
 :func:`replay` runs any variant on the detections of a :class:`Recording` without simulating
 again (same poses, same network realisation), which makes variant sweeps over a fixed set of
-episodes cheap and exactly paired.
+episodes cheap and exactly paired; :func:`track_variants` ("simulate once, track the first,
+replay the rest") is how :func:`run_variants` and the sweep run many variants on one world.
+
+Scenario overrides (``network.latency_mean``, ``robots.0.lidar.n_beams``) and agent overrides
+(``detector.eps``, ``tracker.max_misses``) are both dotted paths; :func:`split_overrides` tells
+them apart by their first segment.
 """
 
 from __future__ import annotations
 
-import copy
 import functools
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from dkcf_env.harness.metrics import score
-from dkcf_env.harness.recording import VIEWS, DetectionLog, Recording, TrackLog
+from dkcf_env.harness.recorder import TRUTH, Recorder
+from dkcf_env.harness.recording import Recording
+from dkcf_env.harness.scoring import score
 from dkcf_env.world.network import Network
 from dkcf_env.world.scenario import Scenario, get_scenario
 from dkcf_env.world.seeding import network_rng
 from trackers.fusion.messages import position_sigma
 from trackers.perception.observation import parsed_frames
 from trackers.perception.static_map import StaticMap
-from trackers.variants import make_agent
-
-MESSAGE_COUNTERS = ("sent", "delivered", "rejected")
-#: the recording's arrays of truth and observations (written while simulating only)
-_TRUTH = ("t", "object_ids", "object_pos", "object_vel", "visible", "true_pose", "pose",
-          "pose_cov", "scans")
+from trackers.variants import PARTS, configure, make_agent
 
 __all__ = ["EpisodeResult", "Recording", "Simulation", "detection_key", "make_scenario",
-           "replay", "run_episode", "run_variants", "simulate", "track"]
+           "replay", "run_episode", "run_variants", "simulate", "split_overrides", "track",
+           "track_variants"]
 
 
 @dataclass
@@ -94,163 +95,26 @@ def make_scenario(
     return sc.with_overrides(changes) if changes else sc
 
 
-class _Recorder:
-    """Accumulates one episode frame by frame: the truth and observations copied into
-    preallocated arrays as each frame arrives (so later changes to the caller's arrays cannot
-    reach the recording); agents' outputs in per-frame lists."""
+def split_overrides(
+    overrides: Mapping[str, Any] | None,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``(scenario_overrides, agent_overrides)`` of one mapping of dotted paths.
 
-    def __init__(self, agents: Sequence[str], n_frames: int, n_objects: int, n_beams: int):
-        n = len(agents)
-        self.agents = list(agents)
-        self.n_frames = n_frames
-        self.t = np.zeros(n_frames)
-        self.object_ids = np.zeros(n_objects, np.int64)
-        self.object_pos = np.zeros((n_frames, n_objects, 2))
-        self.object_vel = np.zeros((n_frames, n_objects, 2))
-        self.visible = np.zeros((n_frames, n, n_objects), bool)
-        self.true_pose = np.zeros((n_frames, n, 3))
-        self.pose = np.zeros((n_frames, n, 3))
-        self.pose_cov = np.zeros((n_frames, n, 3, 3))
-        self.scans = np.zeros((n_frames, n, n_beams), np.float32)
-        # per agent: (name, true_pose, pose, pose_cov, scans, visible) views (frame-major)
-        self._rows = [(a, self.true_pose[:, i], self.pose[:, i], self.pose_cov[:, i],
-                       self.scans[:, i], self.visible[:, i]) for i, a in enumerate(agents)]
-        self._columns: dict[int, int] | None = None  # object id -> column, from the first frame
-        self._identity = False  # the first frame's ids are 0..M-1 (columns == ids)
-        self._last_ids: np.ndarray | None = None
-        self._init_outputs()
-
-    def _init_outputs(self) -> None:
-        """Empty agent outputs: detections, tracks and message counters."""
-        agents = self.agents
-        self.det_z = {a: [] for a in agents}
-        self.det_R = {a: [] for a in agents}
-        self.tracks = {(a, v): [] for a in agents for v in VIEWS}
-        self.messages = {c: np.zeros((self.n_frames, len(agents)), np.int64)
-                         for c in MESSAGE_COUNTERS}
-        # per frame from 0: the message counters (MESSAGE_COUNTERS in order, one per agent
-        # each), flat, written into ``messages`` by finish()
-        self.counts: list[int] = []
-        # per agent: the append methods of its detection z, R and local / global track lists
-        self._logs = {a: (self.det_z[a].append, self.det_R[a].append,
-                          self.tracks[(a, "local")].append, self.tracks[(a, "global")].append)
-                      for a in agents}
-
-    def with_fresh_outputs(self) -> _Recorder:
-        """A recorder sharing this one's truth and observation arrays (which tracking never
-        writes) with empty agent outputs: one per variant tracked on one simulation."""
-        out = copy.copy(self)
-        out._init_outputs()
-        return out
-
-    def truth(self, k: int, t: float, obs: Mapping | None, infos: Mapping | None,
-              frame: tuple | None = None) -> None:
-        """Copy frame ``k``'s truth and observations into the arrays (object ids and their
-        columns from the first agent's infos: ids of the last frame, columns of the first).
-        With ``frame`` (what the env's ``step_frame`` returns) they come from its arrays
-        instead and ``obs`` / ``infos`` are not read."""
-        if frame is None:
-            objects = infos[self.agents[0]]["objects"]
-            ids, pos, vel = objects["ids"], objects["pos"], objects["vel"]
-        else:
-            _, poses, banks, ids, pos, vel = frame
-        if self._columns is None:
-            self._columns = {int(o): j for j, o in enumerate(ids)}
-            self._identity = all(o == j for o, j in self._columns.items())
-        self._last_ids = ids
-        self.t[k] = t
-        self.object_pos[k] = pos
-        self.object_vel[k] = vel
-        identity, columns = self._identity, self._columns
-        if frame is not None:
-            self.true_pose[k] = poses
-            visible = self.visible[k]
-            for members, ranges, buf, vis_ids, counts in banks:
-                if len(banks) == 1:  # one bank: its rows are the agents in order
-                    self.pose[k] = buf[:, :3]
-                    self.pose_cov[k] = buf[:, 3:12].reshape(-1, 3, 3)
-                    self.scans[k] = ranges
-                else:
-                    self.pose[k, members] = buf[:, :3]
-                    self.pose_cov[k, members] = buf[:, 3:12].reshape(-1, 3, 3)
-                    self.scans[k, members] = ranges
-                for j, c in enumerate(counts):
-                    if c:
-                        vis = vis_ids[j, :c]
-                        visible[members[j]][
-                            vis if identity else [columns[int(v)] for v in vis.tolist()]] = True
-            return
-        for a, true_pose, pose, pose_cov, scans, visible in self._rows:
-            o, info = obs[a], infos[a]
-            true_pose[k] = info["true_pose"]
-            pose[k] = o["pose"]
-            pose_cov[k] = o["pose_cov"]
-            scans[k] = o["scan"]
-            vis = info["visible"]
-            if len(vis):  # visible[k][...], not visible[k, ...]: numpy's mixed int / array
-                # indexing costs a microsecond more
-                visible[k][vis if identity else [columns[int(v)] for v in vis.tolist()]] = True
-
-    def frame_logger(self, agents: Mapping) -> Callable[[], None]:
-        """A function that appends every agent's detections and local / global tracks of the
-        current frame (the agents' methods looked up once)."""
-        logs = self._logs
-        rows = [(agent.last_detections, agent.local_tracks, agent.global_tracks, *logs[a])
-                for a, agent in agents.items()]
-
-        def log() -> None:
-            for last_detections, local_tracks, global_tracks, det_z, det_R, local, global_ in rows:
-                z, R = last_detections()
-                det_z(np.asarray(z, float).reshape(-1, 2))
-                det_R(np.asarray(R, float).reshape(-1, 2, 2))
-                # the arrays, not the TrackSet: a tuple of arrays is no object for the GC to
-                # follow (a TrackSet is, and thousands of them kept make it scan everything)
-                s = local_tracks()
-                local((s.ids, s.x, s.P))
-                s = global_tracks()
-                global_((s.ids, s.x, s.P))
-
-        return log
-
-    def seal(self) -> None:
-        """The truth and observations are complete: write the object ids and make those
-        arrays read-only (every recording tracked on them shares them)."""
-        if self._last_ids is not None:
-            self.object_ids[:] = self._last_ids
-            self._last_ids = None
-        for name in _TRUTH:
-            getattr(self, name).setflags(write=False)
-
-    def finish(self, scenario: Scenario, variant: str, seed: int) -> Recording:
-        if self._last_ids is not None:
-            self.object_ids[:] = self._last_ids
-        if self.counts:
-            n = len(self.agents)
-            counts = np.array(self.counts, np.int64).reshape(-1, len(MESSAGE_COUNTERS), n)
-            for j, c in enumerate(MESSAGE_COUNTERS):
-                self.messages[c][: len(counts)] = counts[:, j]
-        return Recording(
-            scenario_name=scenario.name,
-            variant=variant,
-            seed=int(seed),
-            dt=scenario.physics.control_period,
-            agents=self.agents,
-            t=self.t,
-            object_ids=self.object_ids,
-            object_pos=self.object_pos,
-            object_vel=self.object_vel,
-            visible=self.visible,
-            true_pose=self.true_pose,
-            pose=self.pose,
-            pose_cov=self.pose_cov,
-            scans=self.scans,
-            detections={
-                a: DetectionLog.from_frames(self.det_z[a], self.det_R[a]) for a in self.agents
-            },
-            tracks={key: TrackLog.from_frames(f) for key, f in self.tracks.items()},
-            messages=self.messages,
-            scenario=_plain(scenario.to_dict()),
-        )
+    Scenario and agent overrides share one grammar, dotted paths: ``network.latency_mean``,
+    ``robots.0.lidar.n_beams`` change the scenario (:meth:`Scenario.with_overrides`),
+    ``detector.eps``, ``tracker.max_misses`` the agents (:func:`trackers.variants.configure`);
+    a path belongs to the agents when its first segment is a variant part
+    (:data:`trackers.variants.PARTS`: detector, tracker, aligner, consensus, weights), and a
+    ``part__field`` key of the old keyword spelling is sent there too, to be refused with the
+    dotted path to use. Both keep the order of ``overrides``.
+    """
+    scenario: dict[str, Any] = {}
+    agents: dict[str, Any] = {}
+    for key, value in (overrides or {}).items():
+        head = str(key).split(".", 1)[0]
+        is_agent = head in PARTS or head.split("__", 1)[0] in PARTS
+        (agents if is_agent else scenario)[key] = value
+    return scenario, agents
 
 
 @functools.lru_cache(maxsize=8)
@@ -272,37 +136,25 @@ def static_map_of(scenario: Scenario) -> StaticMap:
 def _make_agents(sc: Scenario, agents: Sequence[str], variant: str, use_map: bool,
                  agent_overrides: Mapping[str, Any] | None) -> dict:
     """One ``variant`` agent per robot; the detector gets the arena map unless ``use_map`` is
-    False; ``agent_overrides`` (make_agent keywords) come last and win."""
+    False; ``agent_overrides`` (dotted paths, see :func:`trackers.variants.configure`) come
+    last and win."""
     from dkcf_env.world.lidar import beam_angles
 
-    kw: dict[str, Any] = {"detector__static_map": static_map_of(sc)} if use_map else {}
+    kw: dict[str, Any] = {"detector.static_map": static_map_of(sc)} if use_map else {}
     kw.update(agent_overrides or {})
     return {
         a: make_agent(variant, a, beam_angles=beam_angles(sc.robots[i].lidar),
-                      range_max=sc.robots[i].lidar.range_max, **kw)
+                      range_max=sc.robots[i].lidar.range_max, overrides=kw)
         for i, a in enumerate(agents)
     }  # fmt: skip
-
-
-def _plain(node: Any) -> Any:
-    """The scenario dict as JSON-ready data (tuples -> lists, numpy scalars -> Python floats).
-
-    Infinite values stay floats: Python's json writes and reads them as ``Infinity``.
-    """
-    if isinstance(node, Mapping):
-        return {str(k): _plain(v) for k, v in node.items()}
-    if isinstance(node, (list, tuple)):
-        return [_plain(v) for v in node]
-    if isinstance(node, np.generic):
-        return node.item()
-    return node
 
 
 def _communicate(k: int, t: float, items: Sequence[tuple], network,
                  counts: list | None) -> None:
     """Outbox -> network -> deliver -> fuse for every agent at frame ``k``: ``items`` are
     :func:`_agent_items` of the agents; ``counts`` (None: not recorded) receives the frame's
-    message counters, :data:`MESSAGE_COUNTERS` in order, one per agent each."""
+    message counters, :data:`~dkcf_env.harness.recorder.MESSAGE_COUNTERS` in order, one per
+    agent each."""
     sent = [0] * len(items)
     for i, (a, agent, counted) in enumerate(items):
         msg = agent.outbox(t)
@@ -353,7 +205,7 @@ class Simulation:
     seed: int
     frames: dict[int, np.ndarray]
     world_to_pixel: Any
-    _recorder: _Recorder = field(repr=False)
+    _recorder: Recorder = field(repr=False)
 
     @property
     def n_frames(self) -> int:
@@ -392,7 +244,7 @@ def simulate(
         names = env.possible_agents  # all live until the truncating step, which is not taken
         explorers = [(a, ExplorerPolicy(sc, a, u.policy_rng(a))) for a in names]
         n_frames = sc.max_cycles
-        rec = _Recorder(names, n_frames, len(sc.objects), len(u.lidar_angles))
+        rec = Recorder(names, n_frames, len(sc.objects), len(u.lidar_angles))
         first = names[0]
         policies = [p for _, p in explorers]
         # one lidar bank (the presets): robot i is row i of step_frame's arrays, which the
@@ -426,7 +278,7 @@ def simulate(
     return Simulation(sc, int(seed), frames, world_to_pixel, rec)
 
 
-def _track_frames(sc: Scenario, seed: int, rec: _Recorder, agents: Mapping,
+def _track_frames(sc: Scenario, seed: int, rec: Recorder, agents: Mapping,
                   observe: Callable[[int, float], None], positions_trusted: bool) -> None:
     """Phase 2: for every frame ``k`` of ``rec`` in order, ``observe(k, t)`` feeds the agents,
     then the network (realised from ``seed``, as the env's) carries their messages and every
@@ -448,7 +300,7 @@ def _track_frames(sc: Scenario, seed: int, rec: _Recorder, agents: Mapping,
         agents_frame()
 
 
-def _result(sc: Scenario, variant: str, seed: int, rec: _Recorder, agents: Mapping,
+def _result(sc: Scenario, variant: str, seed: int, rec: Recorder, agents: Mapping,
             score_options: Mapping[str, Any] | None, record: bool) -> EpisodeResult:
     """Score the tracked recorder ``rec`` and wrap it as an :class:`EpisodeResult`."""
     recording = rec.finish(sc, variant, seed)
@@ -522,7 +374,9 @@ def run_episode(
         seconds: episode length override (s of simulated time).
         record: keep the :class:`Recording` in the result (metrics are computed either way).
         overrides: dotted scenario overrides, e.g. ``{"network.latency_mean": 0.3}``.
-        agent_overrides: keyword overrides passed to :func:`trackers.variants.make_agent`.
+        agent_overrides: dotted agent overrides, e.g. ``{"detector.eps": 0.2}`` (see
+            :func:`trackers.variants.configure`; :func:`split_overrides` separates them from
+            scenario overrides).
         score_options: keyword options of :func:`dkcf_env.harness.metrics.score`.
         capture: ``capture(k, n_frames) -> bool`` selects frames to render top-down into
             ``EpisodeResult.frames`` (rendering never changes the episode).
@@ -557,7 +411,7 @@ def replay(
     """
     sc = Scenario.from_dict(recording.scenario)
     agents = _make_agents(sc, recording.agents, variant, use_map, agent_overrides)
-    rec = _Recorder(recording.agents, recording.n_frames, len(recording.object_ids),
+    rec = Recorder(recording.agents, recording.n_frames, len(recording.object_ids),
                     recording.scans.shape[2])
     rows = [(agents[a], recording.detections[a].at, recording.pose_cov[:, i])
             for i, a in enumerate(recording.agents)]
@@ -567,20 +421,101 @@ def replay(
             z, R = detections_at(k)
             agent.observe_detections(t, z, R, position_sigma(pose_cov[k]))
 
-    for name in _TRUTH:
+    for name in TRUTH:
         setattr(rec, name, getattr(recording, name))  # shared, never written
     _track_frames(sc, recording.seed, rec, agents, observe, positions_trusted=False)
     return _result(sc, variant, recording.seed, rec, agents, score_options, record=True)
 
 
-def detection_key(variant: str) -> str:
+def detection_key(variant: str, agent_overrides: Mapping[str, Any] | None = None) -> str:
     """Variants with equal keys see bit-identical detections of a given episode (the repr of
-    their detector configuration; everything else about an episode is independent of the
-    variant), so one simulation serves them all through :func:`replay`. ValueError on an
-    unknown variant."""
-    from trackers.variants import configure
+    their detector configuration, ``agent_overrides`` applied; everything else about an episode
+    is independent of the variant), so one simulation serves them all through :func:`replay`.
+    ValueError on an unknown variant or a bad override."""
+    detector = configure(variant, agent_overrides).detector
+    if getattr(detector, "static_map", None) is None:
+        return repr(detector)
+    # a map's repr may elide its arrays: the map object itself tells maps apart
+    return f"{replace(detector, static_map=None)!r} map {id(detector.static_map)}"
 
-    return repr(configure(variant).detector)
+
+def track_variants(
+    simulation: Simulation | Callable[[], Simulation],
+    variants: Sequence[str | tuple[str, Mapping[str, Any] | None]],
+    *,
+    record: bool = True,
+    score_options: Mapping[str, Any] | None = None,
+    use_map: bool = True,
+    isolate: bool = False,
+) -> Iterator[EpisodeResult | Exception]:
+    """Simulate once, track the first, replay the rest: the result of each variant's own
+    :func:`run_episode` on one simulated world, at the cost of its tracker only.
+
+    The first variant of each detector configuration (:func:`detection_key`) is tracked on the
+    simulation's scans (:func:`track`); the others see bit-identical detections, so they are
+    :func:`replay` ed on its recording. Every result shares the simulation's captured frames.
+
+    Args:
+        simulation: a :class:`Simulation`, or a function that makes one, called once, when the
+            first variant is tracked (never when every variant fails to configure).
+        variants: variant names, or ``(name, agent_overrides)`` pairs (dotted agent overrides,
+            see :func:`trackers.variants.configure`); a name may repeat with other overrides.
+        record: keep each result's recording (it is kept internally for the replays anyway).
+        score_options, use_map: as :func:`run_episode`'s.
+        isolate: False: the first error raises, and every variant is configured before anything
+            is simulated, so a bad variant or override fails first. True: a failed variant
+            yields its exception (traceback attached) in its place and the others go on; a
+            failed track leaves the next variant of its detector to track the scans itself,
+            a failed simulation fails every variant with its (one) error.
+
+    Yields:
+        One :class:`EpisodeResult` (or, with ``isolate``, exception) per variant, in order, each
+        computed when asked for.
+    """
+    jobs: list[tuple[str, Any, Any]] = []  # (variant, agent overrides, detection key or error)
+    for item in variants:
+        variant, agent_overrides = (item, None) if isinstance(item, str) else item
+        try:
+            key: Any = detection_key(variant, agent_overrides)
+        except Exception as exc:
+            if not isolate:
+                raise
+            key = (exc, exc.__traceback__)
+        jobs.append((variant, agent_overrides, key))
+    state: dict[str, Any] = {}
+
+    def simulated() -> Simulation:
+        if "error" in state:  # the first failure's traceback, not one grown by every variant
+            exc, tb = state["error"]
+            raise exc.with_traceback(tb)
+        if "simulation" not in state:
+            try:
+                state["simulation"] = simulation() if callable(simulation) else simulation
+            except Exception as exc:
+                state["error"] = (exc, exc.__traceback__)
+                raise
+        return state["simulation"]
+
+    tracked: dict[str, Recording] = {}  # detection key -> recording tracked on the scans
+    for variant, agent_overrides, key in jobs:
+        try:
+            if isinstance(key, tuple):  # the variant did not configure
+                exc, tb = key
+                raise exc.with_traceback(tb)
+            base = tracked.get(key)
+            if base is None:
+                res = track(simulated(), variant, True, agent_overrides, score_options, use_map)
+                tracked[key] = res.recording
+            else:
+                res = replay(base, variant, agent_overrides, score_options, use_map)
+                res.frames = state["simulation"].frames
+                res.world_to_pixel = state["simulation"].world_to_pixel
+        except Exception as exc:
+            if not isolate:
+                raise
+            yield exc
+            continue
+        yield res if record else replace(res, recording=None)
 
 
 def run_variants(
@@ -590,35 +525,21 @@ def run_variants(
     seconds: float | None = None,
     overrides: Mapping[str, Any] | None = None,
     capture: Callable[[int, int], bool] | None = None,
+    agent_overrides: Mapping[str, Any] | None = None,
 ) -> dict[str, EpisodeResult]:
-    """One episode per variant on one scenario and seed, simulated once.
-
-    The world is simulated once (:func:`simulate`): it does not depend on the trackers. The
-    first variant of each detector configuration is tracked on the simulation's scans
-    (:func:`track`); variants whose detector configurations are equal see bit-identical
-    detections, so the others are :func:`replay` ed on its recording. Either way every
-    variant gets the tracks and metrics of its own :func:`run_episode`. The captured
-    ``frames`` (top-down pictures of the world) are shared by all results.
+    """One episode per variant on one scenario and seed, simulated once (:func:`simulate`: the
+    world does not depend on the trackers) and tracked by :func:`track_variants`: every variant
+    gets the tracks and metrics of its own :func:`run_episode`. The captured ``frames``
+    (top-down pictures of the world) are shared by all results. ``agent_overrides`` (dotted,
+    see :func:`trackers.variants.configure`) apply to every variant.
 
     Returns:
         ``{variant: EpisodeResult}`` in the order of ``variants``; every result has its
-        recording.
+        recording. A bad variant or override raises ValueError before anything is simulated.
     """
     variants = list(dict.fromkeys(variants))
     if not variants:
         raise ValueError("run_variants: variants is empty")
-    for variant in variants:
-        detection_key(variant)  # an unknown variant fails before anything is simulated
-    simulation = simulate(scenario, seed, seconds, overrides, capture)
-    tracked: dict[str, EpisodeResult] = {}  # repr(detector config) -> result tracked on scans
-    out: dict[str, EpisodeResult] = {}
-    for variant in variants:
-        key = detection_key(variant)
-        base = tracked.get(key)
-        if base is None:
-            out[variant] = tracked[key] = track(simulation, variant)
-        else:
-            res = replay(base.recording, variant)
-            res.frames, res.world_to_pixel = simulation.frames, simulation.world_to_pixel
-            out[variant] = res
-    return out
+    results = track_variants(lambda: simulate(scenario, seed, seconds, overrides, capture),
+                             [(v, agent_overrides) for v in variants])
+    return dict(zip(variants, results))

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -36,17 +38,21 @@ def write_episode_video(
     seconds: float | None = 20.0,
     every: int = 1,
     view: str = "global",
+    overrides: Mapping[str, Any] | None = None,
+    agent_overrides: Mapping[str, Any] | None = None,
 ) -> Path:
     """Simulate one episode and write it as a video with track overlays to ``path``.
 
     ``every``: render every k-th control period (the video plays at control rate / every, so it
     runs in real time). ``path`` ending in ``.mp4`` needs an ffmpeg encoder (imageio-ffmpeg);
     when none is available the video is written as ``.gif`` beside it instead, and that path is
-    returned.
+    returned. ``overrides`` (scenario) and ``agent_overrides`` (variant parts) are dotted
+    paths, as :func:`dkcf_env.harness.rollout.run_episode` takes them.
     """
     if not isinstance(every, int) or every < 1:
         raise ValueError(f"write_episode_video: every must be a positive int, got {every!r}")
-    res = run_episode(scenario, variant, seed=seed, seconds=seconds,
+    res = run_episode(scenario, variant, seed=seed, seconds=seconds, overrides=overrides,
+                      agent_overrides=agent_overrides,
                       capture=lambda k, n: k % every == 0 or k == n - 1)  # fmt: skip
     fps = 1.0 / (res.recording.dt * every)
     frames = overlaid_frames(res, view)

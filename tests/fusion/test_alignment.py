@@ -7,33 +7,30 @@ from functools import partial
 
 import numpy as np
 import pytest
-from fusion_synthetic import RobotSpec, SceneSpec, make_scene, se2_apply
 from scipy.stats import chi2
+from synthetic import RobotSpec, SceneSpec, make_scene, se2_apply
 
-from trackers.fusion.alignment import (
-    AlignerConfig,
-    Alignment,
-    FrameAligner,
+from trackers.fusion.alignment import AlignerConfig, Alignment, FrameAligner
+from trackers.fusion.alignment_kernels import _dense_ranks, _inliers, _instants, disagreement
+from trackers.fusion.msac import (
     _approx_costs,
     _approx_costs_cs,
     _best_hypothesis,
-    _best_hypothesis_cs,
     _cos_sin,
-    _dense_ranks,
-    _disagreement,
-    _even_positions,
     _hypotheses,
-    _hypotheses_cs,
-    _inliers,
-    _instants,
     _msac_costs,
     _msac_costs_cs,
-    _transform_states_and_measurements,
+    best_hypothesis_cs,
+    even_positions,
+    hypotheses_cs,
+)
+from trackers.fusion.se2 import (
     kabsch_2d,
     rotation,
     transform_from_two_pairs,
     transform_measurements,
     transform_states,
+    transform_states_and_measurements_trusted,
 )
 from trackers.numerics.angles import wrap_mod as wrap_angle
 from trackers.numerics.reductions import argsort_stable, pairwise_sum
@@ -563,7 +560,7 @@ def test_sort_ranks_instants_and_even_positions_match_numpy():
         for num in (1, 2, 8, 150, 1000):
             if n > num:
                 np.testing.assert_array_equal(
-                    _even_positions(n, num),
+                    even_positions(n, num),
                     np.unique(np.round(np.linspace(0, n - 1, num)).astype(np.int64)))
 
 
@@ -588,7 +585,7 @@ def test_disagreement_is_the_aged_mahalanobis_distance():
         d = pb - pa
         d[2] = wrap_angle(d[2])
         S = ca + (t - sa) * rate + cb
-        np.testing.assert_allclose(_disagreement(pa, ca, sa, pb, cb, sb, t, rate),
+        np.testing.assert_allclose(disagreement(pa, ca, sa, pb, cb, sb, t, rate),
                                    d @ np.linalg.solve(S, d), rtol=1e-10)
 
 
@@ -639,10 +636,10 @@ def test_transforms_match_the_first_order_propagation_by_finite_differences():
     for M in (Po, Ro):
         np.testing.assert_array_equal(M, M.transpose(0, 2, 1))
     # the one-pass helper of the fusion agent gives the same, up to rounding
-    xa, Pa, za, Ra = _transform_states_and_measurements(params, cov, x, P, z, R)
+    xa, Pa, za, Ra = transform_states_and_measurements_trusted(params, cov, x, P, z, R)
     for got, want in ((xa, xo), (Pa, Po), (za, zo), (Ra, Ro)):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
-    xa, Pa, za, Ra = _transform_states_and_measurements(params, None, x, P, z, R)
+    xa, Pa, za, Ra = transform_states_and_measurements_trusted(params, None, x, P, z, R)
     np.testing.assert_allclose(Pa, transform_states(params, None, x, P)[1], rtol=1e-12,
                                atol=1e-15)
     np.testing.assert_allclose(Ra, transform_measurements(params, None, z, R)[1], rtol=1e-12,
@@ -670,7 +667,7 @@ def test_measurements_map_exactly_like_zero_velocity_states():
     x = rng.normal(size=(3, 4))
     A = rng.normal(size=(3, 4, 4))
     P = A @ A.transpose(0, 2, 1)
-    xo, Po, zo, Ro = _transform_states_and_measurements(np.zeros(3), None, x, P, z, R)
+    xo, Po, zo, Ro = transform_states_and_measurements_trusted(np.zeros(3), None, x, P, z, R)
     for got, want in ((xo, x), (Po, P), (zo, z), (Ro, R)):
         np.testing.assert_array_equal(got, want)
     xo, Po = transform_states(params, np.eye(3), np.zeros((0, 4)), np.zeros((0, 4, 4)))
@@ -796,7 +793,7 @@ def test_hypotheses_cosines_are_the_angles_own_and_the_scorers_agree():
         cols = p[:, 0].copy(), p[:, 1].copy(), q[:, 0].copy(), q[:, 1].copy()
         prev = true + rng.normal(0, 0.05, 3)
         for has_prev in (False, True):
-            hyp, C, S = _hypotheses_cs(a, b, *cols, starts, rows, prev, has_prev,
+            hyp, C, S = hypotheses_cs(a, b, *cols, starts, rows, prev, has_prev,
                                        c.distance_tolerance, c.min_baseline,
                                        c.hypothesis_instants, c.max_hypotheses)
             np.testing.assert_array_equal(hyp, _window_hypotheses(al) if not has_prev
@@ -813,7 +810,7 @@ def test_hypotheses_cosines_are_the_angles_own_and_the_scorers_agree():
                                           _approx_costs(hyp, *cols, d2))
             for k in (len(hyp), 1, 2):
                 h = np.ascontiguousarray(hyp[:k])
-                best = _best_hypothesis_cs(h, C[:k].copy(), S[:k].copy(), *cols, d2)
+                best = best_hypothesis_cs(h, C[:k].copy(), S[:k].copy(), *cols, d2)
                 assert best == _best_hypothesis(h, *cols, d2)
                 assert best == int(np.argmin(_numpy_costs(h, p, q, d2)))
 
@@ -889,7 +886,7 @@ def test_update_current_equals_update_then_current(prior):
         t = float(scene.t[k] + rng.uniform(0.0, 0.05))
         a.update(t)
         ref = a.current(t)
-        got = b._update_current(t)
+        got = b.update_current(t)
         if ref is None:
             assert got is None
             continue

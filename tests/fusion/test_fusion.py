@@ -11,12 +11,13 @@ import itertools
 import motmetrics as mm
 import numpy as np
 import pytest
-from fusion_synthetic import RobotSpec, SceneSpec, make_scene, position_rmse
+from synthetic import RobotSpec, SceneSpec, make_scene, position_rmse, synthetic_scan
 
 from dkcf_env.world.network import Network, NetworkSpec
 from trackers.fusion import consensus as cs
-from trackers.fusion.agent import ConsensusConfig, FusionAgent, WeightConfig
+from trackers.fusion.agent import FusionAgent
 from trackers.fusion.alignment import AlignerConfig
+from trackers.fusion.config import ConsensusConfig, WeightConfig
 from trackers.fusion.cross_association import (
     CrossAssociationConfig,
     CrossAssociator,
@@ -24,19 +25,20 @@ from trackers.fusion.cross_association import (
 )
 from trackers.fusion.messages import MessageLimits
 from trackers.protocol import TrackingAgent
-from trackers.synthetic import synthetic_scan
 from trackers.variants import VARIANTS, make_agent, variant_names
 
 ANGLES = np.linspace(-np.pi, np.pi, 360, endpoint=False)
 IDEAL = NetworkSpec(latency_mean=0.0, latency_jitter=0.0, drop_prob=0.0)
 
 
-def _agents(variant, n, **overrides):
-    """Agents of a registered variant for robots r0, r1, ... (``aligner=None``: no aligner)."""
+def _agents(variant, n, overrides=None, **parts):
+    """Agents of a registered variant for robots r0, r1, ... (``aligner=None``: no aligner):
+    ``parts`` replace whole parts, ``overrides`` are dotted agent overrides."""
     cfg = VARIANTS[variant]
+    overrides = {**parts, **(overrides or {})}
     if "aligner" in overrides and overrides["aligner"] is None:  # the TF-tree mode
         cfg = dataclasses.replace(cfg, aligner=overrides.pop("aligner"))
-    return [make_agent(cfg, f"r{i}", beam_angles=ANGLES, range_max=8.0, **overrides)
+    return [make_agent(cfg, f"r{i}", beam_angles=ANGLES, range_max=8.0, overrides=overrides)
             for i in range(n)]
 
 
@@ -442,7 +444,7 @@ def test_observe_from_lidar_scans_end_to_end():
     poses = [np.array([-3.0, 0.0, 0.0]), np.array([3.0, 0.5, np.pi])]
     rng = np.random.default_rng(0)
     # the cylinders stand still: switch the variants' moving-object gate off
-    agents = _agents("dkcf", 2, tracker__min_confirm_displacement=0.0)
+    agents = _agents("dkcf", 2, {"tracker.min_confirm_displacement": 0.0})
     net = Network(IDEAL, [a.name for a in agents], rng)
     for k in range(15):
         t = 0.1 * k
@@ -553,7 +555,7 @@ def test_agent_fusion_with_two_neighbours_is_the_paper_rule(variant):
 @pytest.mark.parametrize("variant", ["dkcf", "dkcf-adaptive"])
 def test_without_information_only_the_consensus_term_moves_the_estimate(variant):
     """``use_information=False``: the rule with y = Y = 0 (M = P, the consensus term alone)."""
-    a, b = _agents(variant, 2, aligner=None, consensus__use_information=False)
+    a, b = _agents(variant, 2, {"consensus.use_information": False}, aligner=None)
     z = np.array([[1.0, 1.0], [3.0, -1.0]])
     R = np.broadcast_to(0.01 * np.eye(2), (2, 2, 2))
     for k in range(10):

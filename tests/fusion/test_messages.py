@@ -21,8 +21,9 @@ from trackers.fusion.messages import (
     make_message,
     measurements_from_information,
     position_sigma,
+    validate_for_fusion,
     validate_message,
-    validated,
+    validate_message_measurements,
 )
 from trackers.tracks import H, TrackSet
 
@@ -97,6 +98,23 @@ def test_valid_message_passes_and_is_a_private_copy():
     v.x[0, 0] += 1.0
     assert v.x[0, 0] != m.x[0, 0]
     assert v.ids.dtype == np.int64 and v.P.dtype == np.float64
+
+
+def test_validate_for_fusion_is_the_validation_with_its_findings():
+    """The fusion agent's entry point validates (it rejects what validate_message rejects)
+    and returns the message validate_message returns, plus the measurements and info rows."""
+    m = _message()
+    v = validate_for_fusion(m, receiver="robot_0", now=NOW, limits=LIMITS)
+    assert type(v.message) is Message
+    ref, z, R = validate_message_measurements(m, receiver="robot_0", now=NOW, limits=LIMITS)
+    for f in ("sender", "stamp", "sigma", "ids", "x", "P", "info_ids", "u", "U"):
+        np.testing.assert_array_equal(getattr(v.message, f), getattr(ref, f))
+    np.testing.assert_array_equal(v.z, z)
+    np.testing.assert_array_equal(v.R, R)
+    with pytest.raises(MessageRejected) as e:
+        validate_for_fusion(_replace(m, sigma=-1.0), receiver="robot_0", now=NOW,
+                            limits=LIMITS)
+    assert e.value.reason == "sigma"
 
 
 def test_boundary_ages_are_accepted():
@@ -405,11 +423,11 @@ def test_info_rows_and_id_checks_for_small_and_large_messages(n, k):
     sorting beyond 32): the info rows are the brute-force positions, and a repeated id or an
     info id that is no track id is rejected as ``ids``."""
     m = _many(n, k)
-    v = validated(m, receiver="robot_0", now=NOW, limits=LIMITS)
+    v = validate_for_fusion(m, receiver="robot_0", now=NOW, limits=LIMITS)
     ids = m.ids.tolist()
     assert v.info_rows.tolist() == [ids.index(i) for i in m.info_ids.tolist()]
-    np.testing.assert_array_equal(v.u, m.u)
-    np.testing.assert_array_equal(v.U, m.U)
+    np.testing.assert_array_equal(v.message.u, m.u)
+    np.testing.assert_array_equal(v.message.U, m.U)
     z, R = measurements_from_information(m.u, m.U)
     np.testing.assert_array_equal(v.z, z)
     np.testing.assert_array_equal(v.R, R)

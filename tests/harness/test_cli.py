@@ -59,6 +59,22 @@ def test_sweep_writes_table_and_resumes(tmp_path, capsys):
     assert "0 trials run, 4 already done" in capsys.readouterr().out
 
 
+def test_sweep_and_run_take_agent_overrides_as_dotted_paths(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    args = ["sweep", "--seeds", "1", "--seconds", "2", "--variants", "local", "--out", str(out),
+            "--backend", "serial", "--override", "tracker.max_misses=3",
+            "--override", "network.latency_mean=0.2"]  # fmt: skip
+    assert main(args) == 0
+    capsys.readouterr()
+    with open(out / "trials.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["agent_overrides"] for r in rows} == {'{"tracker.max_misses":3}'}
+    assert {r["overrides"] for r in rows} == {'{"network.latency_mean":0.2}'}
+    with pytest.raises(ValueError, match=r"'detector__eps'.*'detector\.eps'"):
+        main(["run", "--seconds", "1", "--out-dir", str(tmp_path), "--override",
+              "detector__eps=0.3"])  # fmt: skip
+
+
 def test_render_writes_a_video(tmp_path):
     path = tmp_path / "episode.gif"
     assert main(["render", "--seconds", "1", "--every", "2", "--out", str(path)]) == 0

@@ -8,12 +8,15 @@ import math
 import motmetrics as mm
 import numpy as np
 import pytest
+import synthetic
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.distance import cdist
 from scipy.stats import chi2, norm
 
 from dkcf_env.harness import metrics as M
+from dkcf_env.harness import metrics_kernels as K
+from dkcf_env.harness import scoring as S
 from dkcf_env.harness.recording import DetectionLog, Recording, TrackLog
 
 MM_METRICS = [
@@ -290,7 +293,7 @@ def test_gospa_equals_brute_force(seed):
 def test_gospa_crowded_frame_beyond_enumeration_uses_hungarian():
     rng = np.random.default_rng(7)
     X, Y = rng.uniform(0, 1.2, (6, 2)), rng.uniform(0, 1.2, (7, 2))
-    assert M._MAX_ENUMERATED_BLOCK < 7
+    assert K._MAX_ENUMERATED_BLOCK < 7
     g = M.gospa([0] * 6 + [1] * 2, np.concatenate([X, X[:2]]), [0] * 7 + [1] * 2,
                 np.concatenate([Y, Y[:2]]), 2, c=1.0, p=2.0)
     for f, (Xf, Yf) in enumerate([(X, Y), (X[:2], Y[:2])]):
@@ -466,7 +469,7 @@ def reference_rows(rec: Recording, gt_set: str, threshold: float = 1.0, radius: 
 @pytest.mark.parametrize("gt_set", ["all", "robot", "team"])
 def test_score_recording_equals_motmetrics_and_direct_nees(gt_set):
     rec = synthetic_recording(seed=3)
-    rows = M.score(rec, gt_set=gt_set)
+    rows = S.score(rec, gt_set=gt_set)
     refs = reference_rows(rec, gt_set)
     assert [(r["robot"], r["view"]) for r in rows] == [(a, v) for a, v, _, _ in refs]
     for row, (_, _, ref, nees_ref) in zip(rows, refs):
@@ -487,9 +490,9 @@ def test_score_recording_equals_motmetrics_and_direct_nees(gt_set):
 def test_score_gospa_rows_and_gt_set_effect():
     rec = synthetic_recording(seed=4)
     # every track scored (no distractor rule) so GOSPA is over exactly the recorded tracks
-    rows = {(r["robot"], r["view"]): r for r in M.score(rec, robot_ignore_radius=0.0)}
+    rows = {(r["robot"], r["view"]): r for r in S.score(rec, robot_ignore_radius=0.0)}
     robot = {(r["robot"], r["view"]): r
-             for r in M.score(rec, gt_set="robot", robot_ignore_radius=0.0)}
+             for r in S.score(rec, gt_set="robot", robot_ignore_radius=0.0)}
     gf, gm = np.nonzero(np.ones(rec.object_pos.shape[:2], bool))
     for (a, view), row in rows.items():
         log = rec.tracks[(a, view)]
@@ -499,7 +502,7 @@ def test_score_gospa_rows_and_gt_set_effect():
         assert row["gt"] == rec.object_pos.shape[0] * rec.object_pos.shape[1]
         assert robot[(a, view)]["gt"] == int(rec.visible[:, rec.agents.index(a)].sum())
     with pytest.raises(ValueError, match="unknown option"):
-        M.score(rec, treshold=1.0)
+        S.score(rec, treshold=1.0)
 
 
 def test_drift_beyond_the_threshold_costs_the_robot():
@@ -513,7 +516,7 @@ def test_drift_beyond_the_threshold_costs_the_robot():
     shifted = TrackLog(exact.frame, exact.ids, exact.x + [20.0, 0, 0, 0], exact.P)
     rec.tracks[("robot_0", "local")] = exact
     rec.tracks[("robot_0", "global")] = shifted
-    rows = M.score(rec, views=("local", "global"))
+    rows = S.score(rec, views=("local", "global"))
     good, bad = rows[0], rows[1]
     assert (good["mota"], good["idf1"], good["motp"], good["gospa"]) == (1.0, 1.0, 0.0, 0.0)
     assert good["nees"] == 0.0
@@ -522,13 +525,13 @@ def test_drift_beyond_the_threshold_costs_the_robot():
     assert bad["gospa"] == pytest.approx(np.sqrt(rec.object_pos.shape[1] * 1.0))
     del rec.tracks[("robot_1", "global")]
     with pytest.raises(ValueError, match="no 'global' tracks for 'robot_1'"):
-        M.score(rec)
+        S.score(rec)
 
 
 def test_score_is_unchanged_by_a_save_load_round_trip(tmp_path):
     rec = synthetic_recording(seed=5, T=60)
     back = Recording.load(rec.save(tmp_path / "rec.npz"))
-    a, b = M.score(back, gt_set="team"), M.score(rec, gt_set="team")
+    a, b = S.score(back, gt_set="team"), S.score(rec, gt_set="team")
     assert len(a) == len(b) == 4
     for ra, rb in zip(a, b):
         assert ra.keys() == rb.keys()
@@ -540,7 +543,7 @@ def test_recorded_episode_equals_motmetrics():
     rollout = pytest.importorskip("dkcf_env.harness.rollout", reason="dkcf_env.harness.rollout not available yet")
     result = rollout.run_episode(scenario="paper", variant="dkcf-adaptive", seed=0, seconds=20.0)
     rec = result.recording
-    rows = M.score(rec)
+    rows = S.score(rec)
     for mine, theirs in zip(rows, result.metrics, strict=True):  # EpisodeResult uses score()
         for k, v in mine.items():
             assert theirs[k] == v or (isinstance(v, float) and np.isnan(v) and np.isnan(theirs[k]))
@@ -552,16 +555,21 @@ def test_recorded_episode_equals_motmetrics():
         assert row["nees"] == pytest.approx(nees_ref, rel=1e-9, nan_ok=True)
 
 
-def test_benchmark_runs_and_agrees_with_motmetrics(capsys):
-    from dkcf_env.harness.metrics_benchmark import scoring_vs_motmetrics, synthetic_recording
-
-    rec = synthetic_recording(seconds=4.0, seed=1)
-    out = scoring_vs_motmetrics(rec, repeats=1)
-    assert out["agree"] and out["n_frames"] == 40 and out["n_rows"] == 4
-    assert "py-motmetrics" in capsys.readouterr().out
-    rows = M.score(rec)
-    for row, (_, _, ref, _) in zip(rows, reference_rows(rec, "all")):
-        assert row["mota"] == ref["mota"] and row["idsw"] == ref["num_switches"]
+def test_episode_like_recording_equals_motmetrics():
+    """The scoring benchmark's recording (episode-shaped: drop-outs, new ids after gaps,
+    ghosts, drift), scored with every track and with the teammate-distractor rule: every
+    (robot, view) row equals py-motmetrics, the independent truth."""
+    rec = synthetic.synthetic_recording(seconds=4.0, seed=1)
+    assert len(rec.t) == 40 and len(rec.agents) == 2
+    for radius in (0.0, 0.7):
+        rows = S.score(rec, robot_ignore_radius=radius)
+        refs = reference_rows(rec, "all", radius=radius)
+        assert [(r["robot"], r["view"]) for r in rows] == [(a, v) for a, v, _, _ in refs]
+        for row, (_, _, ref, _) in zip(rows, refs, strict=True):
+            for k, r in EXACT.items():
+                assert row[k] == ref[r] or (np.isnan(row[k]) and np.isnan(ref[r])), (radius, k)
+            for k, r in CLOSE.items():
+                assert abs(row[k] - ref[r]) <= 1e-9 or (np.isnan(row[k]) and np.isnan(ref[r]))
 
 
 def test_teammate_robots_are_distractors_not_false_positives():
@@ -582,8 +590,8 @@ def test_teammate_robots_are_distractors_not_false_positives():
         np.concatenate([log.x, ghost_x])[order],
         np.concatenate([log.P, np.tile(np.eye(4) * 0.01, (n_frames, 1, 1))])[order],
     )
-    with_rule = {(r["robot"], r["view"]): r for r in M.score(rec)}
-    without = {(r["robot"], r["view"]): r for r in M.score(rec, robot_ignore_radius=0.0)}
+    with_rule = {(r["robot"], r["view"]): r for r in S.score(rec)}
+    without = {(r["robot"], r["view"]): r for r in S.score(rec, robot_ignore_radius=0.0)}
     row, raw = with_rule[("robot_0", "local")], without[("robot_0", "local")]
     far = np.linalg.norm(rec.object_pos - (other + 0.1)[:, None, :], axis=2).min(axis=1) > 1.0
     assert far.sum() > 10  # the ghost is off every object in these frames
@@ -593,7 +601,7 @@ def test_teammate_robots_are_distractors_not_false_positives():
     ref = reference_rows(rec, "all")[0][2]
     assert row["fp"] == ref["num_false_positives"] and row["mota"] == ref["mota"]
     with pytest.raises(ValueError, match="robot_ignore_radius"):
-        M.score(rec, robot_ignore_radius=-1.0)
+        S.score(rec, robot_ignore_radius=-1.0)
 
 
 def _not_distractor_norm(rec: Recording, agent, frame, pos, o: M.ScoreOptions):
@@ -625,15 +633,15 @@ def test_distractor_rule_and_score_rows_equal_the_broadcast_formulas(seed):
         for view in o.views:
             log = rec.tracks[(a, view)]
             pos = log.x[:, [0, 2]]
-            keep = M._not_distractor(rec, a, log.frame, pos, o)
+            keep = S._not_distractor(rec, a, log.frame, pos, o)
             ref = _not_distractor_norm(rec, a, log.frame, pos, o)
             assert np.array_equal(keep, ref)
             ignored += int((~ref).sum())
     assert ignored > 0
-    rows = M.score(rec, o)
+    rows = S.score(rec, o)
     k = 0
     for a in rec.agents:
-        gf, gi, gp = M.ground_truth(rec, a, o.gt_set)
+        gf, gi, gp = S.ground_truth(rec, a, o.gt_set)
         for view in o.views:
             log = rec.tracks[(a, view)]
             keep = _not_distractor_norm(rec, a, log.frame, log.x[:, [0, 2]], o)
@@ -657,7 +665,7 @@ def test_stable_order_equals_numpy_stable_argsort(n_codes):
 @pytest.mark.parametrize("n", [1, 2, 7, 8, 9, 15, 16, 17, 127, 128, 129, 300, 1031])
 def test_reduce_sum_equals_numpy_sum_bit_for_bit(n):
     """The compiled GOSPA kernel sums a cluster's costs in numpy's (pairwise) order."""
-    from dkcf_env.harness.metrics import _reduce_sum
+    from dkcf_env.harness.metrics_kernels import _reduce_sum
 
     rng = np.random.default_rng(n)
     for _ in range(20):

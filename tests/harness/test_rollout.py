@@ -5,16 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dkcf_env.harness.metrics import score
 from dkcf_env.harness.recording import FORMAT_VERSION, Recording
 from dkcf_env.harness.rollout import (
     replay,
     run_episode,
     run_variants,
     simulate,
+    split_overrides,
     static_map_of,
     track,
+    track_variants,
 )
+from dkcf_env.harness.scoring import score
 from trackers.variants import make_agent, variant_names
 
 SECONDS = 4.0
@@ -140,7 +142,7 @@ def _interleaved(variant: str, seed: int, seconds: float) -> dict:
     explorers = {a: ExplorerPolicy(sc, a, u.policy_rng(a)) for a in names}
     agents = {a: make_agent(variant, a, beam_angles=beam_angles(sc.robots[i].lidar),
                             range_max=sc.robots[i].lidar.range_max,
-                            detector__static_map=static_map_of(sc))
+                            overrides={"detector.static_map": static_map_of(sc)})
               for i, a in enumerate(names)}
     out = {"tracks": {(a, v): [] for a in names for v in ("local", "global")},
            "z": {a: [] for a in names}, "delivered": []}
@@ -224,6 +226,47 @@ def test_a_bad_variant_or_agent_override_fails_before_simulating(monkeypatch):
         run_episode("paper", "dkcf", seed=0, seconds=1.0, agent_overrides={"no_such_field": 1})
     with pytest.raises(ValueError, match="nope"):
         run_variants("paper", ["dkcf", "nope"], seed=0, seconds=1.0)
+    with pytest.raises(ValueError, match=r"'detector__eps'.*'detector\.eps'"):  # old spelling
+        run_variants("paper", ["dkcf"], seed=0, seconds=1.0,
+                     agent_overrides={"detector__eps": 0.3})
+    with pytest.raises(ValueError, match="no_such_field"):
+        run_episode("paper", "dkcf", seed=0, seconds=1.0,
+                    agent_overrides={"tracker.no_such_field": 1})
+
+
+def test_split_overrides_by_first_segment():
+    scenario, agents = split_overrides({"network.latency_mean": 0.3, "detector.eps": 0.2,
+                                        "robots.0.lidar.n_beams": 90, "tracker.max_misses": 4,
+                                        "weights": None, "consensus__rule": "ci"})
+    assert scenario == {"network.latency_mean": 0.3, "robots.0.lidar.n_beams": 90}
+    assert agents == {"detector.eps": 0.2, "tracker.max_misses": 4, "weights": None,
+                      "consensus__rule": "ci"}  # the old spelling goes where it is refused
+    assert split_overrides(None) == ({}, {})
+
+
+def test_track_variants_isolates_a_failed_variant_and_replays_the_rest():
+    """With ``isolate``, a bad variant or override yields its error in its place; variants of
+    one detector are replayed on the first's recording, another detector tracks the scans;
+    each equals its own run_episode. Nothing is simulated when no variant configures."""
+    sim = simulate("paper", 6, 2.0)
+    items = ["dkcf", ("dkcf", {"detector.cylinder_radius": 0.2}), "nope",
+             ("local", {"tracker.nope": 1}), ("local", {"tracker.max_misses": 3})]
+    results = list(track_variants(sim, items, record=False, isolate=True))
+    assert isinstance(results[2], ValueError) and "nope" in str(results[2])
+    assert isinstance(results[3], ValueError) and "tracker.nope" in str(results[3])
+    for item, res in zip(items, results):
+        if isinstance(res, Exception):
+            continue
+        variant, agent_overrides = (item, None) if isinstance(item, str) else item
+        assert res.recording is None and res.variant == variant
+        assert res.metrics == run_episode("paper", variant, seed=6, seconds=2.0, record=False,
+                                          agent_overrides=agent_overrides).metrics, item
+
+    def no_simulation():
+        raise AssertionError("simulated")
+
+    (only,) = track_variants(no_simulation, ["nope"], isolate=True)
+    assert isinstance(only, ValueError)
 
 
 def test_episode_is_deterministic_and_seed_dependent():
@@ -282,10 +325,10 @@ def test_recording_holds_what_the_env_handed_out():
 def test_recorder_copies_each_frame_and_maps_object_ids_to_columns():
     """Frames are copied when recorded (later writes to the caller's arrays don't reach the
     recording) and visible ids map to the first frame's columns, also when ids != 0..M-1."""
-    from dkcf_env.harness.rollout import _Recorder
+    from dkcf_env.harness.recorder import Recorder
 
     agents = ["r0", "r1"]
-    rec = _Recorder(agents, 3, 3, 4)
+    rec = Recorder(agents, 3, 3, 4)
     ids = np.array([7, 2, 5])
     for k in range(3):
         obs = {a: {"scan": np.full(4, k + i, np.float32), "pose": np.full(3, 10.0 * k + i),
@@ -339,12 +382,12 @@ def test_recorder_frame_path_equals_dict_path(object_ids):
     """truth() from a step_frame tuple records what truth() from the equivalent obs / infos
     dicts records: one bank (rows in agent order) or two (members out of order), ids that are
     or are not the columns."""
-    from dkcf_env.harness.rollout import _Recorder
+    from dkcf_env.harness.recorder import Recorder
 
     rng = np.random.default_rng(3)
     agents = ["r0", "r1", "r2"]
     ids = np.array(object_ids)
-    a, b = _Recorder(agents, 4, 3, 5), _Recorder(agents, 4, 3, 5)
+    a, b = Recorder(agents, 4, 3, 5), Recorder(agents, 4, 3, 5)
     for k in range(4):
         poses = rng.normal(size=(3, 3))
         pos, vel = rng.normal(size=(3, 2)), rng.normal(size=(3, 2))

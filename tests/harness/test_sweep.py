@@ -18,16 +18,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dkcf_env.harness.sweep import (
+from dkcf_env.harness.sweep import run_sweep
+from dkcf_env.harness.sweep_store import (
     TRIALS_DIR,
-    Trial,
     load_records,
-    make_trials,
     records_to_rows,
-    run_sweep,
-    summary_markdown,
     write_json_atomic,
 )
+from dkcf_env.harness.sweep_summary import summary_markdown
+from dkcf_env.harness.sweep_trials import Trial, make_trials
 
 TESTS_DIR = Path(__file__).resolve().parent
 ROBOTS = ("robot_0", "robot_1")
@@ -105,7 +104,7 @@ def trial_files(out: Path) -> list[Path]:
 def test_trial_id_is_stable_across_processes_and_sensitive_to_every_field():
     t = Trial("paper", "dkcf", 7, 3, (("network.latency_mean", 0.3), ("lidar.noise", 0.01)))
     code = (
-        "from dkcf_env.harness.sweep import Trial;"
+        "from dkcf_env.harness.sweep_trials import Trial;"
         "print(Trial('paper','dkcf',7,3.0,{'lidar.noise':0.01,'network.latency_mean':0.3})"
         ".trial_id)"
     )
@@ -471,8 +470,8 @@ def test_shared_simulation_equals_one_episode_per_trial(tmp_path):
     assert shared.summary_path.read_bytes() == single.summary_path.read_bytes()
 
 
-def test_simulation_groups_split_on_seed_overrides_and_detector():
-    from dkcf_env.harness.sweep import group_by_simulation, simulation_key
+def test_simulation_groups_split_on_seed_length_and_scenario_overrides_only():
+    from dkcf_env.harness.sweep_trials import group_by_simulation, simulation_key
 
     trials = make_trials([0, 1], ["dkcf", "dkcf-adaptive", "local"], seconds=5)
     groups = group_by_simulation(trials)
@@ -484,8 +483,90 @@ def test_simulation_groups_split_on_seed_overrides_and_detector():
     assert simulation_key(a) != simulation_key(Trial(variant="dkcf", seed=0, seconds=6))
     assert simulation_key(a) != simulation_key(
         Trial(variant="dkcf", seed=0, seconds=5, overrides={"network.latency_mean": 0.2}))
-    unknown = Trial(variant="no-such-variant", seed=0, seconds=5)
-    assert simulation_key(unknown) != simulation_key(a)
+    # the world does not depend on the trackers: variants, their agent overrides (detector
+    # ones included) and unknown variants (which fail before any simulation) share it
+    for other in (Trial(variant="no-such-variant", seed=0, seconds=5),
+                  Trial(variant="dkcf", seed=0, seconds=5, agent_overrides={"detector.eps": 0.3}),
+                  Trial(variant="local", seed=0, seconds=5,
+                        agent_overrides={"tracker.max_misses": 3})):
+        assert simulation_key(other) == simulation_key(a)
+
+
+# ----------------------------------------------------------------------------- agent overrides
+def test_trials_without_agent_overrides_keep_their_ids_fields_and_csv_layout(tmp_path):
+    plain = Trial("paper", "dkcf", 7, 3.0, {"lidar.noise": 0.01})
+    assert plain.trial_id == "paper_dkcf_s7_e4eea9bdaf01"  # the id of earlier versions
+    assert "agent_overrides" not in plain.fields() and plain.agent_overrides_json == "{}"
+    tuned = Trial("paper", "dkcf", 7, 3.0, {"lidar.noise": 0.01},
+                  {"tracker.max_misses": 3, "detector.eps": np.float64(0.3)})
+    assert tuned.agent_overrides == (("detector.eps", 0.3), ("tracker.max_misses", 3))
+    assert tuned.agent_overrides_json == '{"detector.eps":0.3,"tracker.max_misses":3}'
+    assert tuned.trial_id != plain.trial_id and tuned.trial_id.startswith("paper_dkcf_s7_")
+    assert Trial.from_fields(json.loads(json.dumps(tuned.fields()))) == tuned
+    with pytest.raises(ValueError, match="agent_overrides"):
+        Trial(agent_overrides={"detector.static_map": object()})
+    with pytest.raises(ValueError, match="agent_overrides"):
+        Trial(agent_overrides=(("tracker.max_misses", 1), ("tracker.max_misses", 2)))
+
+    trials = make_trials([0, 1], ["a", "b"], agent_overrides=[{}, {"tracker.max_misses": 3}])
+    assert [(t.agent_overrides, t.variant, t.seed) for t in trials] == [
+        (a, v, s) for a in ((), (("tracker.max_misses", 3),)) for v in "ab" for s in (0, 1)]
+    one = make_trials([0], ["a"], agent_overrides={"detector.eps": 0.3})
+    assert [t.agent_overrides for t in one] == [(("detector.eps", 0.3),)]
+
+    kw = {"backend": "serial", "trial_fn": toy_trial, "progress": False, "plots": False}
+    res = run_sweep([0, 1], ["dkcf"], tmp_path / "plain", **kw)
+    header = res.csv_path.read_text().splitlines()[0].split(",")
+    assert header[:8] == ["trial_id", "scenario", "variant", "seed", "seconds", "overrides",
+                          "robot", "view"]
+    assert "agent overrides" not in res.summary_path.read_text()
+    mixed = run_sweep([0, 1], ["dkcf"], tmp_path / "mixed",
+                      agent_overrides=[{}, {"tracker.max_misses": 3}], **kw)
+    rows = read_csv(mixed.csv_path)
+    assert list(rows[0])[5:8] == ["overrides", "agent_overrides", "robot"]
+    # sorted as the overrides are, by canonical JSON ('{"' before '{}')
+    assert [r["agent_overrides"] for r in rows] == ['{"tracker.max_misses":3}'] * 8 + ["{}"] * 8
+    summary = mixed.summary_path.read_text()
+    assert summary.count("## Scenario") == 2
+    assert summary.index("agent overrides `{\"tracker.max_misses\":3}`") < summary.index(
+        "## Scenario `paper`, overrides `{}`, 2 seeds")
+    # the trials without agent overrides are the plain sweep's, row for row
+    plain_rows = read_csv(res.csv_path)
+    assert [{k: v for k, v in r.items() if k != "agent_overrides"} for r in rows[8:]] == plain_rows
+
+
+def test_agent_overrides_share_one_simulation_and_equal_their_own_episodes(tmp_path, monkeypatch):
+    """Three trials differing only in agent overrides are simulated once; one changes the
+    detector (tracked on the scans itself), one only the tracker (replayed on the plain trial's
+    detections); each has the rows of its own run_episode."""
+    from dkcf_env.harness import rollout
+
+    configs = [{}, {"detector.cylinder_radius": 0.2}, {"tracker.max_misses": 3}]
+    direct = [rollout.run_episode("paper", "dkcf", seed=0, seconds=3, record=False,
+                                  agent_overrides=c or None).metrics for c in configs]
+    assert direct[0] != direct[1]  # the overrides do change the episode
+    calls = []
+    real_simulate = rollout.simulate
+
+    def counted(*args, **kwargs):
+        calls.append(args)
+        return real_simulate(*args, **kwargs)
+
+    monkeypatch.setattr(rollout, "simulate", counted)
+    res = run_sweep([0], ["dkcf"], tmp_path, seconds=3, backend="serial", progress=False,
+                    plots=False, agent_overrides=configs)
+    assert res.n_ok == 3 and not res.failed, res.describe()
+    assert len(calls) == 1
+    rows = read_csv(res.csv_path)
+    for config, metrics in zip(configs, direct):
+        key = json.dumps(config, separators=(",", ":"))
+        mine = [r for r in rows if r["agent_overrides"] == key]
+        assert [(r["robot"], r["view"]) for r in mine] == [(d["robot"], d["view"]) for d in metrics]
+        for r, d in zip(mine, metrics):
+            for name in ("mota", "motp", "idf1", "gospa"):
+                assert float(r[name]) == d[name] or (np.isnan(d[name]) and r[name] == "nan")
+            for name in ("idsw", "fp", "fn", "gt"):
+                assert int(r[name]) == d[name], (config, name)
 
 
 def test_a_failed_shared_simulation_fails_each_trial_for_its_own_reason(tmp_path):
@@ -540,7 +621,7 @@ def test_a_variant_that_fails_does_not_fail_the_variants_sharing_its_simulation(
 
 def test_an_unknown_variant_fails_without_simulating(monkeypatch):
     import dkcf_env.harness.rollout
-    from dkcf_env.harness.sweep import execute_shared_episodes
+    from dkcf_env.harness.sweep_trials import execute_shared_episodes
 
     def no_simulation(*args, **kwargs):
         raise AssertionError("simulated")

@@ -8,11 +8,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from sklearn.cluster import DBSCAN
+from synthetic import synthetic_scan
 
 from trackers.perception import dbscan as dbscan_module
 from trackers.perception.dbscan import dbscan
 from trackers.perception.detection import DetectorConfig, detect
-from trackers.synthetic import synthetic_scan
 
 CYL = np.array([[2.0, 1.0], [-1.5, 2.0], [1.0, -3.0], [-3.0, -2.5]])
 RADIUS = 0.2

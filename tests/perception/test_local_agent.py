@@ -4,13 +4,13 @@ import dataclasses
 
 import numpy as np
 import pytest
+from synthetic import StreamSpec, make_stream, mot_summary, synthetic_scan
 
 import trackers
 from trackers.perception.agent import LocalAgent
 from trackers.perception.detection import DetectorConfig
 from trackers.perception.tracker import TrackerConfig
 from trackers.protocol import TrackingAgent
-from trackers.synthetic import StreamSpec, make_stream, mot_summary, synthetic_scan
 from trackers.variants import VARIANTS, VariantConfig, configure, make_agent, variant_names
 
 N_BEAMS = 360
@@ -53,25 +53,29 @@ def test_registry_and_factory():
     assert isinstance(agent, TrackingAgent) and isinstance(agent, LocalAgent)
     assert trackers.make_agent is make_agent
     a2 = make_agent("local", "robot_1", beam_angles=ANGLES, range_max=RANGE_MAX,
-                    tracker__max_misses=9, detector=DetectorConfig(eps=0.2))
+                    overrides={"tracker.max_misses": 9, "detector": DetectorConfig(eps=0.2)})
     assert a2.tracker.config.max_misses == 9 and a2.detector_config.eps == 0.2
     assert a2.detector_config.range_max == RANGE_MAX
-    cfg = configure("local", tracker=TrackerConfig(confirm_hits=2))
+    cfg = configure("local", {"tracker": TrackerConfig(confirm_hits=2)})
     assert cfg.tracker.confirm_hits == 2 and VARIANTS["local"].tracker.confirm_hits == 3
     custom = dataclasses.replace(VARIANTS["local"], description="mine")
     assert isinstance(make_agent(custom, "r", beam_angles=ANGLES, range_max=5.0), LocalAgent)
     bad = [
         {"variant": "nope"},
-        {"tracker__no_such_field": 1},
+        {"tracker.no_such_field": 1},
         {"sensor": 1},
         {"tracker": DetectorConfig()},
-        {"aligner__x": 1},
-        {"tracker__max_misses": 0},
+        {"aligner.x": 1},
+        {"tracker.max_misses": 0},
+        {"tracker.max_misses.x": 1},
     ]
     for kw in bad:
         variant = kw.pop("variant", "local")
         with pytest.raises(ValueError):
-            make_agent(variant, "r", beam_angles=ANGLES, range_max=RANGE_MAX, **kw)
+            make_agent(variant, "r", beam_angles=ANGLES, range_max=RANGE_MAX, overrides=kw)
+    # the keyword spelling of earlier versions is refused, naming the dotted path to use
+    with pytest.raises(ValueError, match=r"'tracker__max_misses'.*'tracker\.max_misses'"):
+        configure("local", {"tracker__max_misses": 9})
     for args in [{"beam_angles": np.array([np.nan]), "range_max": 8.0},
                  {"beam_angles": ANGLES, "range_max": 0.0}]:
         with pytest.raises(ValueError, match="robot_9"):
@@ -81,7 +85,7 @@ def test_registry_and_factory():
 
 def test_tracks_moving_cylinders_from_scans():
     agent = make_agent("local", "robot_0", beam_angles=ANGLES, range_max=RANGE_MAX,
-                       detector__cylinder_radius=RADIUS)
+                       overrides={"detector.cylinder_radius": RADIUS})
     stream, frames = episode(agent)
     summary = mot_summary(stream, frames, max_distance=0.3)
     assert summary["mota"] >= 0.9, summary
@@ -139,7 +143,7 @@ def test_edge_observations():
     big = np.linspace(-np.pi, np.pi, 10_000, endpoint=False)
     # static cylinders: the variants' moving-object gate would (rightly) never confirm them
     agent_big = make_agent("local", "robot_1", beam_angles=big, range_max=RANGE_MAX,
-                           tracker__min_confirm_displacement=0.0)
+                           overrides={"tracker.min_confirm_displacement": 0.0})
     for k in range(3):
         out = agent_big.observe(obs_for((0.0, 0.0, 0.0), circles, rng, n_beams=10_000), 0.1 * k)
     assert len(out) == 2 and np.isfinite(out.P).all()

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from synthetic import synthetic_scan
 
 from trackers.perception.detection import STATIC, DetectorConfig, detect
 from trackers.perception.static_map import StaticMap
 from trackers.perception.tracker import LocalTracker, TrackerConfig
-from trackers.synthetic import synthetic_scan
 
 ROOM = (-4.0, 4.0, -3.0, 3.0)
 WALLS = np.array([

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 from scipy.stats import chi2
+from synthetic import StreamSpec, make_stream, mot_summary
 
 from trackers.perception.tracker import LocalTracker, TrackerConfig
-from trackers.synthetic import StreamSpec, make_stream, mot_summary
 from trackers.tracks import TrackSet
 
 SIGMA = 0.05

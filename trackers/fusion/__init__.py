@@ -7,7 +7,11 @@ robots. Imports :mod:`trackers.numerics`, :mod:`trackers.tracks`, :mod:`trackers
 :mod:`trackers.perception`; never :mod:`trackers.variants` (the registry builds agents, not the
 other way round).
 
-Modules: :mod:`~.messages` (schema and validation), :mod:`~.alignment` (SE(2) frame alignment),
-:mod:`~.cross_association` (global ids across robots), :mod:`~.weights` and :mod:`~.consensus`
-(the DKCF rules and covariance intersection), :mod:`~.agent` (the agent).
+Modules: :mod:`~.messages` (schema, limits, construction and validation) with
+:mod:`~.message_checks` (its compiled checks), :mod:`~.se2` (the SE(2) algebra of frames),
+:mod:`~.alignment` (the frame aligner) with :mod:`~.alignment_kernels` (its window and
+estimate) and :mod:`~.msac` (its hypotheses and scoring), :mod:`~.cross_association` (global
+ids across robots), :mod:`~.weights` and :mod:`~.consensus` (the DKCF rules and covariance
+intersection), :mod:`~.config` (the agent's consensus and weight parts), :mod:`~.agent` (the
+agent).
 """

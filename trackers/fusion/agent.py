@@ -31,10 +31,11 @@ Where the paper's ``P_i = A M_i A^T + Q`` happens. The fused state and M_i are w
 ``LocalTracker.set_estimates``; the tracker's next step predicts with its F (= A) and Q, which
 is exactly that equation. (For CI the written-back covariance is the intersected one.)
 
-Per-period cost. Message validation (:func:`trackers.fusion.messages.validated`), the consensus rules
-(:func:`trackers.fusion.consensus.fuse_paired`), the outgoing message's information and the global
-view's stacking are compiled kernels, one call each per message or period; the Python here
-only routes arrays between them and the aligner, transform and association.
+Per-period cost. Message validation (:func:`trackers.fusion.messages.validate_for_fusion`),
+the consensus rules (:func:`trackers.fusion.consensus.fuse_paired`), the outgoing message's
+information and the global view's stacking are compiled kernels, one call each per message
+or period; the Python here only routes arrays between them and the aligner, transform and
+association.
 
 Global tracks (:meth:`FusionAgent.global_tracks`): the own confirmed tracks after fusion plus
 the neighbours' tracks that match no own track, brought into the own frame (the field-of-view
@@ -47,31 +48,26 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 
 from trackers.fusion import consensus
 from trackers.fusion import weights as weight_rules
-from trackers.fusion.alignment import (
-    AlignerConfig,
-    Alignment,
-    FrameAligner,
-    _transform_states_and_measurements,
-)
+from trackers.fusion.alignment import AlignerConfig, Alignment, FrameAligner
+from trackers.fusion.config import ConsensusConfig, WeightConfig
 from trackers.fusion.consensus import STANDARD
-from trackers.fusion.cross_association import CrossAssociationConfig, CrossAssociator
+from trackers.fusion.cross_association import CrossAssociator
 from trackers.fusion.messages import (
     REJECTION_REASONS,
     Message,
-    MessageLimits,
     MessageRejected,
     Validated,
-    _outgoing_message,
+    make_message_trusted,
     sigma_from_variance,
-    validated,
+    validate_for_fusion,
 )
+from trackers.fusion.se2 import transform_states_and_measurements_trusted
 from trackers.numerics.jit import jit
 from trackers.numerics.reductions import first_index
 from trackers.perception.agent import LocalAgent
@@ -80,90 +76,9 @@ from trackers.perception.kalman import predict, process_noise, transition
 from trackers.perception.tracker import TrackerConfig
 from trackers.tracks import TrackSet
 
-__all__ = ["RULES", "WEIGHT_RULES", "ConsensusConfig", "FusionAgent", "WeightConfig"]
-
-#: Consensus rules: local only, the paper's standard and adaptive DKCF, covariance intersection.
-RULES = ("none", "dkcf", "adaptive", "ci")
-#: Weight rules of the adaptive DKCF (``trackers.fusion.weights``).
-WEIGHT_RULES = ("inverse_sigma", "inverse_trace", "exponential")
+__all__ = ["FusionAgent"]
 
 _POS = np.array([0, 2])
-
-
-@dataclass(frozen=True)
-class ConsensusConfig:
-    """How an agent fuses its neighbours' messages (the variant's ``consensus`` part).
-
-    Attributes:
-        rule: one of :data:`RULES` (default ``"dkcf"``, the paper's standard consensus).
-        time_compensation: predict a neighbour's estimates and measurements from the message
-            stamp to the receiver's time with F(dt), Q(dt) before fusion (default False: fuse
-            as received, as in the paper).
-        use_information: add the neighbours' measurement information u_j, U_j in the DKCF
-            rules (default True, the paper).
-        weight_information: with ``rule="adaptive"``, let the weights also discount the
-            neighbours' information (:func:`trackers.fusion.consensus.adaptive_dkcf_weighted_information`,
-            an extension; default False: the paper's rule, weights in the consensus term only).
-        extension_min_weight: the field-of-view extension (neighbour-only tracks in the
-            global view) takes a neighbour's tracks only while that neighbour's inverse-sigma
-            weight ``w_j = (1/sigma_j) / (1/sigma_i + sum_k 1/sigma_k)`` over self and the
-            current neighbours is at least this; the tracks of a less trusted neighbour are
-            left out (counted in ``extension_tracks_rejected``). This is the adaptive scheme's
-            "conservative rejection" the paper describes for its well-localized robot: it
-            protects the global view from a drifting neighbour's ghosts at the cost of the
-            neighbour's valid extensions. Default 0.0 (every neighbour-only track is taken,
-            the standard DKCF).
-        limits: what a received message must satisfy (max age etc.).
-        association: cross-robot association parameters.
-    """
-
-    rule: str = "dkcf"
-    time_compensation: bool = False
-    use_information: bool = True
-    weight_information: bool = False
-    extension_min_weight: float = 0.0
-    limits: MessageLimits = field(default_factory=MessageLimits)
-    association: CrossAssociationConfig = field(default_factory=CrossAssociationConfig)
-
-    def __post_init__(self) -> None:
-        if self.rule not in RULES:
-            raise ValueError(f"ConsensusConfig.rule must be one of {RULES}, got {self.rule!r}")
-        for name in ("time_compensation", "use_information", "weight_information"):
-            if type(getattr(self, name)) is not bool:
-                raise ValueError(f"ConsensusConfig.{name} must be a bool, got "
-                                 f"{getattr(self, name)!r}")
-        w = self.extension_min_weight
-        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 <= w <= 1.0:
-            raise ValueError(
-                f"ConsensusConfig.extension_min_weight must be in [0, 1], got {w!r}"
-            )
-        if type(self.limits) is not MessageLimits:
-            raise ValueError(f"ConsensusConfig.limits must be a MessageLimits, got "
-                             f"{self.limits!r}")
-        if type(self.association) is not CrossAssociationConfig:
-            raise ValueError("ConsensusConfig.association must be a CrossAssociationConfig, "
-                             f"got {self.association!r}")
-
-
-@dataclass(frozen=True)
-class WeightConfig:
-    """Neighbour weights of the adaptive DKCF (the variant's ``weights`` part).
-
-    Attributes:
-        rule: one of :data:`WEIGHT_RULES` (default ``"inverse_sigma"``, the paper's).
-        tau: temperature (m^2) of the ``"exponential"`` rule (default 0.05).
-    """
-
-    rule: str = "inverse_sigma"
-    tau: float = 0.05
-
-    def __post_init__(self) -> None:
-        if self.rule not in WEIGHT_RULES:
-            raise ValueError(f"WeightConfig.rule must be one of {WEIGHT_RULES}, got "
-                             f"{self.rule!r}")
-        if not (isinstance(self.tau, (int, float)) and math.isfinite(self.tau)
-                and self.tau > 0):
-            raise ValueError(f"WeightConfig.tau must be finite and > 0, got {self.tau!r}")
 
 
 class _Neighbour(NamedTuple):
@@ -321,7 +236,7 @@ class FusionAgent:
             del history[0]
         history.append((t, ids, zm, Rm))
         # trusted: the tracker's confirmed tracks and its fresh float64 measurements
-        self._outgoing = _outgoing_message(self.name, t, sigma, tracks, ids, zm, Rm)
+        self._outgoing = make_message_trusted(self.name, t, sigma, tracks, ids, zm, Rm)
         # Global ids are assigned in fuse(), after association: a new own track may take the
         # global id of a neighbour-only track of the same object.
 
@@ -419,31 +334,33 @@ class FusionAgent:
         for payload in messages:
             counters["messages_received"] += 1
             try:
-                v = validated(payload, receiver=self.name, now=t, limits=limits)
+                v = validate_for_fusion(payload, receiver=self.name, now=t, limits=limits)
             except MessageRejected as e:
                 counters[f"messages_rejected_{e.reason}"] += 1
                 self._rejected += 1
                 continue
-            sender = v.sender
+            m = v.message
+            sender, stamp = m.sender, m.stamp
             last = self._last_stamp.get(sender)
-            if last is not None and v.stamp <= last:
+            if last is not None and stamp <= last:
                 counters["messages_rejected_out_of_order"] += 1
                 self._rejected += 1
                 continue
             prev = newest.get(sender)
             if prev is not None:
                 counters["messages_superseded"] += 1
-                if v.stamp <= prev.stamp:
+                if stamp <= prev.message.stamp:
                     continue
             newest[sender] = v
         for sender, v in newest.items():
-            self._last_stamp[sender] = v.stamp
+            self._last_stamp[sender] = v.message.stamp
         counters["messages_accepted"] += len(newest)
         return newest
 
     def _prepare(self, v: Validated, own: TrackSet, t: float) -> _Neighbour | None:
         """Align, time-compensate and associate one validated message."""
-        sender, stamp = v.sender, v.stamp
+        m = v.message
+        sender, stamp = m.sender, m.stamp
         if self.aligner is not None:
             aligner = self._aligners.get(sender)
             if aligner is None:
@@ -453,16 +370,16 @@ class FusionAgent:
             for ts, ids, z, R in reversed(self._history):
                 if abs(ts - stamp) <= tol:
                     # trusted: the tracker's own measurements and the validated message's
-                    aligner.add_pairs_trusted(stamp, ids, z, R, v.info_ids, v.z, v.R)
+                    aligner.add_pairs_trusted(stamp, ids, z, R, m.info_ids, v.z, v.R)
                     break
-            al = aligner._update_current(t)
+            al = aligner.update_current(t)
             if al is None:
                 self._counters["messages_unaligned"] += 1
                 return None
             params, cov = al
         else:
             params, cov = _IDENTITY.params, None
-        x, P, nz, nR, rows = v.x, v.P, v.z, v.R, v.info_rows
+        x, P, nz, nR, rows = m.x, m.P, v.z, v.R, v.info_rows
         dt = t - stamp
         if self._time_compensation and dt > 0:
             F = transition(dt)
@@ -475,13 +392,13 @@ class FusionAgent:
             nR = nR + Q[np.ix_(_POS, _POS)] + dt * dt * Pvv
             x, P = predict(x, P, F, Q)
         # new C-contiguous arrays (kernel outputs), as the consensus kernel takes them
-        xo, Po, zo, Ro = _transform_states_and_measurements(params, cov, x, P, nz, nR)
-        res = self._assoc.associate(sender, own.ids, own.x, own.P, v.ids, xo[:, ::2],
+        xo, Po, zo, Ro = transform_states_and_measurements_trusted(params, cov, x, P, nz, nR)
+        res = self._assoc.associate(sender, own.ids, own.x, own.P, m.ids, xo[:, ::2],
                                     Po[:, ::2, ::2])
         to_own = res.nbr_to_own
         # tuple.__new__: the NamedTuple's fields in order, without its keyword-handling __new__
         return tuple.__new__(_Neighbour, (
-            sender, stamp, t if self._time_compensation else stamp, v.sigma, xo, Po,
+            sender, stamp, t if self._time_compensation else stamp, m.sigma, xo, Po,
             res.nbr_gids, to_own, rows, zo, Ro,
             [q for q, o in enumerate(to_own.tolist()) if o < 0]))
 

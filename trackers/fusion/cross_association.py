@@ -38,7 +38,6 @@ import numpy as np
 from trackers.numerics.jit import jit
 from trackers.numerics.reductions import first_index
 from trackers.perception.association import (
-    _NO_PREF,
     assign_core,
     cost_into,
     gate_threshold,
@@ -46,6 +45,10 @@ from trackers.perception.association import (
 )
 
 __all__ = ["AssociationResult", "CrossAssociationConfig", "CrossAssociator", "track_distance2"]
+
+#: :func:`~trackers.perception.association.assign_core`'s ``preferred`` argument when
+#: ``use_preferred`` is False (never read; empty)
+_NO_PREF = np.zeros(0, np.bool_)
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,10 @@
 """The message one robot broadcasts each control period, and its validation on receipt.
 
+What this module is for: the wire format between robots -- the schema (:class:`Message`, the
+one declaration of the fields), what a receiver accepts (:class:`MessageLimits`), building a
+message (:func:`make_message`) and validating a received one (:func:`validate_message`,
+:func:`validate_for_fusion`). The compiled per-entry checks are :mod:`~.message_checks`.
+
 A :class:`Message` is a plain wire payload: it is built by the sender (:func:`make_message`)
 and travels through a network that may delay, reorder or (in tests) corrupt it. The receiver
 never trusts it: :func:`validate_message` checks every field and returns a normalised private
@@ -17,7 +22,8 @@ Contents (frames and units as in ``trackers.tracks``):
   with ``z``, ``R`` the detection and its covariance in the sender's map frame.
 
 Validation is one compiled pass over the arrays (numba, :mod:`trackers.numerics.jit`): the scalar
-fields and the array types are checked in Python, every entry by :func:`_validate_arrays`,
+fields and the array types are checked in Python, every entry by
+:func:`~trackers.fusion.message_checks.validate_arrays`,
 which also makes the private copies and recovers the measurements; a rejection is named from
 its result, and only the rare message whose positive definiteness the fast proof cannot show
 goes through the exact eigenvalue test. The products round as numpy's did (``fma`` where the
@@ -33,10 +39,22 @@ from typing import NamedTuple
 
 import numpy as np
 
+from trackers.fusion.message_checks import (
+    ARRAY_NAMES,
+    ASYMMETRIC,
+    DUPLICATE_IDS,
+    INFO_IDS,
+    INFO_STRUCTURE,
+    NONFINITE,
+    OUT_OF_RANGE,
+    PD_UNDECIDED,
+    SHAPE,
+    recover_measurement,
+    validate_arrays,
+)
 from trackers.numerics.checks import is_real
 from trackers.numerics.jit import fma, jit
-from trackers.numerics.linalg import cholesky_succeeds, inv_2x2_parts
-from trackers.numerics.reductions import argsort_stable
+from trackers.numerics.linalg import inv_2x2_parts
 from trackers.tracks import TrackSet
 
 __all__ = [
@@ -47,12 +65,13 @@ __all__ = [
     "Validated",
     "information_from_measurements",
     "make_message",
+    "make_message_trusted",
     "measurements_from_information",
     "position_sigma",
     "sigma_from_variance",
+    "validate_for_fusion",
     "validate_message",
     "validate_message_measurements",
-    "validated",
 ]
 
 #: Every tag :func:`validate_message` can reject with (the agent counts
@@ -87,7 +106,9 @@ class Message:
     """One robot's broadcast for one control period (see the module docstring).
 
     A wire payload: the constructor stores what it is given unchanged and checks nothing,
-    so a receiver must pass it through :func:`validate_message` before use.
+    so a receiver must pass it through :func:`validate_message` before use. These fields are
+    the schema's one declaration: a validated message is a :class:`Message` too
+    (:attr:`Validated.message`).
     """
 
     sender: str
@@ -216,25 +237,12 @@ def information_from_measurements(z: np.ndarray, R: np.ndarray) -> tuple[np.ndar
 
 
 @jit
-def _measurement(u: np.ndarray, U: np.ndarray, q: int, z: np.ndarray, R: np.ndarray) -> None:
-    """``z[q] = R[q] u_pos``, ``R[q] = U_pos^-1`` of row ``q`` of ``u (m, 4)``, ``U (m, 4, 4)``
-    (the position block's off-diagonal averaged when it is not exactly symmetric)."""
-    a, b, c, d = U[q, 0, 0], U[q, 0, 2], U[q, 2, 0], U[q, 2, 2]
-    if b != c:
-        b = 0.5 * (b + c)
-    r00, r01, r10, r11 = inv_2x2_parts(a, b, b, d)
-    R[q, 0, 0], R[q, 0, 1], R[q, 1, 0], R[q, 1, 1] = r00, r01, r10, r11
-    z[q, 0] = fma(r00, u[q, 0], r01 * u[q, 2])  # rounded as numpy's matmul was
-    z[q, 1] = fma(r10, u[q, 0], r11 * u[q, 2])
-
-
-@jit
 def _measurements(u: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     m = len(u)
     z = np.empty((m, 2))
     R = np.empty((m, 2, 2))
     for q in range(m):
-        _measurement(u, U, q, z, R)
+        recover_measurement(u, U, q, z, R)
     return z, R
 
 
@@ -259,12 +267,17 @@ def make_message(sender: str, stamp: float, sigma: float, tracks: TrackSet,
                         np.array(info_ids, dtype=np.int64).reshape(-1), u, U)
 
 
-def _outgoing_message(sender: str, stamp: float, sigma: float, tracks: TrackSet,
-                      info_ids: np.ndarray, z: np.ndarray, R: np.ndarray) -> Message:
-    """:func:`make_message` of trusted arguments (the fusion agent's own): a str, floats, an
-    int64 ``info_ids (m,)`` and C-contiguous float64 ``z (m, 2)``, ``R (m, 2, 2)``.
-    ``tracks`` must be read-only arrays nobody modifies (the local tracker's snapshots): the
-    message shares them instead of copying."""
+def make_message_trusted(sender: str, stamp: float, sigma: float, tracks: TrackSet,
+                         info_ids: np.ndarray, z: np.ndarray, R: np.ndarray) -> Message:
+    """:func:`make_message` without its conversions and copies (the fusion agent's outgoing
+    message, once per period).
+
+    The caller guarantees what :func:`make_message` would otherwise ensure: ``sender`` a str,
+    ``stamp`` (s) and ``sigma`` (m) floats, ``info_ids (m,)`` int64, ``z (m, 2)`` (m) and
+    ``R (m, 2, 2)`` (m^2, symmetric positive definite) C-contiguous float64 in the sender's
+    map frame; nothing is checked. ``tracks`` must hold read-only arrays nobody modifies (the
+    local tracker's snapshots): the message shares them instead of copying (``info_ids`` is
+    copied, ``u``, ``U`` are new)."""
     u, U = _information(z, R)
     return _new_message(sender, stamp, sigma, tracks.ids, tracks.x, tracks.P, info_ids.copy(),
                         u, U)
@@ -273,7 +286,6 @@ def _outgoing_message(sender: str, stamp: float, sigma: float, tracks: TrackSet,
 _INT64_MAX = np.iinfo(np.int64).max
 _I64 = np.dtype(np.int64)
 _F64 = np.dtype(np.float64)
-
 
 
 def _check_array(name: str, value: object, shape_tail: tuple[int, ...], n: int | None,
@@ -299,222 +311,6 @@ def _check_array(name: str, value: object, shape_tail: tuple[int, ...], n: int |
     return np.ascontiguousarray(value, dtype=np.float64)
 
 
-#: Safety margin (relative to the largest eigenvalue) of the fast positive-definiteness
-#: acceptance of the validation kernel: far above the rounding of either computation.
-_PD_FAST_MARGIN = 1e-9
-
-# Outcomes of _validate_arrays (0: valid); "which" names the array of the first failure.
-_OK, _SHAPE, _NONFINITE, _OUT_OF_RANGE, _DUPLICATE_IDS, _INFO_IDS, _ASYMMETRIC, \
-    _PD_UNDECIDED, _INFO_STRUCTURE, _MEASUREMENT_RANGE = range(10)
-_ARRAY_NAMES = ("x", "P", "u", "U")
-
-
-@jit
-def _peak(a: np.ndarray) -> tuple[float, bool]:
-    """Largest ``|entry|`` of ``a`` (NaN if one is NaN, as ``np.abs(a).max()``; 0 if empty) and
-    whether every entry is finite."""
-    peak, finite = 0.0, True
-    for v in a.ravel():
-        if not math.isfinite(v):
-            finite = False
-            if math.isnan(v):
-                return math.nan, False
-        peak = max(peak, abs(v))
-    return peak, finite
-
-
-@jit
-def _symmetrise(A: np.ndarray, rtol: float) -> tuple[int, float]:
-    """Check ``A (q, 4, 4)`` for symmetry, ``max |A - A^T| <= rtol (1 + max |A|)`` per matrix,
-    and make it exactly symmetric, ``(A + A^T) / 2``, in place when some entry differs.
-    Returns the first failing matrix and its asymmetry, or ``(-1, 0)``."""
-    exact = True
-    for i in range(len(A)):
-        asym, scale = 0.0, 0.0
-        for a in range(4):
-            for b in range(4):
-                scale = max(scale, abs(A[i, a, b]))
-                asym = max(asym, abs(A[i, a, b] - A[i, b, a]))
-        if asym > rtol * (1.0 + scale):
-            return i, asym
-        exact = exact and asym == 0.0
-    if not exact:
-        for i in range(len(A)):
-            for a in range(4):
-                for b in range(a + 1, 4):
-                    A[i, a, b] = A[i, b, a] = 0.5 * (A[i, a, b] + A[i, b, a])
-            for a in range(4):  # (A + A^T) / 2 on the diagonal too (a + a may overflow)
-                A[i, a, a] = 0.5 * (A[i, a, a] + A[i, a, a])
-    return -1, 0.0
-
-
-@jit
-def _clearly_pd(P: np.ndarray, U: np.ndarray, rtol: float, work: np.ndarray) -> bool:
-    """True only if every symmetric ``P (n, 4, 4)`` and every position block of ``U (k, 4, 4)``
-    has smallest eigenvalue above ``(rtol + margin) * trace`` (trace >= largest eigenvalue of
-    a PSD matrix), proven by a Cholesky factorisation of the matrix minus that multiple of
-    the identity: then the eigenvalue test of :func:`_check_pd_exact` passes too. False means
-    "not shown", never "not PD". ``work``: (4, 4) scratch."""
-    f = rtol + _PD_FAST_MARGIN
-    for i in range(len(P)):
-        tr = P[i, 0, 0] + P[i, 1, 1] + P[i, 2, 2] + P[i, 3, 3]
-        if not (tr > 0.0 and cholesky_succeeds(P[i], f * tr, work)):
-            return False
-    block = work[2:, 2:]
-    L = work[:2, :2]
-    for i in range(len(U)):
-        block[0, 0], block[1, 0], block[1, 1] = U[i, 0, 0], U[i, 2, 0], U[i, 2, 2]
-        tr = U[i, 0, 0] + U[i, 2, 2]
-        if not (tr > 0.0 and cholesky_succeeds(block, f * tr, L)):
-            return False
-    return True
-
-
-@jit
-def _distinct_and_rows(ids: np.ndarray, info_ids: np.ndarray, rows: np.ndarray) -> int:
-    """0 if ``ids`` are distinct, ``info_ids`` distinct and among them (then ``rows`` receives
-    the row of ``ids`` of each), 1 for repeated ``ids``, 2 for bad ``info_ids``."""
-    n, k = len(ids), len(info_ids)
-    if n <= 32 and k <= 32:  # a handful of tracks: pairwise comparisons beat sorting
-        for i in range(n):
-            for j in range(i + 1, n):
-                if ids[i] == ids[j]:
-                    return 1
-        for q in range(k):
-            for p in range(q + 1, k):
-                if info_ids[q] == info_ids[p]:
-                    return 2
-            rows[q] = -1
-            for i in range(n):
-                if ids[i] == info_ids[q]:
-                    rows[q] = i
-                    break
-            if rows[q] < 0:
-                return 2
-        return 0
-    order = argsort_stable(ids)
-    for i in range(n - 1):
-        if ids[order[i]] == ids[order[i + 1]]:
-            return 1
-    info_order = argsort_stable(info_ids)
-    for q in range(k - 1):
-        if info_ids[info_order[q]] == info_ids[info_order[q + 1]]:
-            return 2
-    for q in range(k):  # binary search of each info id among the sorted ids
-        v, lo, hi = info_ids[q], 0, n
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if ids[order[mid]] < v:
-                lo = mid + 1
-            else:
-                hi = mid
-        if lo >= n or ids[order[lo]] != v:
-            return 2
-        rows[q] = order[lo]
-    return 0
-
-
-
-
-@jit
-def _copy(src: np.ndarray, dst: np.ndarray, start: int) -> None:
-    """``dst[start:start + len(src)] = src`` (1-D float64; a loop is quicker to compile)."""
-    for i in range(len(src)):
-        dst[start + i] = src[i]
-
-
-@jit
-def _validate_arrays(ids: np.ndarray, x: np.ndarray, P: np.ndarray, info_ids: np.ndarray,
-                     u: np.ndarray, U: np.ndarray, bounds: np.ndarray, pd_shown: bool,
-                     ints: np.ndarray, floats: np.ndarray) -> int:
-    """The array checks of :func:`validated` in one compiled pass, in the order of
-    :data:`REJECTION_REASONS`, on int64 ``ids (n,)``, ``info_ids (k,)``, float64 ``x (n, 4)``,
-    ``P (n, 4, 4)``, ``u (k, 4)``, ``U (k, 4, 4)`` (those dtypes and dimensions; the lengths are
-    checked here) and ``bounds`` (:attr:`MessageLimits._kernel_bounds`).
-
-    ``ints`` (``n + 2 k + 2``, int64) and ``floats`` (``20 n + 26 k + 17``, float64) receive
-    private copies of ``[ids (n), info_ids (k), rows of info_ids in ids (k)]`` and of
-    ``[P (16 n), U (16 k), x (4 n), u (4 k)]`` (P and U made exactly symmetric) followed by
-    the measurements ``[R = U_pos^-1 (4 k), z = R u_pos (2 k)]`` and scratch.
-
-    Returns 0 (valid) or the first failure: ``_SHAPE`` (a length: the exact checks must name
-    it), ``_NONFINITE`` / ``_OUT_OF_RANGE`` with ``ints[-2]`` the array of
-    :data:`_ARRAY_NAMES`, ``_DUPLICATE_IDS``, ``_INFO_IDS``, ``_ASYMMETRIC`` with ``ints[-2]``
-    0 / 1 for P / U and ``ints[-1]``, ``floats[-1]`` the first asymmetric matrix and its
-    asymmetry, ``_PD_UNDECIDED`` when the fast proof of positive definiteness failed and the
-    exact test must decide (then call again with ``pd_shown``), ``_INFO_STRUCTURE``,
-    ``_MEASUREMENT_RANGE``.
-    """
-    max_state, max_cov, max_info = bounds[0], bounds[1], bounds[2]
-    n, k = len(ids), len(info_ids)
-    ints[-2], ints[-1], floats[-1] = 0, 0, 0.0
-    if (x.shape[0] != n or x.shape[1] != 4 or P.shape[0] != n
-            or P.shape[1] != 4 or P.shape[2] != 4 or u.shape[0] != k or u.shape[1] != 4
-            or U.shape[0] != k or U.shape[1] != 4 or U.shape[2] != 4):
-        return _SHAPE
-    nP, nU = 16 * n, 16 * (n + k)
-    nx, nu = nU + 4 * n, nU + 4 * (n + k)
-    Pc = floats[:nP].reshape(n, 4, 4)
-    Uc = floats[nP:nU].reshape(k, 4, 4)
-    uc = floats[nx:nu].reshape(k, 4)
-    R = floats[nu:nu + 4 * k].reshape(k, 2, 2)
-    z = floats[nu + 4 * k:nu + 6 * k].reshape(k, 2)
-    work = floats[nu + 6 * k:nu + 6 * k + 16].reshape(4, 4)
-    _copy(P.ravel(), floats, 0)
-    _copy(U.ravel(), floats, nP)
-    _copy(x.ravel(), floats, nU)
-    _copy(u.ravel(), floats, nx)
-    for i in range(n):
-        ints[i] = ids[i]
-    for q in range(k):
-        ints[n + q] = info_ids[q]
-
-    peaks = (_peak(x), _peak(P), _peak(u), _peak(U))
-    for a in range(4):
-        if not peaks[a][1]:
-            ints[-2] = a
-            return _NONFINITE
-    for a in range(4):
-        if peaks[a][0] > (max_state, max_cov, max_info, max_cov)[a]:
-            ints[-2] = a
-            return _OUT_OF_RANGE
-
-    bad = _distinct_and_rows(ids, info_ids, ints[n + k:n + 2 * k])
-    if bad:
-        return _DUPLICATE_IDS if bad == 1 else _INFO_IDS
-
-    for a in range(2):
-        i, asym = _symmetrise(Pc if a == 0 else Uc, bounds[3])
-        if i >= 0:
-            ints[-2], ints[-1], floats[-1] = a, i, asym
-            return _ASYMMETRIC
-    if not pd_shown and not _clearly_pd(Pc, Uc, bounds[4], work):
-        return _PD_UNDECIDED
-
-    atol = bounds[5]
-    for q in range(k):
-        # entries that must be 0 usually are exactly 0 (make_message builds them with H)
-        scale_u = max(abs(uc[q, 0]), abs(uc[q, 1]), abs(uc[q, 2]), abs(uc[q, 3]))
-        if max(abs(uc[q, 1]), abs(uc[q, 3])) > atol * scale_u:
-            return _INFO_STRUCTURE
-        scale_U, off = 0.0, 0.0
-        for a in range(4):
-            for b in range(4):
-                v = abs(Uc[q, a, b])
-                scale_U = max(scale_U, v)
-                if a % 2 or b % 2:
-                    off = max(off, v)
-        if off > atol * scale_U:
-            return _INFO_STRUCTURE
-
-    for q in range(k):
-        _measurement(uc, Uc, q, z, R)
-    # NaN fails the comparisons (an infinity passes only an infinite bound)
-    if not (_peak(z)[0] <= max_state and _peak(R)[0] <= max_cov):
-        return _MEASUREMENT_RANGE
-    return _OK
-
-
 def _check_pd_exact(name: str, A: np.ndarray, rtol: float) -> None:
     """The definition: every smallest eigenvalue above ``rtol`` times the largest |eigenvalue|
     (MessageRejected("not_pd") naming the first matrix that fails)."""
@@ -528,35 +324,23 @@ def _check_pd_exact(name: str, A: np.ndarray, rtol: float) -> None:
 
 
 class Validated(NamedTuple):
-    """A received message after validation: private float64 / int64 arrays (``P`` and ``U``
-    exactly symmetric), the measurements ``z = U_pos^-1 u_pos (k, 2)``, ``R = U_pos^-1
-    (k, 2, 2)`` in the sender's frame, and ``info_rows (k,)``: the row of ``ids`` each
-    ``info_ids`` entry is. ``u`` and ``U`` are views of ``buffer`` made on access (the fusion
-    agent needs only the measurements)."""
+    """A received message after :func:`validate_for_fusion`: the message and what its
+    validation found on the way.
 
-    sender: str
-    stamp: float
-    sigma: float
-    ids: np.ndarray
-    x: np.ndarray
-    P: np.ndarray
-    info_ids: np.ndarray
+    Attributes:
+        message: the normalised private copy :func:`validate_message` returns (float64 /
+            int64 arrays, ``P`` and ``U`` exactly symmetric, plain float ``stamp`` and
+            ``sigma``; its arrays are views of one buffer the validation filled).
+        z: ``(k, 2)`` measurements ``U_pos^-1 u_pos`` (m), sender's frame.
+        R: ``(k, 2, 2)`` their covariances ``U_pos^-1`` (m^2).
+        info_rows: ``(k,)`` int64, the row of ``message.ids`` each ``message.info_ids`` entry
+            is.
+    """
+
+    message: Message
     z: np.ndarray
     R: np.ndarray
     info_rows: np.ndarray
-    buffer: np.ndarray  # the float copies, laid out as :func:`_validate_arrays` writes them
-
-    @property
-    def u(self) -> np.ndarray:
-        """``(k, 4)`` information vectors."""
-        n, k = len(self.ids), len(self.info_ids)
-        return self.buffer[20 * n + 16 * k:20 * (n + k)].reshape(k, 4)
-
-    @property
-    def U(self) -> np.ndarray:
-        """``(k, 4, 4)`` information matrices."""
-        n, k = len(self.ids), len(self.info_ids)
-        return self.buffer[16 * n:16 * (n + k)].reshape(k, 4, 4)
 
 
 def validate_message(payload: object, *, receiver: str, now: float,
@@ -601,19 +385,21 @@ def validate_message_measurements(payload: object, *, receiver: str, now: float,
         MessageRejected: with ``reason`` in :data:`REJECTION_REASONS`; checks run in the order
         of that tuple and the first failure is reported. Nothing is modified.
     """
-    v = validated(payload, receiver=receiver, now=now, limits=limits)
-    return _new_message(v.sender, v.stamp, v.sigma, v.ids, v.x, v.P, v.info_ids, v.u,
-                        v.U), v.z, v.R
+    v = validate_for_fusion(payload, receiver=receiver, now=now, limits=limits)
+    return v.message, v.z, v.R
 
 
-def validated(payload: object, *, receiver: str, now: float, limits: MessageLimits
-              ) -> Validated:
-    """:func:`validate_message_measurements` as a :class:`Validated` record (the fusion
-    agent's entry point). The scalar fields and the array types are checked here, the
-    lengths and every array entry in one compiled pass (:func:`_validate_arrays`); arrays of
-    other types take the exact one-by-one checks and conversions of :func:`_checked_arrays`
-    first, and only a message whose positive definiteness the fast proof cannot show goes
-    through the exact eigenvalue test.
+def validate_for_fusion(payload: object, *, receiver: str, now: float, limits: MessageLimits
+                        ) -> Validated:
+    """Validate a received payload as :func:`validate_message_measurements` does (every check,
+    the same result) and return it as a :class:`Validated` record, with the rows of the info
+    ids among the track ids (the fusion agent's entry point, once per delivered message).
+
+    The scalar fields and the array types are checked here, the lengths and every array
+    entry in one compiled pass (:func:`~trackers.fusion.message_checks.validate_arrays`);
+    arrays of other types take the exact one-by-one checks and conversions of
+    :func:`_checked_arrays` first, and only a message whose positive definiteness the fast
+    proof cannot show goes through the exact eigenvalue test.
 
     Raises:
         MessageRejected: as :func:`validate_message_measurements`.
@@ -653,27 +439,31 @@ def validated(payload: object, *, receiver: str, now: float, limits: MessageLimi
         _checked_arrays(m, limits)  # raises, naming the limit
     ints = np.empty(n + 2 * k + 2, np.int64)
     floats = np.empty(20 * n + 26 * k + 17)
-    code = _validate_arrays(ids, x, P, info_ids, u, U, limits._kernel_bounds, False, ints,
-                            floats)
+    code = validate_arrays(ids, x, P, info_ids, u, U, limits._kernel_bounds, False, ints,
+                           floats)
     nP, nU = 16 * n, 16 * (n + k)
     if code:
-        if code == _SHAPE:
+        if code == SHAPE:
             _checked_arrays(m, limits)  # raises, naming the array
             raise AssertionError("the validation kernel and _checked_arrays disagree")
-        if code == _PD_UNDECIDED:
+        if code == PD_UNDECIDED:
             _check_pd_exact("P", floats[:nP].reshape(n, 4, 4), limits.pd_rtol)
             _check_pd_exact("U[pos]", floats[nP:nU].reshape(k, 4, 4)[:, ::2, ::2],
                             limits.pd_rtol)
-            code = _validate_arrays(ids, x, P, info_ids, u, U, limits._kernel_bounds, True,
-                                    ints, floats)
+            code = validate_arrays(ids, x, P, info_ids, u, U, limits._kernel_bounds, True,
+                                   ints, floats)
         if code:
             _reject(code, int(ints[-2]), int(ints[-1]), float(floats[-1]), sender, limits)
-    nu = nU + 4 * (n + k)
+    nx, nu = nU + 4 * n, nU + 4 * (n + k)
+    # the layout of validate_arrays: floats [P, U, x, u, R, z, scratch], ints [ids, info_ids,
+    # info rows, scratch]
+    msg = _new_message(sender, stamp, sigma, ints[:n], floats[nU:nx].reshape(n, 4),
+                       floats[:nP].reshape(n, 4, 4), ints[n:n + k],
+                       floats[nx:nu].reshape(k, 4), floats[nP:nU].reshape(k, 4, 4))
     # tuple.__new__: the NamedTuple's fields in order, without its keyword-handling __new__
     return tuple.__new__(Validated, (
-        sender, stamp, sigma, ints[:n], floats[nU:nU + 4 * n].reshape(n, 4),
-        floats[:nP].reshape(n, 4, 4), ints[n:n + k], floats[nu + 4 * k:nu + 6 * k].reshape(k, 2),
-        floats[nu:nu + 4 * k].reshape(k, 2, 2), ints[n + k:n + 2 * k], floats))
+        msg, floats[nu + 4 * k:nu + 6 * k].reshape(k, 2), floats[nu:nu + 4 * k].reshape(k, 2, 2),
+        ints[n + k:n + 2 * k]))
 
 
 def _checked_arrays(m: Message, limits: MessageLimits) -> tuple[np.ndarray, ...]:
@@ -694,23 +484,23 @@ def _checked_arrays(m: Message, limits: MessageLimits) -> tuple[np.ndarray, ...]
 
 def _reject(code: int, which: int, index: int, value: float, sender: str,
             limits: MessageLimits) -> None:
-    """Raise the MessageRejected of a failed :func:`_validate_arrays`."""
-    name = _ARRAY_NAMES[which]
-    if code == _NONFINITE:
+    """Raise the MessageRejected of a failed :func:`validate_arrays`."""
+    name = ARRAY_NAMES[which]
+    if code == NONFINITE:
         raise MessageRejected("nonfinite", f"{name} from {sender!r} has NaN or inf")
-    if code == _OUT_OF_RANGE:
+    if code == OUT_OF_RANGE:
         bound = (limits.max_abs_state, limits.max_abs_cov, limits.max_abs_info,
                  limits.max_abs_cov)[which]
         raise MessageRejected("out_of_range", f"|{name}| from {sender!r} exceeds {bound:g}")
-    if code == _DUPLICATE_IDS:
+    if code == DUPLICATE_IDS:
         raise MessageRejected("ids", f"duplicate track ids from {sender!r}")
-    if code == _INFO_IDS:
+    if code == INFO_IDS:
         raise MessageRejected("ids", f"info_ids from {sender!r} are duplicated or not among "
                               "its track ids")
-    if code == _ASYMMETRIC:
+    if code == ASYMMETRIC:
         raise MessageRejected("asymmetric", f"{'PU'[which]}[{index}] is not symmetric "
                               f"(max |A - A^T| = {value:.3g})")
-    if code == _INFO_STRUCTURE:
+    if code == INFO_STRUCTURE:
         raise MessageRejected("info_structure", f"u/U from {sender!r} are not of the form "
                               "H^T R^-1 z, H^T R^-1 H (velocity entries must be 0)")
     raise MessageRejected("out_of_range", f"measurements z = U^-1 u from {sender!r} exceed "

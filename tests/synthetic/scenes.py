@@ -1,6 +1,6 @@
 """Two (or more) synthetic robots observing the same moving targets from different frames.
 
-No MuJoCo. Targets move on straight segments with reversals (``trackers.synthetic.make_stream``
+No MuJoCo. Targets move on straight segments with reversals (:func:`synthetic.streams.make_stream`
 truth). Robot ``i`` stands still at ``position`` in the world and detects the targets within
 ``sensor_range`` with probability ``pd``; each detection is placed in the robot's *map frame*,
 which differs from the world in two ways:
@@ -20,12 +20,12 @@ of robot i is ``T_frame(p_world)`` (its nominal map frame).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from trackers.fusion.alignment import rotation
-from trackers.synthetic import StreamSpec, make_stream
+from synthetic.streams import MotionSpec, StreamSpec, make_stream
+from trackers.fusion.se2 import rotation
 from trackers.tracks import TrackSet
 
 
@@ -43,20 +43,26 @@ class RobotSpec:
     r_includes_pose: bool = False
 
 
-@dataclass(frozen=True)
-class SceneSpec:
-    """Targets and sensing of the scene."""
+@dataclass(frozen=True, kw_only=True)
+class SceneSpec(MotionSpec):
+    """Targets and sensing of the scene: the target motion (:class:`MotionSpec`, a shorter
+    scene in a smaller area by default) and the robots.
 
+    Attributes:
+        robots: the robots, each detecting the targets in its own map frame.
+        pd: probability that a robot detects a target within its sensor range in a scan.
+        sensor_sigma: detection noise per axis, m.
+        stream: draw the targets' motion from this spec instead of the :class:`MotionSpec`
+            fields (its detections are drawn too, from the same generator, and dropped).
+    """
+
+    duration: float = 30.0  # MotionSpec fields whose scene default differs
+    area: tuple[float, float, float, float] = (-5.0, 5.0, -4.0, 4.0)
+    length: tuple[float, float] = (3.0, 6.0)
     robots: tuple[RobotSpec, ...] = (RobotSpec((-2.5, 0.0)), RobotSpec((2.5, 0.0)))
-    n_targets: int = 4
-    duration: float = 30.0
-    rate: float = 10.0
     pd: float = 0.95
     sensor_sigma: float = 0.05
-    area: tuple[float, float, float, float] = (-5.0, 5.0, -4.0, 4.0)
-    speed: tuple[float, float] = (0.3, 0.8)
-    length: tuple[float, float] = (3.0, 6.0)
-    stream: StreamSpec | None = field(default=None)
+    stream: StreamSpec | None = None
 
 
 @dataclass(frozen=True)
@@ -97,9 +103,7 @@ def _ou(rng: np.random.Generator, n: int, dt: float, std: float, tau: float) -> 
 
 def make_scene(spec: SceneSpec, rng: np.random.Generator) -> Scene:
     """Draw a scene (pure function of ``spec`` and the generator's state)."""
-    st = spec.stream or StreamSpec(n_targets=spec.n_targets, duration=spec.duration,
-                                   rate=spec.rate, pd=1.0, clutter_rate=0.0, sigma=0.0,
-                                   area=spec.area, speed=spec.speed, length=spec.length,
+    st = spec.stream or StreamSpec(**spec.motion(), pd=1.0, clutter_rate=0.0, sigma=0.0,
                                    clearance=1.0)
     truth = make_stream(st, rng).truth_x
     T, M = truth.shape[:2]

@@ -1,13 +1,11 @@
-"""Synthetic detection streams and lidar scans with known truth, for tracker and fusion tests.
+"""Detection streams of targets with known truth, for tracker tests and benchmarks.
 
-No MuJoCo: targets move analytically, detections and scans are drawn from an
-``np.random.Generator`` the caller passes, so a stream is a pure function of (spec, seed).
+No MuJoCo: targets move analytically, detections are drawn from an ``np.random.Generator`` the
+caller passes, so a stream is a pure function of (spec, seed).
 
 * :func:`make_stream` -- detections of targets that move back and forth on straight segments
   (instant reversal at the ends), or follow the discrete white-noise acceleration model, with
   probability of detection ``pd``, Poisson clutter uniform over an area and Gaussian noise.
-* :func:`synthetic_scan` -- an exact 2D lidar scan (ray casting) of a rectangular room with
-  cylinders, for detection tests.
 * :func:`mota` / :func:`mot_summary` -- CLEAR MOT scoring of per-frame tracks with
   py-motmetrics.
 """
@@ -15,52 +13,66 @@ No MuJoCo: targets move analytically, detections and scans are drawn from an
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from trackers.tracks import TrackSet
 
 __all__ = [
+    "MotionSpec",
     "Stream",
     "StreamSpec",
     "make_stream",
     "mot_summary",
     "mota",
     "segment_distance",
-    "synthetic_scan",
 ]
 
 
-@dataclass(frozen=True)
-class StreamSpec:
-    """What to simulate.
+@dataclass(frozen=True, kw_only=True)
+class MotionSpec:
+    """How the targets move, shared by :class:`StreamSpec` and
+    :class:`synthetic.scenes.SceneSpec` (which only changes some defaults).
 
     Attributes:
         n_targets: number of targets, all present for the whole stream.
         duration: seconds of stream; scans at ``t = k / rate`` for ``k = 0 .. duration*rate - 1``.
         rate: scan rate, Hz.
+        area: (xmin, xmax, ymin, ymax) m: segment end points (and clutter) are drawn in it.
+        speed: (min, max) target speed, m/s, uniform.
+        length: (min, max) segment length, m, uniform ("lines" motion).
+    """
+
+    n_targets: int = 4
+    duration: float = 120.0
+    rate: float = 10.0
+    area: tuple[float, float, float, float] = (-10.0, 10.0, -10.0, 10.0)
+    speed: tuple[float, float] = (0.3, 0.8)
+    length: tuple[float, float] = (3.0, 8.0)
+
+    def motion(self) -> dict[str, object]:
+        """The :class:`MotionSpec` fields of this spec, as keyword arguments."""
+        return {f.name: getattr(self, f.name) for f in fields(MotionSpec)}
+
+
+@dataclass(frozen=True, kw_only=True)
+class StreamSpec(MotionSpec):
+    """What to simulate: the target motion (:class:`MotionSpec`) and the detections.
+
+    Attributes:
         pd: probability that a target yields a detection in a scan.
         clutter_rate: mean number of false detections per scan (Poisson), uniform over ``area``.
         sigma: standard deviation of the detection noise per axis, m (R = sigma^2 I).
-        area: (xmin, xmax, ymin, ymax) m: segment end points and clutter are drawn in it.
-        speed: (min, max) target speed, m/s, uniform.
-        length: (min, max) segment length, m, uniform ("lines" motion).
         clearance: minimum distance between any two segments, m ("lines" motion).
         accel_std: 0 -> "lines" motion; > 0 -> targets follow the discrete white-noise
             acceleration model of :mod:`trackers.perception.kalman` with this acceleration standard
             deviation (m/s^2), starting at random positions in ``area`` and random headings.
     """
 
-    n_targets: int = 4
-    duration: float = 120.0
-    rate: float = 10.0
     pd: float = 0.9
     clutter_rate: float = 1.0
     sigma: float = 0.05
-    area: tuple[float, float, float, float] = (-10.0, 10.0, -10.0, 10.0)
-    speed: tuple[float, float] = (0.3, 0.8)
-    length: tuple[float, float] = (3.0, 8.0)
     clearance: float = 1.5
     accel_std: float = 0.0
 
@@ -191,55 +203,6 @@ def make_stream(spec: StreamSpec, rng: np.random.Generator) -> Stream:
         origins.append(origin[perm])
         Rs.append(np.broadcast_to(eye, (len(z), 2, 2)).copy())
     return Stream(t, np.arange(spec.n_targets), truth, tuple(zs), tuple(Rs), tuple(origins), seg)
-
-
-def synthetic_scan(
-    pose: Sequence[float],
-    circles: np.ndarray,
-    radius: float,
-    *,
-    room: tuple[float, float, float, float] = (-5.0, 5.0, -5.0, 5.0),
-    n_beams: int = 360,
-    range_max: float = 8.0,
-    noise: float = 0.0,
-    rng: np.random.Generator | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Exact lidar scan of an axis-aligned rectangular room containing cylinders.
-
-    Args:
-        pose: (x, y, yaw) of the laser in the world frame.
-        circles: (m, 2) cylinder centres; radius: their radius (m).
-        room: (xmin, xmax, ymin, ymax) walls; the laser must be inside.
-        n_beams: beams evenly spaced over [-pi, pi) in the laser frame.
-        range_max: ranges beyond it read ``range_max`` (no return).
-        noise: standard deviation of additive Gaussian range noise (needs ``rng``).
-
-    Returns:
-        ``(angles (n_beams,), ranges (n_beams,))`` with ranges in [0, range_max].
-    """
-    angles = np.linspace(-np.pi, np.pi, n_beams, endpoint=False)
-    px, py, yaw = (float(v) for v in pose)
-    a = angles + yaw
-    d = np.stack([np.cos(a), np.sin(a)], axis=1)
-    r = np.full(n_beams, np.inf)
-    xmin, xmax, ymin, ymax = room
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for wall, coord, axis in ((xmin, px, 0), (xmax, px, 0), (ymin, py, 1), (ymax, py, 1)):
-            s = (wall - coord) / d[:, axis]
-            r = np.where((s > 0) & (s < r), s, r)
-    origin = np.array([px, py])
-    for c in np.asarray(circles, dtype=float).reshape(-1, 2):
-        oc = origin - c
-        b = d @ oc
-        disc = b * b - (oc @ oc - radius**2)
-        ok = disc >= 0
-        s = -b - np.sqrt(np.where(ok, disc, 0.0))
-        r = np.where(ok & (s > 0) & (s < r), s, r)
-    if noise > 0:
-        if rng is None:
-            raise ValueError("synthetic_scan: noise > 0 needs rng")
-        r = r + rng.normal(0.0, noise, n_beams)
-    return angles, np.clip(r, 0.0, range_max)
 
 
 def mot_summary(stream: Stream, frames: Sequence[TrackSet], max_distance: float = 0.5):
