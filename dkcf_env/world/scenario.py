@@ -6,8 +6,9 @@ radians, seconds of simulated time, yaw in (-pi, pi]. Every dataclass validates 
 construction and raises ValueError naming the offending field; :class:`Scenario` also checks the
 parts against each other (everything inside the arena, no overlaps).
 
-Build scenarios from a preset (:func:`get_scenario`), a TOML file (:meth:`Scenario.from_toml`),
-a plain mapping (:meth:`Scenario.from_dict`) or by overriding dotted paths of another scenario
+Build scenarios from a preset (:func:`get_scenario`), a TOML file (:meth:`Scenario.from_toml`;
+:meth:`Scenario.to_toml` writes one, see docs/scenario_format.md), a plain mapping
+(:meth:`Scenario.from_dict`) or by overriding dotted paths of another scenario
 (:meth:`Scenario.with_overrides`, used by the Monte Carlo sweep).
 """
 
@@ -28,6 +29,7 @@ from typing import Any
 
 from dkcf_env.world.localization import FixRegion, LocalizationSpec
 from dkcf_env.world.network import NetworkSpec
+from dkcf_env.world.scenario_toml import scenario_to_toml
 from dkcf_env.world.specs import (
     MAX_ARENA_SIZE,
     MAX_BEAMS,
@@ -183,6 +185,15 @@ class Scenario:
         raises ValueError naming the dotted path of the field.
         """
         return _build(cls, data, "scenario")
+
+    def to_toml(self) -> str:
+        """The scenario as a complete TOML document that :meth:`from_toml` reads back equal.
+
+        Every field is written (a comment above each gives its meaning and unit, from the
+        dataclass docstrings), floats exactly (``repr``; ``inf`` / ``-inf`` are TOML floats),
+        tuples as arrays, each robot's localization as a full table of fields.
+        """
+        return scenario_to_toml(self)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Scenario:
