@@ -8,13 +8,20 @@ agents, the agents know nothing of it: :func:`make_agent` calls
 (those that are not None) as keyword arguments, and gets a
 :class:`~trackers.protocol.TrackingAgent`.
 
+Researchers add variants without editing this module: :func:`register_variant` (a
+:class:`VariantConfig`, or a base variant plus overrides) or :func:`load_variants_file` (a TOML
+file of such tables, ``dkcf ... --variants-file``). Built-in variants cannot be replaced. A
+factory may be any importable callable with the factory signature (``"pkg.module:callable"``,
+:func:`import_factory`), e.g. a researcher's own agent class.
+
 Overrides given to :func:`configure` and :func:`make_agent` change parts without touching the
 registry. They are one mapping of dotted paths, the grammar of the scenario overrides
 (``network.latency_mean``), whose first segment is a part (:data:`PARTS`):
 
 * ``{"detector": DetectorConfig(eps=0.2)}`` replaces a whole part;
 * ``{"tracker.max_misses": 10, "detector.eps": 0.2}`` replaces one field of a part (a whole
-  part given in the same mapping is replaced first, then its fields).
+  part given in the same mapping is replaced first, then its fields);
+* ``{"consensus.limits.max_age": 2.0}`` reaches into a nested config.
 
 The keyword spelling of earlier versions (``tracker__max_misses``) is refused with a
 ValueError that names the dotted path to use.
@@ -23,8 +30,13 @@ ValueError that names the dotted path to use.
 from __future__ import annotations
 
 import dataclasses
+import importlib
+import os
+import re
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
@@ -38,7 +50,14 @@ from trackers.perception.detection import DetectorConfig
 from trackers.perception.tracker import TrackerConfig
 from trackers.protocol import TrackingAgent
 
-__all__ = ["PARTS", "VARIANTS", "VariantConfig", "configure", "make_agent", "variant_names"]
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - python 3.10
+    import tomli as tomllib
+
+__all__ = ["BUILTIN_VARIANTS", "PARTS", "VARIANTS", "VariantConfig", "configure", "factory_path",
+           "import_factory", "load_variants_file", "make_agent", "register_variant",
+           "unregister_variant", "variant_names"]
 
 #: Names of the replaceable parts of a variant (fields of :class:`VariantConfig`).
 PARTS = ("detector", "tracker", "aligner", "consensus", "weights")
@@ -69,6 +88,9 @@ class VariantConfig:
         consensus: fusion-rule config (fusion variants), None when unused.
         weights: neighbour-weight rule config (fusion variants), None when unused.
         description: one line for listings and reports.
+        name: the name it is registered under ("" for an unregistered configuration);
+            :func:`configure` keeps it, so a recording of ``configure("dkcf", ...)`` still
+            says which variant it started from.
     """
 
     factory: Callable[..., TrackingAgent]
@@ -78,55 +100,60 @@ class VariantConfig:
     consensus: Any = None
     weights: Any = None
     description: str = ""
+    name: str = ""
 
 
-#: The registry: variant name -> configuration. Read-only; one entry per variant.
-VARIANTS: Mapping[str, VariantConfig] = MappingProxyType(
-    {
-        "local": VariantConfig(
-            factory=LocalAgent,
-            description="single-robot detection + KF/GNN tracking, no communication",
-        ),
-        "dkcf": VariantConfig(
-            factory=FusionAgent,
-            aligner=AlignerConfig(),
-            consensus=ConsensusConfig(rule="dkcf"),
-            description="standard DKCF (paper) with MOTLEE frame alignment",
-        ),
-        "dkcf-adaptive": VariantConfig(
-            factory=FusionAgent,
-            aligner=AlignerConfig(),
-            consensus=ConsensusConfig(rule="adaptive",
-                                      extension_min_weight=ADAPTIVE_EXTENSION_WEIGHT),
-            weights=WeightConfig(rule="inverse_sigma"),
-            description="adaptive DKCF (paper): inverse-sigma weights in the consensus term, "
-            "untrusted neighbours left out of the field-of-view extension",
-        ),
-        "dkcf-adaptive-tc": VariantConfig(
-            factory=FusionAgent,
-            aligner=AlignerConfig(),
-            consensus=ConsensusConfig(rule="adaptive", time_compensation=True,
-                                      extension_min_weight=ADAPTIVE_EXTENSION_WEIGHT),
-            weights=WeightConfig(rule="inverse_sigma"),
-            description="adaptive DKCF with neighbour estimates predicted to the receive time",
-        ),
-        "dkcf-adaptive-info": VariantConfig(
-            factory=FusionAgent,
-            aligner=AlignerConfig(),
-            consensus=ConsensusConfig(rule="adaptive", weight_information=True,
-                                      extension_min_weight=ADAPTIVE_EXTENSION_WEIGHT),
-            weights=WeightConfig(rule="inverse_sigma"),
-            description="extension: adaptive DKCF whose weights also discount the information "
-            "of less trusted neighbours",
-        ),
-        "ci": VariantConfig(
-            factory=FusionAgent,
-            aligner=AlignerConfig(),
-            consensus=ConsensusConfig(rule="ci"),
-            description="covariance intersection of own and aligned neighbour tracks (baseline)",
-        ),
-    }
-)
+_BUILTIN: dict[str, VariantConfig] = {
+    "local": VariantConfig(
+        factory=LocalAgent,
+        description="single-robot detection + KF/GNN tracking, no communication",
+    ),
+    "dkcf": VariantConfig(
+        factory=FusionAgent,
+        aligner=AlignerConfig(),
+        consensus=ConsensusConfig(rule="dkcf"),
+        description="standard DKCF (paper) with MOTLEE frame alignment",
+    ),
+    "dkcf-adaptive": VariantConfig(
+        factory=FusionAgent,
+        aligner=AlignerConfig(),
+        consensus=ConsensusConfig(rule="adaptive",
+                                  extension_min_weight=ADAPTIVE_EXTENSION_WEIGHT),
+        weights=WeightConfig(rule="inverse_sigma"),
+        description="adaptive DKCF (paper): inverse-sigma weights in the consensus term, "
+        "untrusted neighbours left out of the field-of-view extension",
+    ),
+    "dkcf-adaptive-tc": VariantConfig(
+        factory=FusionAgent,
+        aligner=AlignerConfig(),
+        consensus=ConsensusConfig(rule="adaptive", time_compensation=True,
+                                  extension_min_weight=ADAPTIVE_EXTENSION_WEIGHT),
+        weights=WeightConfig(rule="inverse_sigma"),
+        description="adaptive DKCF with neighbour estimates predicted to the receive time",
+    ),
+    "dkcf-adaptive-info": VariantConfig(
+        factory=FusionAgent,
+        aligner=AlignerConfig(),
+        consensus=ConsensusConfig(rule="adaptive", weight_information=True,
+                                  extension_min_weight=ADAPTIVE_EXTENSION_WEIGHT),
+        weights=WeightConfig(rule="inverse_sigma"),
+        description="extension: adaptive DKCF whose weights also discount the information "
+        "of less trusted neighbours",
+    ),
+    "ci": VariantConfig(
+        factory=FusionAgent,
+        aligner=AlignerConfig(),
+        consensus=ConsensusConfig(rule="ci"),
+        description="covariance intersection of own and aligned neighbour tracks (baseline)",
+    ),
+}
+_REGISTRY: dict[str, VariantConfig] = {
+    name: dataclasses.replace(cfg, name=name) for name, cfg in _BUILTIN.items()}
+#: The registry: variant name -> configuration, the built-ins first, then what
+#: :func:`register_variant` added, in order. A read-only view.
+VARIANTS: Mapping[str, VariantConfig] = MappingProxyType(_REGISTRY)
+#: The names of the built-in variants (they cannot be replaced).
+BUILTIN_VARIANTS: frozenset[str] = frozenset(_BUILTIN)
 
 
 def variant_names() -> list[str]:
@@ -137,7 +164,8 @@ def variant_names() -> list[str]:
 def configure(variant: str | VariantConfig,
               overrides: Mapping[str, Any] | None = None) -> VariantConfig:
     """The variant's configuration with ``overrides`` applied (dotted paths, see the module
-    docstring): ``configure("dkcf", {"detector.eps": 0.2, "tracker.max_misses": 10})``.
+    docstring): ``configure("dkcf", {"detector.eps": 0.2, "consensus.limits.max_age": 2.0})``.
+    A path may reach into nested configs at any depth (``consensus.limits.max_age``).
 
     Raises:
         ValueError: on an unknown variant, part or field, a part of the wrong type, an invalid
@@ -170,23 +198,189 @@ def configure(variant: str | VariantConfig,
                 raise ValueError(f"agent override {key!r} must be a {type(current).__name__}, "
                                  f"got {type(value).__name__}")
             changes[part] = value
-        elif not field or "." in field:
-            raise ValueError(f"agent override {key!r}: expected 'part' or 'part.field'")
+        elif not field or "" in field.split("."):
+            raise ValueError(f"agent override {key!r}: expected 'part' or 'part.field[.field]'")
         else:
             per_part.setdefault(part, {})[field] = value
-    for part, kw in per_part.items():
+    for part, fields in per_part.items():
         base = changes.get(part, getattr(cfg, part))
         if base is None or not dataclasses.is_dataclass(base):
-            raise ValueError(f"agent override {part}.{next(iter(kw))}: variant has no {part} "
-                             f"config to modify")
-        known = {f.name for f in dataclasses.fields(base)}
-        for field in kw:
-            if field not in known:
-                raise ValueError(
-                    f"agent override {part}.{field}: {type(base).__name__} has no field {field!r}"
-                )
-        changes[part] = dataclasses.replace(base, **kw)
+            raise ValueError(f"agent override {part}.{next(iter(fields))}: variant has no "
+                             f"{part} config to modify")
+        changes[part] = _replace_nested(base, fields, part)
     return dataclasses.replace(cfg, **changes) if changes else cfg
+
+
+def _replace_nested(base: Any, fields: Mapping[str, Any], prefix: str) -> Any:
+    """``base`` (a dataclass) with ``fields`` (dotted paths below it) replaced, nested
+    dataclasses rebuilt the same way (each validates itself on construction)."""
+    direct: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for path, value in fields.items():
+        head, dot, rest = path.partition(".")
+        (nested.setdefault(head, {}).__setitem__(rest, value) if dot
+         else direct.__setitem__(head, value))
+    known = {f.name for f in dataclasses.fields(base)}
+    for head in (*direct, *nested):
+        if head not in known:
+            raise ValueError(f"agent override {prefix}.{head}: {type(base).__name__} has no "
+                             f"field {head!r}")
+    for head, sub in nested.items():
+        inner = direct.get(head, getattr(base, head))
+        if not dataclasses.is_dataclass(inner):
+            raise ValueError(f"agent override {prefix}.{head}.{next(iter(sub))}: "
+                             f"{prefix}.{head} is not a config with fields")
+        direct[head] = _replace_nested(inner, sub, f"{prefix}.{head}")
+    return dataclasses.replace(base, **direct)
+
+
+_NAME_OK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
+
+
+def register_variant(name: str, config: VariantConfig | Mapping[str, Any], *,
+                     replace: bool = False) -> VariantConfig:
+    """Add a variant to the registry without editing this module; returns it as registered.
+
+    Args:
+        name: letters, digits and ``_.+-`` (no commas or spaces: the CLI takes comma lists).
+        config: a :class:`VariantConfig`, or a mapping ``{"base": "<variant>", "description":
+            "...", "factory": "pkg.module:callable", <dotted overrides>...}`` (``base``
+            required; the overrides as :func:`configure` takes them).
+        replace: allow replacing a variant registered earlier (never a built-in).
+
+    Raises:
+        ValueError: naming the variant: a built-in or taken name, a bad name, a bad base,
+            override or factory.
+    """
+    if not isinstance(name, str) or not _NAME_OK.match(name):
+        raise ValueError(f"variant name {name!r}: use letters, digits and _ . + - only")
+    if name in BUILTIN_VARIANTS:
+        raise ValueError(f"variant {name!r} is built in and cannot be replaced; pick another "
+                         "name")
+    if name in _REGISTRY and not replace:
+        raise ValueError(f"variant {name!r} is already registered (replace=True to replace it)")
+    if isinstance(config, Mapping):
+        config = _from_table(name, config)
+    if not isinstance(config, VariantConfig):
+        raise ValueError(f"variant {name!r}: config must be a VariantConfig or a mapping, "  # noqa: TRY004
+                         f"got {type(config).__name__}")
+    if not callable(config.factory):
+        raise ValueError(f"variant {name!r}: factory {config.factory!r} is not callable")
+    cfg = dataclasses.replace(config, name=name)
+    _REGISTRY[name] = cfg
+    return cfg
+
+
+def unregister_variant(name: str) -> None:
+    """Remove a variant added by :func:`register_variant` (ValueError for a built-in or an
+    unknown name)."""
+    if name in BUILTIN_VARIANTS or name not in _REGISTRY:
+        raise ValueError(f"variant {name!r} is not a registered user variant")
+    del _REGISTRY[name]
+
+
+def _from_table(name: str, table: Mapping[str, Any]) -> VariantConfig:
+    """A variant from a ``{"base", "description", "factory", overrides...}`` mapping; nested
+    tables (``{"detector": {"eps": 0.2}}``, as TOML gives them) become dotted paths."""
+    table = dict(table)
+    base = table.pop("base", None)
+    if not isinstance(base, str) or base not in VARIANTS:
+        raise ValueError(f"variant {name!r}: 'base' must name a registered variant "
+                         f"({', '.join(VARIANTS)}), got {base!r}")
+    description = table.pop("description", None)
+    factory = table.pop("factory", None)
+    overrides = dict(_dotted(table))
+    try:
+        cfg = configure(base, overrides)
+    except ValueError as e:
+        raise ValueError(f"variant {name!r}: {e}") from None
+    changes: dict[str, Any] = {}
+    if description is not None:
+        if not isinstance(description, str):
+            raise ValueError(f"variant {name!r}: description must be a string")  # noqa: TRY004
+        changes["description"] = description
+    else:
+        changes["description"] = f"{base} with {', '.join(sorted(overrides)) or 'no changes'}"
+    if factory is not None:
+        changes["factory"] = import_factory(factory, f"variant {name!r}")
+    return dataclasses.replace(cfg, **changes)
+
+
+def _dotted(table: Mapping[str, Any], prefix: str = ""):
+    """``(dotted path, value)`` of the leaves of nested mappings; lists become tuples (TOML has
+    no tuples, the configs hold them)."""
+    for key, value in table.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            yield from _dotted(value, path + ".")
+        else:
+            yield path, tuple(value) if isinstance(value, list) else value
+
+
+def import_factory(spec: str, what: str = "factory") -> Callable[..., TrackingAgent]:
+    """The callable named by ``"pkg.module:qualname"`` (an agent class or a function with the
+    factory signature of :class:`VariantConfig`). ValueError naming ``what`` and ``spec`` when
+    it cannot be imported or is not callable."""
+    if not isinstance(spec, str) or spec.count(":") != 1:
+        raise ValueError(f"{what}: factory must be 'pkg.module:callable', got {spec!r}")
+    module_name, qualname = spec.split(":")
+    try:
+        obj: Any = importlib.import_module(module_name)
+        for part in qualname.split("."):
+            obj = getattr(obj, part)
+    except (ImportError, AttributeError) as e:
+        raise ValueError(f"{what}: cannot import factory {spec!r} ({e})") from None
+    if not callable(obj):
+        raise ValueError(f"{what}: factory {spec!r} is not callable")
+    return obj
+
+
+def factory_path(factory: Callable[..., Any]) -> str:
+    """``"pkg.module:qualname"`` of an importable factory (what :func:`import_factory` reads);
+    ValueError for a lambda, a local function or anything else that cannot be imported back."""
+    module, qualname = getattr(factory, "__module__", None), getattr(factory, "__qualname__", "")
+    if not module or "<" in qualname:
+        raise ValueError(f"factory {factory!r} cannot be imported back by name (define it at "
+                         "module level)")
+    path = f"{module}:{qualname}"
+    if import_factory(path) is not factory:
+        raise ValueError(f"factory {factory!r} is not what {path!r} imports")
+    return path
+
+
+def load_variants_file(path: str | os.PathLike) -> list[str]:
+    """Register every variant of a TOML file and return their names, in file order.
+
+    Each top-level table is one variant: ``base`` (a registered variant, required),
+    optionally ``description`` and ``factory = "pkg.module:callable"``, and the parts to change
+    as dotted keys (``"detector.eps" = 0.2``) or sub-tables (``[my-variant.detector]`` with
+    ``eps = 0.2``; ``[my-variant.consensus.limits]`` for nested configs). A variant may use an
+    earlier one of the same file as its base. Nothing is registered unless every variant of
+    the file is valid.
+
+    Raises:
+        ValueError: naming the file and the variant.
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: invalid TOML: {e}") from None
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read the variants file: {e}") from None
+    if not data or not all(isinstance(v, Mapping) for v in data.values()):
+        raise ValueError(f"{path}: every top-level entry must be a [variant] table")
+    added: list[str] = []
+    try:
+        for name, table in data.items():
+            register_variant(name, table)
+            added.append(name)
+    except ValueError as e:
+        for name in added:
+            unregister_variant(name)
+        raise ValueError(f"{path}: {e}") from None
+    return added
 
 
 def make_agent(

@@ -1,0 +1,128 @@
+"""The variant registry: nested dotted overrides, variants registered from outside the package
+(in code and from a TOML file), importable factories, and the protection of the built-ins."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from trackers import variants as V
+from trackers.fusion.agent import FusionAgent
+from trackers.perception.agent import LocalAgent
+
+ANGLES = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+
+
+@pytest.fixture(autouse=True)
+def _clean_registry():
+    before = list(V.VARIANTS)
+    yield
+    for name in list(V.VARIANTS):
+        if name not in before:
+            V.unregister_variant(name)
+
+
+def test_builtins_carry_their_names_and_cannot_be_replaced():
+    assert {"local", "dkcf", "dkcf-adaptive"} <= V.BUILTIN_VARIANTS
+    for name in V.BUILTIN_VARIANTS:
+        assert V.VARIANTS[name].name == name
+        with pytest.raises(ValueError, match="built in"):
+            V.register_variant(name, V.VARIANTS["dkcf"])
+    with pytest.raises(TypeError):
+        V.VARIANTS["x"] = V.VARIANTS["dkcf"]  # the registry view is read-only
+
+
+def test_nested_overrides_reach_nested_configs():
+    cfg = V.configure("dkcf", {"consensus.limits.max_age": 2.5, "detector.eps": 0.25,
+                               "consensus.association.gate_probability": 0.95})
+    assert cfg.consensus.limits.max_age == 2.5 and cfg.detector.eps == 0.25
+    assert cfg.consensus.association.gate_probability == 0.95
+    assert cfg.consensus.rule == "dkcf" and cfg.name == "dkcf"
+    base = V.VARIANTS["dkcf"].consensus.limits
+    assert dataclasses.replace(base, max_age=2.5) == cfg.consensus.limits
+    with pytest.raises(ValueError, match="MessageLimits has no field 'nope'"):
+        V.configure("dkcf", {"consensus.limits.nope": 1})
+    with pytest.raises(ValueError, match="not a config with fields"):
+        V.configure("dkcf", {"consensus.rule.x": 1})
+    with pytest.raises(ValueError, match="expected"):
+        V.configure("dkcf", {"detector..eps": 1})
+
+
+def test_register_a_variant_from_a_base_and_build_its_agent():
+    cfg = V.register_variant("dkcf-wide", {"base": "dkcf", "detector": {"eps": 0.35},
+                                           "description": "wider DBSCAN"})
+    assert cfg.name == "dkcf-wide" and V.VARIANTS["dkcf-wide"] is cfg
+    assert cfg.detector.eps == 0.35 and cfg.description == "wider DBSCAN"
+    assert "dkcf-wide" in V.variant_names()
+    agent = V.make_agent("dkcf-wide", "robot_0", beam_angles=ANGLES, range_max=8.0)
+    assert isinstance(agent, FusionAgent) and agent._local.detector_config.eps == 0.35
+    with pytest.raises(ValueError, match="already registered"):
+        V.register_variant("dkcf-wide", {"base": "dkcf"})
+    V.register_variant("dkcf-wide", {"base": "local"}, replace=True)
+    assert V.VARIANTS["dkcf-wide"].factory is LocalAgent
+
+
+@pytest.mark.parametrize(("name", "table", "match"), [
+    ("a b", {"base": "dkcf"}, "letters, digits"),
+    ("x,y", {"base": "dkcf"}, "letters, digits"),
+    ("ok", {"base": "nope"}, "'base' must name"),
+    ("ok", {}, "'base' must name"),
+    ("ok", {"base": "dkcf", "detector": {"nope": 1}}, "DetectorConfig has no field"),
+    ("ok", {"base": "dkcf", "detector": {"eps": -1.0}}, "ok"),
+    ("ok", {"base": "dkcf", "factory": "no_such_module:X"}, "cannot import factory"),
+    ("ok", {"base": "dkcf", "factory": "math:pi"}, "not callable"),
+])
+def test_bad_registrations_name_the_variant(name, table, match):
+    with pytest.raises(ValueError, match=match):
+        V.register_variant(name, table)
+    assert name not in V.VARIANTS
+
+
+def test_a_custom_factory_by_import_path():
+    cfg = V.register_variant("mine", {"base": "local",
+                                      "factory": "trackers.perception.agent:LocalAgent"})
+    assert cfg.factory is LocalAgent
+    assert V.factory_path(LocalAgent) == "trackers.perception.agent:LocalAgent"
+    assert V.import_factory(V.factory_path(FusionAgent)) is FusionAgent
+    with pytest.raises(ValueError, match="cannot be imported back"):
+        V.factory_path(lambda *a, **k: None)
+
+
+def test_variants_file_registers_every_table(tmp_path):
+    path = tmp_path / "mine.toml"
+    path.write_text('''
+[dkcf-slow]
+base = "dkcf"
+description = "messages kept for 2 s"
+"detector.eps" = 0.25
+
+[dkcf-slow.consensus.limits]
+max_age = 2.0
+
+[dkcf-slow-ci]
+base = "dkcf-slow"
+"consensus.rule" = "ci"
+''')
+    assert V.load_variants_file(path) == ["dkcf-slow", "dkcf-slow-ci"]
+    slow, ci = V.VARIANTS["dkcf-slow"], V.VARIANTS["dkcf-slow-ci"]
+    assert slow.detector.eps == 0.25 and slow.consensus.limits.max_age == 2.0
+    assert ci.consensus.rule == "ci" and ci.consensus.limits.max_age == 2.0
+    assert slow.description == "messages kept for 2 s"
+
+
+def test_a_bad_variants_file_registers_nothing(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text('[good]\nbase = "dkcf"\n\n[bad]\nbase = "dkcf"\n"tracker.nope" = 1\n')
+    with pytest.raises(ValueError, match=r"bad\.toml: variant 'bad'"):
+        V.load_variants_file(path)
+    assert "good" not in V.VARIANTS
+    path.write_bytes(b"\xff\xfe not toml")
+    with pytest.raises(ValueError, match="invalid TOML"):
+        V.load_variants_file(path)
+    with pytest.raises(ValueError, match="cannot read"):
+        V.load_variants_file(tmp_path / "missing.toml")
+    path.write_text('name = "x"\n')
+    with pytest.raises(ValueError, match="must be a \\[variant\\] table"):
+        V.load_variants_file(path)
