@@ -15,7 +15,7 @@ reward of v0). The other kinds serve other research questions:
   footprint (the cylinders are kinematic and do not collide physically).
 
 A tracking-quality reward needs the agents' tracks, which the env does not run: the harness
-adds it on top of the env.
+adds it on top of the env (:class:`dkcf_env.harness.tracking_reward.TrackingRewardWrapper`).
 """
 
 from __future__ import annotations
