@@ -21,16 +21,25 @@ __all__ = ["MESSAGE_COUNTERS", "TRUTH", "Recorder"]
 MESSAGE_COUNTERS = ("sent", "delivered", "rejected")
 #: the recording's arrays of truth and observations (written while simulating only)
 TRUTH = ("t", "object_ids", "object_pos", "object_vel", "visible", "true_pose", "pose",
-         "pose_cov", "scans")
+         "pose_cov", "scans", "n_beams")
 
 
 class Recorder:
     """Accumulates one episode frame by frame: the truth and observations copied into
     preallocated arrays as each frame arrives (so later changes to the caller's arrays cannot
-    reach the recording); agents' outputs in per-frame lists."""
+    reach the recording); agents' outputs in per-frame lists.
 
-    def __init__(self, agents: Sequence[str], n_frames: int, n_objects: int, n_beams: int):
+    ``n_beams`` is every robot's beam count (one int for a team of equal lidars): ``scans`` is
+    (T, N, B) with B the largest, robot i's ranges in ``scans[:, i, :n_beams[i]]`` and NaN
+    after them (a team of equal lidars has no padding)."""
+
+    def __init__(self, agents: Sequence[str], n_frames: int, n_objects: int,
+                 n_beams: int | Sequence[int]):
         n = len(agents)
+        beams = [n_beams] * n if isinstance(n_beams, (int, np.integer)) else list(n_beams)
+        if len(beams) != n:
+            raise ValueError(f"Recorder: {len(beams)} beam counts for {n} agents")
+        width = max(beams, default=0)
         self.agents = list(agents)
         self.n_frames = n_frames
         self.t = np.zeros(n_frames)
@@ -41,10 +50,14 @@ class Recorder:
         self.true_pose = np.zeros((n_frames, n, 3))
         self.pose = np.zeros((n_frames, n, 3))
         self.pose_cov = np.zeros((n_frames, n, 3, 3))
-        self.scans = np.zeros((n_frames, n, n_beams), np.float32)
+        self.n_beams = np.array(beams, np.int64)
+        self.scans = np.zeros((n_frames, n, width), np.float32)
+        if any(b != width for b in beams):  # a mixed team: the padding stays NaN
+            self.scans.fill(np.nan)
         # per agent: (name, true_pose, pose, pose_cov, scans, visible) views (frame-major)
         self._rows = [(a, self.true_pose[:, i], self.pose[:, i], self.pose_cov[:, i],
-                       self.scans[:, i], self.visible[:, i]) for i, a in enumerate(agents)]
+                       self.scans[:, i, :b], self.visible[:, i])
+                      for i, (a, b) in enumerate(zip(agents, beams))]
         self._columns: dict[int, int] | None = None  # object id -> column, from the first frame
         self._identity = False  # the first frame's ids are 0..M-1 (columns == ids)
         self._last_ids: np.ndarray | None = None
@@ -103,7 +116,7 @@ class Recorder:
                 else:
                     self.pose[k, members] = buf[:, :3]
                     self.pose_cov[k, members] = buf[:, 3:12].reshape(-1, 3, 3)
-                    self.scans[k, members] = ranges
+                    self.scans[k, members, :ranges.shape[1]] = ranges
                 for j, c in enumerate(counts):
                     if c:
                         vis = vis_ids[j, :c]
@@ -174,6 +187,7 @@ class Recorder:
             pose=self.pose,
             pose_cov=self.pose_cov,
             scans=self.scans,
+            n_beams=self.n_beams,
             detections={
                 a: DetectionLog.from_frames(self.det_z[a], self.det_R[a]) for a in self.agents
             },

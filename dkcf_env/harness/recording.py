@@ -12,7 +12,10 @@ Layout ("long" format for the ragged parts, like MOT challenge files):
   one row per (frame, track) with the state ``[x, vx, y, vy]`` and its 4x4 covariance in that
   robot's map frame. The map frame coincides with the world frame at t = 0, so these values are
   "world coordinates as the robot believes them": a robot's drift shows up as track error;
-* detections of each robot are a :class:`DetectionLog` (map-frame centroids and 2x2 covariances).
+* detections of each robot are a :class:`DetectionLog` (map-frame centroids and 2x2 covariances);
+* lidar scans are one (T, N, B) array, B the team's largest beam count: robot ``i``'s ranges
+  are ``scans[:, i, :n_beams[i]]`` (:meth:`Recording.scans_of`), NaN after them (robots with
+  equal lidars: no padding).
 """
 
 from __future__ import annotations
@@ -157,12 +160,28 @@ class Recording:
     tracks: dict[tuple[str, str], TrackLog]
     messages: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (T, N) int
     scenario: dict = field(default_factory=dict)  # the scenario as plain data, for provenance
-    scans: np.ndarray | None = None  # (T, N, n_beams) float32 lidar ranges (m), as observed
+    # (T, N, B) float32 lidar ranges (m), as observed; B the largest of n_beams, robot i's
+    # beams in [:, i, :n_beams[i]], NaN after them
+    scans: np.ndarray | None = None
     version: int = FORMAT_VERSION
+    # (N,) int64 each robot's beam count; None with scans: B for every robot (equal lidars)
+    n_beams: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.scans is not None and self.n_beams is None:
+            self.n_beams = np.full(len(self.agents), self.scans.shape[2], np.int64)
 
     @property
     def n_frames(self) -> int:
         return len(self.t)
+
+    def scans_of(self, agent: str) -> np.ndarray:
+        """(T, n_beams) the scans of robot ``agent`` as its lidar observed them (no padding);
+        ValueError when the recording has no scans or does not know ``agent``."""
+        i = self.agent_index(agent)
+        if self.scans is None:
+            raise ValueError("Recording: this recording holds no scans")
+        return self.scans[:, i, : int(self.n_beams[i])]
 
     def agent_index(self, agent: str) -> int:
         """Position of ``agent`` in :attr:`agents` (ValueError naming it if unknown)."""
@@ -192,6 +211,7 @@ class Recording:
         }
         if self.scans is not None:
             arrays["scans"] = self.scans
+            arrays["n_beams"] = np.asarray(self.n_beams, np.int64)
         for agent, log in self.detections.items():
             for name in ("frame", "z", "R"):
                 arrays[f"det/{agent}/{name}"] = getattr(log, name)
@@ -366,6 +386,30 @@ def _check_frames(path: Path, key: str, frame: np.ndarray, n_frames: int) -> Non
                          f"frame indices in [0, {n_frames})")
 
 
+def _read_scans(r: _Reader, path: Path, n_frames: int,
+                n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """``(scans, n_beams)`` of the archive, both None when it has no scans; without
+    ``n_beams`` (a team of equal lidars may be written so) every robot has all B beams."""
+    if not r.has("scans"):
+        if r.has("n_beams"):
+            raise r.invalid("array 'n_beams' without 'scans'")
+        return None, None
+    scans = r.read("scans", "f", (n_frames, n, None))
+    width = scans.shape[2]
+    if not r.has("n_beams"):
+        return scans, np.full(n, width, np.int64)
+    n_beams = r.read("n_beams", "iu", (n,)).astype(np.int64)
+    if n and (n_beams.min() < 1 or n_beams.max() != width):
+        raise ValueError(f"Recording.load: {path}: array 'n_beams' must hold beam counts in "
+                         f"[1, {width}] whose largest is the width of 'scans', got "
+                         f"{n_beams.tolist()}")
+    for i, b in enumerate(n_beams.tolist()):
+        if b < width and not np.isnan(scans[:, i, b:]).all():
+            raise ValueError(f"Recording.load: {path}: array 'scans' must hold NaN past robot "
+                             f"{i}'s {b} beams ('n_beams')")
+    return scans, n_beams
+
+
 def _load_checked(cls: type[Recording], path: Path, zf: zipfile.ZipFile,
                   file_size: int) -> Recording:
     """:meth:`Recording.load` of the open archive ``zf`` (see there)."""
@@ -393,7 +437,7 @@ def _load_checked(cls: type[Recording], path: Path, zf: zipfile.ZipFile,
         "pose": r.read("pose", "f", (n_frames, n, 3)),
         "pose_cov": r.read("pose_cov", "f", (n_frames, n, 3, 3)),
     }
-    scans = r.read("scans", "f", (n_frames, n, None)) if r.has("scans") else None
+    scans, n_beams = _read_scans(r, path, n_frames, n)
     detections = {}
     for a in agents:
         if not r.has(f"det/{a}/frame"):
@@ -415,6 +459,6 @@ def _load_checked(cls: type[Recording], path: Path, zf: zipfile.ZipFile,
     messages = {name: r.read(f"msg/{name}", "iu", (n_frames, n)) for name in meta["messages"]}
     return cls(scenario_name=meta["scenario_name"], variant=meta["variant"],
                seed=meta["seed"], dt=float(meta["dt"]), agents=list(agents), t=t,
-               object_ids=object_ids, scans=scans, detections=detections, tracks=tracks,
+               object_ids=object_ids, scans=scans, n_beams=n_beams, detections=detections, tracks=tracks,
                messages=messages, scenario=meta["scenario"], version=meta["version"],
                **arrays)

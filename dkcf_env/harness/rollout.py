@@ -52,8 +52,8 @@ from trackers.perception.static_map import StaticMap
 from trackers.variants import PARTS, configure, make_agent
 
 __all__ = ["EpisodeResult", "Recording", "Simulation", "detection_key", "make_scenario",
-           "replay", "run_episode", "run_variants", "simulate", "split_overrides", "track",
-           "track_variants"]
+           "replay", "run_episode", "run_variants", "simulate", "split_overrides",
+           "static_map_of", "track", "track_variants"]
 
 
 @dataclass
@@ -244,7 +244,7 @@ def simulate(
         names = env.possible_agents  # all live until the truncating step, which is not taken
         explorers = [(a, ExplorerPolicy(sc, a, u.policy_rng(a))) for a in names]
         n_frames = sc.max_cycles
-        rec = Recorder(names, n_frames, len(sc.objects), len(u.lidar_angles))
+        rec = Recorder(names, n_frames, len(sc.objects), [len(u.beam_angles[a]) for a in names])
         first = names[0]
         policies = [p for _, p in explorers]
         # one lidar bank (the presets): robot i is row i of step_frame's arrays, which the
@@ -335,12 +335,12 @@ def _track(simulation: Simulation, agents: Mapping, variant: str, record: bool,
     """:func:`track` with the agents made (one per robot, in the scenario's agent order)."""
     sc, seed = simulation.scenario, simulation.seed
     rec = simulation._recorder.with_fresh_outputs()
-    n_beams = rec.scans.shape[2]
     # the env's observations, parsed once as a whole (the same arrays observe() would parse
-    # from each frame; observe() takes a ParsedObservation as parsed)
+    # from each frame; observe() takes a ParsedObservation as parsed); robot i's scans are its
+    # own n_beams[i] beams (a team's lidars may differ)
     rows = [(agents[a].observe,
-             parsed_frames(rec.scans[:, i], rec.pose[:, i], rec.pose_cov[:, i], n_beams, a))
-            for i, a in enumerate(rec.agents)]
+             parsed_frames(rec.scans[:, i, :b], rec.pose[:, i], rec.pose_cov[:, i], b, a))
+            for i, (a, b) in enumerate(zip(rec.agents, rec.n_beams.tolist()))]
 
     def observe(k: int, t: float) -> None:
         for agent_observe, frame in rows:
@@ -411,8 +411,8 @@ def replay(
     """
     sc = Scenario.from_dict(recording.scenario)
     agents = _make_agents(sc, recording.agents, variant, use_map, agent_overrides)
-    rec = Recorder(recording.agents, recording.n_frames, len(recording.object_ids),
-                    recording.scans.shape[2])
+    # no scans of its own: the truth and observations are the recording's (set below)
+    rec = Recorder(recording.agents, recording.n_frames, len(recording.object_ids), 0)
     rows = [(agents[a], recording.detections[a].at, recording.pose_cov[:, i])
             for i, a in enumerate(recording.agents)]
 

@@ -54,7 +54,7 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     by one control period, the objects move to their place at the new time, then every lidar
     scans and every localizer is fed the true wheel-rotation increments and the true pose.
     ``env.unwrapped`` exposes ``model``, ``data``, ``frame_skip``, ``scenario``, ``scene`` (ids),
-    ``lidar_angles``, ``lidars`` (per robot, for noise-free casts), ``localizers``,
+    ``beam_angles`` (per robot), ``lidars`` (per robot, for noise-free casts), ``localizers``,
     ``object_motion`` and ``true_poses``; ``step_trusted`` is step for trusted callers and
     ``step_frame`` the same without the dicts (the arrays they are views of).
 
@@ -83,8 +83,10 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     :mod:`dkcf_env.world.flat_obs`), the same space for every robot, as SuperSuit's wrappers
     and vector envs need.
 
-    Beam angles (robot frame, rad) are ``env.unwrapped.beam_angles[agent]`` (robot 0's also as
-    ``lidar_angles``). The map frame equals the
+    Beam angles (robot frame, rad) are ``env.unwrapped.beam_angles[agent]``: robots may carry
+    different lidars (n_beams, fov, range_max per robot), so an agent must be given its own
+    robot's angles and ``scenario.robots[i].lidar.range_max``. ``lidar_angles`` is robot 0's
+    only, kept for code written for teams of equal lidars. The map frame equals the
     world frame at t = 0. Bounds: pose x, y in +-1e3 m, pose_cov in +-1e6, odom in +-100;
     values beyond are clipped (they never occur in the presets).
 
@@ -95,7 +97,8 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
     range_max). ``"team_coverage"``: objects seen by any robot, paid to all; ``"new_coverage"``:
     objects a robot sees that no robot saw the step before; ``RewardSpec(kind,
     collision_penalty)`` also subtracts a penalty for every step that ends in a collision
-    (``collisions()``). See :mod:`dkcf_env.world.rewards`.
+    (``collisions()``). See :mod:`dkcf_env.world.rewards`; a tracking-quality reward is the
+    harness's :class:`~dkcf_env.harness.tracking_reward.TrackingRewardWrapper`.
 
     ## Starting State
 
@@ -189,9 +192,11 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
                       [sc.robots[i].lidar for i in idx])
             for idx in groups.values())
         self._bank_members = [list(idx) for idx in groups.values()]
-        #: Beam angles (rad, robot frame) of robot 0's lidar; ``beam_angles[agent]`` per robot.
-        self.lidar_angles = self.lidars[0].angles
+        #: Beam angles (rad, robot frame) of each robot's lidar, ``{agent: (n_beams,)}``.
         self.beam_angles = {a: self.lidars[i].angles for i, a in enumerate(self.possible_agents)}
+        #: Robot 0's beam angles only (``beam_angles[possible_agents[0]]``), kept for code
+        #: written for teams of equal lidars: use ``beam_angles[agent]``.
+        self.lidar_angles = self.lidars[0].angles
 
         # Per robot: speed limits and drive geometry (v_max, omega_max, b / 2, 1 / r).
         self._drive = [(r.v_max, r.omega_max, 0.5 * r.wheel_base, 1.0 / r.wheel_radius)

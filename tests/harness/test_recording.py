@@ -82,6 +82,52 @@ def test_round_trip_is_exact(tmp_path):
     assert np.array_equal(back.messages["sent"], rec.messages["sent"])
 
 
+def unequal_lidars() -> Recording:
+    """:func:`small_recording` with robot 1's lidar of 5 beams of B: its scans padded with NaN."""
+    rec = small_recording()
+    rec.scans[:, 1, 5:] = np.nan
+    rec.n_beams = np.array([B, 5])
+    return rec
+
+
+def test_unequal_lidars_round_trip(tmp_path):
+    rec = unequal_lidars()
+    back = Recording.load(rec.save(tmp_path / "r.npz"))
+    assert np.array_equal(back.scans, rec.scans, equal_nan=True)
+    assert back.n_beams.dtype == np.int64 and back.n_beams.tolist() == [B, 5]
+    assert back.scans_of("robot_1").shape == (T, 5)
+    assert np.array_equal(back.scans_of("robot_1"), rec.scans[:, 1, :5])
+    assert back.scans_of("robot_0").shape == (T, B)
+
+
+def test_equal_lidars_are_not_padded_and_old_files_read_as_equal(tmp_path):
+    rec = small_recording()
+    assert rec.n_beams.tolist() == [B, B]  # filled in from the scans
+    arrays = _members(rec, tmp_path)
+    assert arrays["n_beams"].tolist() == [B, B] and not np.isnan(arrays["scans"]).any()
+    del arrays["n_beams"]  # written before n_beams existed
+    back = Recording.load(_write(tmp_path, arrays, "old.npz"))
+    assert back.n_beams.tolist() == [B, B] and np.array_equal(back.scans, rec.scans)
+    no_scans = {k: v for k, v in arrays.items() if k != "scans"}
+    assert Recording.load(_write(tmp_path, no_scans, "none.npz")).n_beams is None
+
+
+@pytest.mark.parametrize(("change", "key"), [
+    (lambda a: {**a, "n_beams": np.array([B, 0])}, "'n_beams'"),
+    (lambda a: {**a, "n_beams": np.array([B, B + 1])}, "'n_beams'"),
+    (lambda a: {**a, "n_beams": np.array([B - 1, 5])}, "'n_beams'"),  # B wider than any
+    (lambda a: {**a, "n_beams": np.array([B, 4])}, "'scans'"),  # beam 4 of robot 1 is a range
+    (lambda a: {**a, "n_beams": np.array([B, 5, 5])}, "'n_beams'"),
+    (lambda a: {**a, "n_beams": np.array([B, 5.0])}, "'n_beams'"),
+    (lambda a: {k: v for k, v in a.items() if k != "scans"}, "'n_beams' without 'scans'"),
+])
+def test_inconsistent_beam_counts_name_the_key(tmp_path, change, key):
+    path = _write(tmp_path, change(_members(unequal_lidars(), tmp_path)))
+    with pytest.raises(ValueError, match=key) as info:
+        Recording.load(path)
+    assert str(path) in str(info.value)
+
+
 @pytest.mark.parametrize(("change", "key"), [
     (lambda a: {**a, "pose": a["pose"][:, :, :2]}, "'pose'"),                 # (T, N, 2)
     (lambda a: {**a, "true_pose": a["true_pose"][:5]}, "'true_pose'"),        # 5 of T frames

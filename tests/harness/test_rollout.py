@@ -32,6 +32,7 @@ def test_every_variant_sees_identical_scans_and_poses(episodes):
     ref = episodes["local"].recording
     assert ref.n_frames == round(SECONDS / ref.dt)
     assert ref.scans.shape == (ref.n_frames, 2, 360)
+    assert ref.n_beams.tolist() == [360, 360] and not np.isnan(ref.scans).any()  # no padding
     for v, res in episodes.items():
         rec = res.recording
         for name in ("scans", "true_pose", "pose", "pose_cov", "object_pos", "visible"):
