@@ -172,8 +172,92 @@ def test_ci_rule_folds_neighbours_and_leaves_unobserved_tracks():
     np.testing.assert_array_equal(out.x[1], x[1])
     x1, P1, _ = cs.covariance_intersection_pair(x[:1], P[:1], xn[:1, 0], Pn[:1, 0])
     x2, P2, _ = cs.covariance_intersection_pair(x1, P1, xn[:1, 1], Pn[:1, 1])
-    np.testing.assert_allclose(out.x[0], x2[0])
-    np.testing.assert_allclose(out.M[0], P2[0])
+    np.testing.assert_array_equal(out.x[0], x2[0])
+    np.testing.assert_array_equal(out.M[0], P2[0])
+
+
+def _numpy_ci_pair(xa, Pa, xb, Pb, iterations=48):
+    """The numpy covariance intersection the compiled one replaced (its reference)."""
+    def sym(A):
+        return 0.5 * (A + A.swapaxes(-1, -2))
+
+    n = len(xa)
+    Ia, Ib = sym(np.linalg.inv(Pa)), sym(np.linalg.inv(Pb))
+
+    def neg_logdet_info(w):
+        return -np.linalg.slogdet(w[:, None, None] * Ia + (1.0 - w)[:, None, None] * Ib)[1]
+
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+    lo, hi = np.zeros(n), np.ones(n)
+    c, d = hi - g * (hi - lo), lo + g * (hi - lo)
+    fc, fd = neg_logdet_info(c), neg_logdet_info(d)
+    for _ in range(iterations):
+        left = fc < fd
+        hi, lo = np.where(left, d, hi), np.where(left, lo, c)
+        c, d = hi - g * (hi - lo), lo + g * (hi - lo)
+        fc, fd = neg_logdet_info(c), neg_logdet_info(d)
+    w = 0.5 * (lo + hi)
+    ends = np.stack([np.zeros(n), w, np.ones(n)], axis=1)
+    costs = np.stack([neg_logdet_info(ends[:, k]) for k in range(3)], axis=1)
+    w = ends[np.arange(n), np.argmin(costs, axis=1)]
+    P = sym(np.linalg.inv(w[:, None, None] * Ia + (1.0 - w)[:, None, None] * Ib))
+    vec = w[:, None] * np.einsum("nij,nj->ni", Ia, xa) + (1.0 - w)[:, None] * np.einsum(
+        "nij,nj->ni", Ib, xb)
+    return np.einsum("nij,nj->ni", P, vec), P, w
+
+
+def test_compiled_linear_algebra_is_numpys_bit_for_bit():
+    """The kernels' LU factorisation reproduces np.linalg.slogdet and np.linalg.inv exactly
+    (the omega search compares nearly equal costs, so its outcome hangs on every rounding)."""
+    from trackers.fusion.ci_kernels import inv_4x4, neg_logdet_4x4
+
+    rng = np.random.default_rng(11)
+    n = 3000
+    spd = _spd(rng, n) * rng.lognormal(0, 2, size=(n, 1, 1))
+    general = rng.normal(size=(n, 4, 4)) * rng.lognormal(0, 1, size=(n, 4, 4))
+    a, piv, out = np.empty((4, 4)), np.empty(4, np.int64), np.empty((4, 4))
+    zero = np.zeros((4, 4))
+    for A in (spd, general):
+        logdet = np.linalg.slogdet(A)[1]
+        inv = np.linalg.inv(A)
+        inv = 0.5 * (inv + inv.swapaxes(1, 2))
+        for q in range(n):
+            assert -neg_logdet_4x4(1.0, A[q], zero, a, piv) == logdet[q]
+            assert inv_4x4(A[q], a, piv, out)
+            np.testing.assert_array_equal(out, inv[q])
+    assert not inv_4x4(np.ones((4, 4)), a, piv, out)  # singular: numpy raises
+    assert neg_logdet_4x4(1.0, np.ones((4, 4)), zero, a, piv) == np.inf
+
+
+def test_covariance_intersection_is_the_numpy_version_bit_for_bit(monkeypatch):
+    rng = np.random.default_rng(12)
+    for n in (1, 2, 7):
+        for _ in range(30):
+            scale = rng.lognormal(0, 2, size=(2, n, 1, 1))
+            Pa, Pb = _spd(rng, n) * scale[0], _spd(rng, n) * scale[1]
+            xa, xb = rng.normal(size=(n, 4)), rng.normal(size=(n, 4))
+            want = _numpy_ci_pair(xa, Pa, xb, Pb)
+            got = cs.covariance_intersection_pair(xa, Pa, xb, Pb)
+            for g, w in zip(got, want):
+                np.testing.assert_array_equal(g, w)
+    # ... and compiled: not one numpy log-determinant (the old version made ~100 calls per pair)
+    def refuse(*args, **kwargs):
+        raise AssertionError("np.linalg.slogdet called")
+
+    monkeypatch.setattr(np.linalg, "slogdet", refuse)
+    monkeypatch.setattr(np.linalg, "inv", refuse)
+    cs.covariance_intersection_pair(xa, Pa, xb, Pb)
+    cs.covariance_intersection(xa, Pa, np.stack([xb, xa], 1), np.stack([Pb, Pa], 1),
+                               np.ones((n, 2), bool))
+
+
+def test_covariance_intersection_of_singular_input_raises_as_numpy_did():
+    P, eye = np.stack([np.eye(4), np.ones((4, 4))]), np.stack([np.eye(4)] * 2)
+    with pytest.raises(np.linalg.LinAlgError):
+        cs.covariance_intersection_pair(np.zeros((2, 4)), P, np.zeros((2, 4)), eye)
+    with pytest.raises(np.linalg.LinAlgError):
+        cs.covariance_intersection(np.zeros((2, 4)), P, np.zeros((2, 1, 4)), eye[:, None],
+                                   np.ones((2, 1), bool))
 
 
 def test_shapes_are_checked():

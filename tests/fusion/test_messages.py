@@ -142,7 +142,8 @@ def corrupted(draw):
     """(payload, expected reason)."""
     m = _message(n=draw(st.integers(2, 5)), seed=draw(st.integers(0, 1000)))
     n, k = len(m.ids), len(m.info_ids)
-    kind = draw(st.sampled_from(REJECTION_REASONS))
+    # (unknown_sender is the receiving agent's check, not the validation's)
+    kind = draw(st.sampled_from([r for r in REJECTION_REASONS if r != "unknown_sender"]))
     bad_float = draw(st.sampled_from([np.nan, np.inf, -np.inf]))
     if kind == "not_message":
         return draw(st.sampled_from([None, 3, "msg", {"sender": "robot_1"},

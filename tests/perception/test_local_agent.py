@@ -175,6 +175,29 @@ def test_bad_observations_raise_naming_agent_and_leave_state():
         assert agent.stats == before[2]
 
 
+@pytest.mark.parametrize("t", [None, "0.5", b"0.5", True, [0.5], np.nan, np.inf, 0.1])
+def test_a_bad_time_raises_value_error_naming_the_agent_everywhere(t):
+    """observe, observe_detections and fuse refuse None, non-numbers, NaN, inf and an earlier
+    time with a ValueError naming the agent (None used to raise TypeError) and change
+    nothing."""
+    rng = np.random.default_rng(2)
+    agent = make_agent("local", "robot_3", beam_angles=ANGLES, range_max=RANGE_MAX)
+    good = obs_for((0.0, 0.0, 0.0), np.array([[2.0, 0.0]]), rng)
+    for k in range(4):
+        agent.observe(good, 0.1 * k)
+    before = (agent.local_tracks(), agent.tracker.t, agent.stats)
+    z, R = np.array([[2.0, 0.0]]), 0.01 * np.eye(2)[None]
+    for call in (lambda: agent.observe(good, t),
+                 lambda: agent.observe_detections(t, z, R, 0.05),
+                 lambda: agent.fuse([], t)):
+        with pytest.raises(ValueError, match="robot_3.*t must"):
+            call()
+        assert agent.local_tracks() is before[0] and agent.tracker.t == before[1]
+        assert agent.stats == before[2]
+    agent.observe(good, np.float64(0.4))  # numpy numbers are numbers
+    agent.fuse([], 0.4)
+
+
 def _parse_reference(cov):
     """The contract of parse_observation for pose_cov, by a full eigendecomposition."""
     scale = max(float(np.abs(cov).max()), 1e-300)

@@ -12,6 +12,7 @@ Modules: :mod:`~.messages` (schema, limits, construction and validation) with
 :mod:`~.alignment` (the frame aligner) with :mod:`~.alignment_kernels` (its window and
 estimate) and :mod:`~.msac` (its hypotheses and scoring), :mod:`~.cross_association` (global
 ids across robots), :mod:`~.weights` and :mod:`~.consensus` (the DKCF rules and covariance
-intersection), :mod:`~.config` (the agent's consensus and weight parts), :mod:`~.agent` (the
-agent).
+intersection) with :mod:`~.ci_kernels` (the compiled covariance intersection),
+:mod:`~.senders` (which senders a receiver keeps state for, and its per-sender counts),
+:mod:`~.config` (the agent's consensus and weight parts), :mod:`~.agent` (the agent).
 """

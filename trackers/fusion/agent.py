@@ -11,10 +11,11 @@ One :class:`FusionAgent` per robot implements the ``TrackingAgent`` protocol of
 3. :meth:`FusionAgent.fuse` -- for the messages the network delivered: validate
    (``trackers.fusion.messages``; rejects are counted, never raised), keep the newest per sender
    (older copies of one delivery are ``messages_superseded``, a stamp not newer than one already
-   fused from that sender is rejected as ``out_of_order``), feed the aligner with pairs of raw
-   detections of the same instant, bring the neighbour's tracks and measurements into the own
-   frame with the current alignment (covariances include its uncertainty), optionally predict
-   them from their stamp to now (``time_compensation``), associate them with the own tracks
+   fused from that sender is rejected as ``out_of_order``, a sender outside the team or beyond
+   ``limits.max_senders`` as ``unknown_sender``: ``trackers.fusion.senders``), feed the aligner
+   with pairs of raw detections of the same instant, bring the neighbour's tracks and
+   measurements into the own frame with the current alignment (covariances include its
+   uncertainty), optionally predict them from their stamp to now (``time_compensation``), associate them with the own tracks
    (``trackers.fusion.cross_association``), apply the consensus rule and write the result back into the
    local tracker.
 
@@ -55,6 +56,7 @@ import numpy as np
 from trackers.fusion import consensus
 from trackers.fusion import weights as weight_rules
 from trackers.fusion.alignment import AlignerConfig, Alignment, FrameAligner
+from trackers.fusion.ci_kernels import paired_estimates
 from trackers.fusion.config import ConsensusConfig, WeightConfig
 from trackers.fusion.consensus import STANDARD
 from trackers.fusion.cross_association import CrossAssociator
@@ -63,16 +65,19 @@ from trackers.fusion.messages import (
     Message,
     MessageRejected,
     Validated,
+    floor_sigma,
     make_message_trusted,
     sigma_from_variance,
     validate_for_fusion,
 )
 from trackers.fusion.se2 import transform_states_and_measurements_trusted
+from trackers.fusion.senders import SenderTable
 from trackers.numerics.jit import jit
 from trackers.numerics.reductions import first_index
 from trackers.perception.agent import LocalAgent
 from trackers.perception.detection import DetectorConfig
 from trackers.perception.kalman import predict, process_noise, transition
+from trackers.perception.observation import check_time
 from trackers.perception.tracker import TrackerConfig
 from trackers.tracks import TrackSet
 
@@ -125,12 +130,18 @@ class FusionAgent:
             tree: identity transform without uncertainty).
         consensus: fusion rule and message handling (None: the default standard DKCF).
         weights: weight rule of the adaptive DKCF (None: the paper's inverse sigma).
+        team: the agent names of the team, this agent's own included: a message from anyone
+            else is rejected as ``unknown_sender``. None (the default): any sender, at most
+            ``consensus.limits.max_senders`` at a time (:mod:`trackers.fusion.senders`).
+
+    Raises:
+        ValueError: naming the agent, for a bad part or team.
     """
 
     def __init__(self, name: str, *, beam_angles: np.ndarray, range_max: float,
                  detector: DetectorConfig | None = None, tracker: TrackerConfig | None = None,
                  aligner: AlignerConfig | None = None, consensus: ConsensusConfig | None = None,
-                 weights: WeightConfig | None = None):
+                 weights: WeightConfig | None = None, team: Sequence[str] | None = None):
         consensus = ConsensusConfig() if consensus is None else consensus
         weights = WeightConfig() if weights is None else weights
         for what, v, cls in (("aligner", aligner, AlignerConfig),
@@ -148,10 +159,12 @@ class FusionAgent:
         self.weights = weights
         self._assoc = CrossAssociator(consensus.association)
         self._aligners: dict[str, FrameAligner] = {}
-        self._last_stamp: dict[str, float] = {}
+        self._senders = SenderTable(name, team, consensus.limits.max_senders,
+                                    consensus.limits.max_age, self._forget)
         self._latest: dict[str, _Neighbour] = {}
         self._history: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
         self._outgoing: Message | None = None
+        self._fused_t = -math.inf  # the time of the last fuse()
         self._sigma = math.nan
         self._det = (np.zeros((0, 2)), np.zeros((0, 2, 2)))
         self._global = TrackSet.empty()
@@ -212,22 +225,25 @@ class FusionAgent:
         """:meth:`observe` from detections instead of a scan (synthetic data, replays): step the
         tracker with ``z (k, 2)``, ``R (k, 2, 2)`` (map frame) at ``t`` (s); ``sigma`` (m, > 0)
         is the robot's position std for its message. The lidar counters of :attr:`stats`
-        (scans, beams, ...) count :meth:`observe` only."""
+        (scans, beams, ...) count :meth:`observe` only. ValueError as :meth:`observe`."""
+        t = check_time(t, self.tracker.t, self.name)
         if not (isinstance(sigma, (int, float)) and math.isfinite(sigma) and sigma > 0):
             raise ValueError(f"agent {self.name!r}: sigma must be finite and > 0, got {sigma!r}")
         try:
             tracks = self.tracker.step(t, z, R)
         except ValueError as e:
             raise ValueError(f"agent {self.name!r}: {e}") from None
-        self._after_step(float(t), float(sigma), np.array(z, np.float64).reshape(-1, 2),
+        self._after_step(t, float(sigma), np.array(z, np.float64).reshape(-1, 2),
                          np.array(R, np.float64).reshape(-1, 2, 2), tracks)
         return tracks
 
     def _after_step(self, t: float, sigma: float, z: np.ndarray, R: np.ndarray,
                     tracks: TrackSet) -> None:
         """Keep this period's detections ``z``, ``R`` (private or read-only arrays, stored as
-        they are) and build the outgoing message of the step's confirmed ``tracks``."""
-        self._sigma = sigma
+        they are) and build the outgoing message of the step's confirmed ``tracks``; the
+        position std ``sigma`` (m) is floored at ``messages.MIN_POSITION_SIGMA``, for the
+        message and the own weight alike."""
+        self._sigma = sigma = floor_sigma(sigma)
         self._det = (z, R)
         ids, zm, Rm = self.tracker.measured()
         oldest = t - (self._max_age + 1e-6)
@@ -299,12 +315,19 @@ class FusionAgent:
     def fuse(self, messages: Sequence[Message], t: float) -> TrackSet:
         """Fuse the delivered ``messages`` at time ``t`` (s) and return the global tracks.
 
-        Invalid messages are rejected and counted in :attr:`stats`; they never raise or change
-        the agent's state. Call after :meth:`observe` of the same period.
+        Invalid messages are rejected and counted in :attr:`stats` (and per sender:
+        :meth:`sender_stats`); they never raise or change the agent's state. Call after
+        :meth:`observe` of the same period.
+
+        Raises:
+            ValueError: naming the agent, before the first :meth:`observe`, or for a ``t``
+                that is not a finite number or is before the last :meth:`observe` or
+                :meth:`fuse` (nothing is changed then).
         """
-        t = float(t)
         if self.tracker.t is None:
             raise ValueError(f"agent {self.name!r}: fuse() before the first observe()")
+        t = check_time(t, max(self.tracker.t, self._fused_t), self.name)
+        self._fused_t = t
         own = self.tracker.confirmed()
         nbrs = []
         if type(messages) is not list or messages:  # nothing to do for an empty delivery
@@ -330,7 +353,7 @@ class FusionAgent:
                 messages = list(messages)
             except TypeError:
                 messages = [messages]
-        limits = self._limits
+        limits, senders = self._limits, self._senders
         for payload in messages:
             counters["messages_received"] += 1
             try:
@@ -338,13 +361,20 @@ class FusionAgent:
             except MessageRejected as e:
                 counters[f"messages_rejected_{e.reason}"] += 1
                 self._rejected += 1
+                senders.count_rejected(payload, t)
                 continue
             m = v.message
             sender, stamp = m.sender, m.stamp
-            last = self._last_stamp.get(sender)
+            rec = senders.admit(sender, t, True)
+            if rec is None:  # outside the team, or no room (MessageLimits.max_senders)
+                counters["messages_rejected_unknown_sender"] += 1
+                self._rejected += 1
+                continue
+            last = rec.last_stamp
             if last is not None and stamp <= last:
                 counters["messages_rejected_out_of_order"] += 1
                 self._rejected += 1
+                rec.rejected += 1
                 continue
             prev = newest.get(sender)
             if prev is not None:
@@ -353,9 +383,35 @@ class FusionAgent:
                     continue
             newest[sender] = v
         for sender, v in newest.items():
-            self._last_stamp[sender] = v.message.stamp
+            rec = senders.record(sender)
+            rec.accepted += 1
+            # A stamp after t (inside limits.future_tolerance) is fused but is no ordering
+            # reference: a forged one must not turn the sender's genuine messages "out of
+            # order" (see trackers.fusion.senders).
+            if v.message.stamp <= t:
+                rec.last_stamp = v.message.stamp
         counters["messages_accepted"] += len(newest)
         return newest
+
+    def _forget(self, sender: str) -> None:
+        """Drop every state kept for ``sender`` (its place in the sender table is given to
+        another)."""
+        self._aligners.pop(sender, None)
+        self._latest.pop(sender, None)
+        self._assoc.forget_sender(sender)
+
+    def sender_stats(self) -> dict[str, dict[str, int]]:
+        """``{sender: {"accepted": n, "rejected": n}}`` per known sender (the team's other
+        members, or the senders admitted so far; sorted by name): messages fused (the newest
+        of a delivery) and messages rejected for any reason. Messages naming no sender, this
+        agent or an unknown sender are counted in :attr:`stats` only."""
+        return self._senders.counts()
+
+    def rejected_senders(self) -> list[str]:
+        """The known senders none of whose messages was accepted although some arrived (e.g.
+        a robot that sends ``sigma = 0`` or NaN): its tracks never reach this agent, so fusion
+        with it silently is local tracking. Sorted; for a run summary."""
+        return self._senders.rejected()
 
     def _prepare(self, v: Validated, own: TrackSet, t: float) -> _Neighbour | None:
         """Align, time-compensate and associate one validated message."""
@@ -459,21 +515,16 @@ class FusionAgent:
         """``rows (r,)``: the own tracks paired with some neighbour (ascending), and per row
         and neighbour the neighbour's estimate ``xn (r, J, 4)``, ``Pn (r, J, 4, 4)`` and
         ``mask (r, J)`` (the identity and False where it has none)."""
-        n, J = len(own), len(nbrs)
-        paired = np.zeros(n, dtype=bool)
-        for nb in nbrs:
-            paired[nb.to_own[nb.to_own >= 0]] = True
-        rows = np.flatnonzero(paired)
-        row_of = np.empty(n, dtype=np.int64)
-        row_of[rows] = np.arange(len(rows))
-        xn = np.zeros((len(rows), J, 4))
-        Pn = np.broadcast_to(np.eye(4), (len(rows), J, 4, 4)).copy()
-        mask = np.zeros((len(rows), J), dtype=bool)
-        for j, nb in enumerate(nbrs):
-            k = np.flatnonzero(nb.to_own >= 0)
-            i = row_of[nb.to_own[k]]
-            xn[i, j], Pn[i, j], mask[i, j] = nb.x[k], nb.P[k], True
-        return rows, xn, Pn, mask
+        if len(nbrs) == 1:
+            nb = nbrs[0]
+            xn, Pn, to_own = nb.x, nb.P, nb.to_own
+            offsets = np.array([0, len(to_own)])
+        else:
+            xn = np.concatenate([nb.x for nb in nbrs])
+            Pn = np.concatenate([nb.P for nb in nbrs])
+            to_own = np.concatenate([nb.to_own for nb in nbrs])
+            offsets = np.cumsum([0] + [len(nb.to_own) for nb in nbrs])
+        return paired_estimates(len(own), xn, Pn, to_own, offsets)
 
     def _consensus_ci(self, own: TrackSet, nbrs: list[_Neighbour]) -> None:
         """The covariance-intersection baseline (``rule="ci"``): neighbour estimates only."""

@@ -32,8 +32,8 @@ with :func:`fold_measurement` (the algebraically equal Kalman form) and checking
 its products and sums round as the earlier numpy version's did (numpy's matrix products and
 einsum, with ``fma`` where BLAS used one), so its results are that version's bit for bit. The
 public functions here are the paper's information form in numpy, the reference the tests
-compare the fast path with; covariance intersection stays numpy (a baseline, not per period
-in the default variants).
+compare the fast path with; covariance intersection is compiled
+(:mod:`~trackers.fusion.ci_kernels`, bit for bit the numpy version it replaced).
 
 The covariance update ``P_i(k) = A M_i(k) A^T + Q(k)`` of the paper is the prediction to the
 next period; :func:`predict_covariance` states it, and the agent realises it by writing
@@ -47,6 +47,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from trackers.fusion.ci_kernels import ci_fold, ci_pairs
 from trackers.fusion.weights import INVERSE_SIGMA, row_weights
 from trackers.numerics.jit import fma, jit
 from trackers.numerics.linalg import cholesky_succeeds, inv_2x2_parts
@@ -564,32 +565,12 @@ def covariance_intersection_pair(xa: np.ndarray, Pa: np.ndarray, xb: np.ndarray,
     Pb = _covs("Pb", Pb, n)
     if n == 0:
         return np.zeros((0, 4)), np.zeros((0, 4, 4)), np.zeros(0)
-    Ia = _sym(np.linalg.inv(Pa))
-    Ib = _sym(np.linalg.inv(Pb))
-
-    def neg_logdet_info(w: np.ndarray) -> np.ndarray:
-        return -np.linalg.slogdet(w[:, None, None] * Ia + (1.0 - w)[:, None, None] * Ib)[1]
-
-    g = (np.sqrt(5.0) - 1.0) / 2.0
-    lo, hi = np.zeros(n), np.ones(n)
-    c, d = hi - g * (hi - lo), lo + g * (hi - lo)
-    fc, fd = neg_logdet_info(c), neg_logdet_info(d)
-    for _ in range(iterations):
-        left = fc < fd
-        hi = np.where(left, d, hi)
-        lo = np.where(left, lo, c)
-        c, d = hi - g * (hi - lo), lo + g * (hi - lo)
-        fc, fd = neg_logdet_info(c), neg_logdet_info(d)
-    w = 0.5 * (lo + hi)
-    # The ends are candidates too (the optimum may be omega = 0 or 1 exactly).
-    ends = np.stack([np.zeros(n), w, np.ones(n)], axis=1)
-    costs = np.stack([neg_logdet_info(ends[:, k]) for k in range(3)], axis=1)
-    w = ends[np.arange(n), np.argmin(costs, axis=1)]
-    info = w[:, None, None] * Ia + (1.0 - w)[:, None, None] * Ib
-    P = _sym(np.linalg.inv(info))
-    vec = w[:, None] * np.einsum("nij,nj->ni", Ia, xa) + (1.0 - w)[:, None] * np.einsum(
-        "nij,nj->ni", Ib, xb)
-    return np.einsum("nij,nj->ni", P, vec), P, w
+    # compiled, bit for bit the numpy version (ci_kernels)
+    x, P, w = np.empty((n, 4)), np.empty((n, 4, 4)), np.empty(n)
+    if ci_pairs(np.ascontiguousarray(xa), np.ascontiguousarray(Pa), np.ascontiguousarray(xb),
+                np.ascontiguousarray(Pb), int(iterations), x, P, w) >= 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return x, P, w
 
 
 def covariance_intersection(x_plus: np.ndarray, P_plus: np.ndarray, x_nbrs: np.ndarray,
@@ -615,11 +596,10 @@ def covariance_intersection(x_plus: np.ndarray, P_plus: np.ndarray, x_nbrs: np.n
     Pn = np.asarray(P_nbrs, dtype=np.float64)
     if Pn.shape != xn.shape + (4,):
         raise ValueError(f"P_nbrs must have shape {xn.shape + (4,)}, got {Pn.shape}")
-    for j in range(xn.shape[1]):
-        sel = np.flatnonzero(m[:, j])
-        if len(sel):
-            x[sel], P[sel], _ = covariance_intersection_pair(x[sel], P[sel], xn[sel, j],
-                                                             Pn[sel, j])
+    # compiled, bit for bit covariance_intersection_pair of each neighbour's rows in turn
+    if ci_fold(x, P, np.ascontiguousarray(xn), np.ascontiguousarray(Pn),
+               np.ascontiguousarray(m), 48) >= 0:
+        raise np.linalg.LinAlgError("Singular matrix")
     return Fused(x, P)
 
 

@@ -61,8 +61,10 @@ __all__ = [
     "REJECTION_REASONS",
     "Message",
     "MessageLimits",
+    "MIN_POSITION_SIGMA",
     "MessageRejected",
     "Validated",
+    "floor_sigma",
     "information_from_measurements",
     "make_message",
     "make_message_trusted",
@@ -83,7 +85,8 @@ REJECTION_REASONS = (
     "stamp",  # stamp not a finite real number
     "future",  # stamp later than the receiver's time
     "stale",  # stamp older than max_age
-    "sigma",  # sigma not a finite positive real number
+    "sigma",  # sigma not a finite positive real number (a sender floors its own at
+    #           MIN_POSITION_SIGMA, so only a foreign or broken sender sends 0)
     "shape",  # an array of the wrong shape or dtype kind
     "nonfinite",  # NaN or inf in ids, x, P, u or U
     "out_of_range",  # magnitude beyond the configured bounds (also of z = U^-1 u, R = U^-1)
@@ -91,7 +94,26 @@ REJECTION_REASONS = (
     "asymmetric",  # P or U not symmetric
     "not_pd",  # P not positive definite, or U's position block not positive definite
     "info_structure",  # u or U not of the form H^T R^-1 z, H^T R^-1 H
+    # The receiving agent's check after validation (validate_message never raises it): a
+    # valid message from a sender outside the agent's team, or, without a team, from one more
+    # sender than MessageLimits.max_senders while that many others are active.
+    "unknown_sender",
 )
+
+#: Smallest position standard deviation (m) a sender puts in its message: a robot whose
+#: localization reports no position uncertainty at all (all-zero noise, a perfect fix) would
+#: send ``sigma = 0``, which every receiver must reject (inverse-sigma weights become
+#: infinite), silently turning fusion into local tracking. A position std below a millimetre
+#: is not physical for a mobile robot (wheel slip, lidar range noise and the map alone are
+#: larger), so the sender floors its sigma here (:func:`floor_sigma`). The presets' sigmas are
+#: centimetres and more, far above it: no episode changes.
+MIN_POSITION_SIGMA = 1e-3
+
+
+def floor_sigma(sigma: float) -> float:
+    """The position std (m) a sender puts in its message: ``max(sigma, MIN_POSITION_SIGMA)``
+    (NaN stays NaN, and is rejected by the receiver)."""
+    return sigma if not sigma < MIN_POSITION_SIGMA else MIN_POSITION_SIGMA
 
 class MessageRejected(ValueError):
     """A received payload failed validation; ``reason`` is one of :data:`REJECTION_REASONS`."""
@@ -145,6 +167,11 @@ class MessageLimits:
         structure_atol: entries of u (velocity) and U (outside the position block) that must
             be zero may be off by this much relative to the largest entry; default 1e-9.
         max_tracks: most tracks one message may carry; default 10000.
+        max_senders: most distinct senders a receiver without a team keeps state for
+            (alignment window, association links, counters); default 64. A valid message from
+            a further sender is rejected as ``unknown_sender`` unless a known sender has been
+            silent (no accepted message) for longer than ``max_age``: its state is dropped to
+            make room. An agent with a team admits exactly its team instead.
     """
 
     max_age: float = 1.0
@@ -156,6 +183,7 @@ class MessageLimits:
     pd_rtol: float = 1e-12
     structure_atol: float = 1e-9
     max_tracks: int = 10000
+    max_senders: int = 64
 
     def __post_init__(self) -> None:
         for name in ("max_age", "future_tolerance", "max_abs_state", "max_abs_cov",
@@ -163,9 +191,10 @@ class MessageLimits:
             v = getattr(self, name)
             if not is_real(v) or math.isnan(v) or v < 0:
                 raise ValueError(f"MessageLimits.{name} must be a number >= 0, got {v!r}")
-        if not isinstance(self.max_tracks, int) or self.max_tracks < 0:
-            raise ValueError(f"MessageLimits.max_tracks must be an int >= 0, got "
-                             f"{self.max_tracks!r}")
+        for name in ("max_tracks", "max_senders"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"MessageLimits.{name} must be an int >= 0, got {v!r}")
 
     @functools.cached_property
     def _kernel_bounds(self) -> np.ndarray:
@@ -260,9 +289,10 @@ def measurements_from_information(u: np.ndarray, U: np.ndarray) -> tuple[np.ndar
 def make_message(sender: str, stamp: float, sigma: float, tracks: TrackSet,
                  info_ids: np.ndarray, z: np.ndarray, R: np.ndarray) -> Message:
     """Build a well-formed message from the sender's confirmed ``tracks`` and the detections
-    ``z (m, 2)``, ``R (m, 2, 2)`` that updated the tracks ``info_ids (m,)`` this period."""
+    ``z (m, 2)``, ``R (m, 2, 2)`` that updated the tracks ``info_ids (m,)`` this period;
+    ``sigma`` (m) is floored at :data:`MIN_POSITION_SIGMA` (:func:`floor_sigma`)."""
     u, U = information_from_measurements(z, R)
-    return _new_message(str(sender), float(stamp), float(sigma), tracks.ids.copy(),
+    return _new_message(str(sender), float(stamp), floor_sigma(float(sigma)), tracks.ids.copy(),
                         tracks.x.copy(), tracks.P.copy(),
                         np.array(info_ids, dtype=np.int64).reshape(-1), u, U)
 
@@ -273,9 +303,9 @@ def make_message_trusted(sender: str, stamp: float, sigma: float, tracks: TrackS
     message, once per period).
 
     The caller guarantees what :func:`make_message` would otherwise ensure: ``sender`` a str,
-    ``stamp`` (s) and ``sigma`` (m) floats, ``info_ids (m,)`` int64, ``z (m, 2)`` (m) and
-    ``R (m, 2, 2)`` (m^2, symmetric positive definite) C-contiguous float64 in the sender's
-    map frame; nothing is checked. ``tracks`` must hold read-only arrays nobody modifies (the
+    ``stamp`` (s) and ``sigma`` (m) floats (``sigma`` already floored: :func:`floor_sigma`),
+    ``info_ids (m,)`` int64, ``z (m, 2)`` (m) and ``R (m, 2, 2)`` (m^2, symmetric positive
+    definite) C-contiguous float64 in the sender's map frame; nothing is checked. ``tracks`` must hold read-only arrays nobody modifies (the
     local tracker's snapshots): the message shares them instead of copying (``info_ids`` is
     copied, ``u``, ``U`` are new)."""
     u, U = _information(z, R)

@@ -20,7 +20,11 @@ from trackers.perception.detection import (
     DetectorConfig,
     detect_trusted,
 )
-from trackers.perception.observation import check_detections, parse_observation_with_variance
+from trackers.perception.observation import (
+    check_detections,
+    check_time,
+    parse_observation_with_variance,
+)
 from trackers.perception.tracker import DEFAULT_TRACKER, LocalTracker, TrackerConfig
 from trackers.tracks import TrackSet
 
@@ -83,10 +87,7 @@ class LocalAgent:
 
     def observe(self, obs: Mapping[str, np.ndarray], t: float) -> TrackSet:
         """Detect objects in ``obs['scan']`` and run the local tracker at time ``t``."""
-        t = float(t)
-        last = self.tracker.t
-        if not math.isfinite(t) or (last is not None and t < last):
-            raise ValueError(f"agent {self.name!r}: t must be finite and not decrease, got {t!r}")
+        t = check_time(t, self.tracker.t, self.name)
         scan, pose, cov, var = parse_observation_with_variance(obs, len(self.beam_angles), self.name)
         # the inputs are validated (here and in __init__), the detections are ours: skip the
         # public entry points' checks; z and R are shared with the tracker, so read-only
@@ -112,12 +113,13 @@ class LocalAgent:
         tracker with ``z (k, 2)``, ``R (k, 2, 2)`` (map frame) at ``t`` (s). ``sigma`` (the
         robot's position std, m) is accepted for protocol symmetry with fusion agents, which
         put it in their messages; a local agent sends none. Lidar counters are not touched."""
+        t = check_time(t, self.tracker.t, self.name)
         if not (isinstance(sigma, (int, float)) and math.isfinite(sigma) and sigma > 0):
             raise ValueError(f"agent {self.name!r}: sigma must be finite and > 0, got {sigma!r}")
         z = np.asarray(z, np.float64).reshape(-1, 2)
         R = np.asarray(R, np.float64).reshape(-1, 2, 2)
         try:
-            self._local = self.tracker.step(float(t), z, R)
+            self._local = self.tracker.step(t, z, R)
         except ValueError as e:
             raise ValueError(f"agent {self.name!r}: {e}") from None
         self._detections = None
@@ -129,7 +131,9 @@ class LocalAgent:
         return
 
     def fuse(self, messages: Sequence[Message], t: float) -> TrackSet:
-        """Messages are counted and ignored; returns the local tracks."""
+        """Messages are counted and ignored; returns the local tracks. ``t`` (s) must be a finite
+        number not before the last observation (ValueError naming the agent otherwise)."""
+        check_time(t, self.tracker.t, self.name)
         n = len(messages)
         self._counts["messages_received"] += n
         self._counts["messages_ignored"] += n

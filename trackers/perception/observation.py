@@ -15,8 +15,30 @@ import numpy as np
 from trackers.numerics.jit import jit
 from trackers.numerics.linalg import clearly_positive_definite_3x3, symmetric_positive_definite_2x2
 
-__all__ = ["ParsedObservation", "check_detections", "parse_observation", "parse_observations",
-           "parse_observation_with_variance", "parsed_frames"]
+__all__ = ["ParsedObservation", "check_detections", "check_time", "parse_observation",
+           "parse_observations", "parse_observation_with_variance", "parsed_frames"]
+
+
+def check_time(t: object, last: float | None, agent: str) -> float:
+    """``t`` (s) as a float, provided it is a finite number (a Python or numpy float or int,
+    or anything else ``float()`` takes except str, bytes and bool) not before ``last`` (None:
+    no earlier time).
+
+    Raises:
+        ValueError: naming the agent, for ``None``, a non-number, NaN, inf or a ``t`` before
+            ``last`` (never TypeError: a bad time is bad input like any other).
+    """
+    if type(t) is not float:
+        if isinstance(t, (str, bytes, bool)):
+            raise ValueError(f"agent {agent!r}: t must be a finite number, got {t!r}")
+        try:
+            t = float(t)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise ValueError(f"agent {agent!r}: t must be a finite number, got {t!r}") from None
+    if not math.isfinite(t) or (last is not None and t < last):
+        raise ValueError(f"agent {agent!r}: t must be finite and not decrease, got {t!r}"
+                         + ("" if last is None else f" (previous {last!r})"))
+    return t
 
 
 def parse_observation(
