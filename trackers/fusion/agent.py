@@ -60,6 +60,7 @@ from trackers.fusion.ci_kernels import paired_estimates
 from trackers.fusion.config import ConsensusConfig, WeightConfig
 from trackers.fusion.consensus import STANDARD
 from trackers.fusion.cross_association import CrossAssociator
+from trackers.fusion.global_view import extend_tracks
 from trackers.fusion.messages import (
     REJECTION_REASONS,
     Message,
@@ -72,8 +73,6 @@ from trackers.fusion.messages import (
 )
 from trackers.fusion.se2 import transform_states_and_measurements_trusted
 from trackers.fusion.senders import SenderTable
-from trackers.numerics.jit import jit
-from trackers.numerics.reductions import first_index
 from trackers.perception.agent import LocalAgent
 from trackers.perception.detection import DetectorConfig
 from trackers.perception.kalman import predict, process_noise, transition
@@ -578,7 +577,7 @@ class FusionAgent:
                 if nb.only:
                     take = w_min <= 0 or (1.0 / nb.sigma) / (
                         1.0 / max(self._sigma, 1e-12) + 1.0 / nb.sigma) >= w_min
-                    ids, x, P, k = _extend_tracks(gids, own.x, own.P, nb.gids, nb.to_own,
+                    ids, x, P, k = extend_tracks(gids, own.x, own.P, nb.gids, nb.to_own,
                                                   nb.x, nb.P, take)
                     if not take:
                         self._counters["extension_tracks_rejected"] += k
@@ -615,32 +614,3 @@ class FusionAgent:
         return TrackSet.trusted(np.concatenate([gids, *(e[0] for e in parts)]),
                                 np.concatenate([own.x, *(e[1] for e in parts)]),
                                 np.concatenate([own.P, *(e[2] for e in parts)]))
-
-
-@jit
-def _extend_tracks(ids: np.ndarray, x: np.ndarray, P: np.ndarray, nb_ids: np.ndarray,
-                   nb_to_own: np.ndarray, nb_x: np.ndarray, nb_P: np.ndarray, take: bool
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """The global view with one neighbour: new arrays holding the own tracks ``ids (n,)``,
-    ``x (n, 4)``, ``P (n, 4, 4)`` followed, if ``take``, by the neighbour's tracks (``nb_ids
-    (m,)`` global ids, ``nb_x``, ``nb_P``) that have no own partner (``nb_to_own`` < 0) and
-    whose global id is no own one, in their order; and the number of such tracks."""
-    n, m = len(ids), len(nb_ids)
-    rows = np.empty(m, np.int64)
-    k = 0
-    for q in range(m):
-        if nb_to_own[q] < 0 and first_index(ids, n, nb_ids[q]) < 0:
-            rows[k] = q
-            k += 1
-    total = n + k if take else n
-    out_ids = np.empty(total, np.int64)
-    out_x = np.empty((total, 4))
-    out_P = np.empty((total, 4, 4))
-    for i in range(total):  # (loops rather than slice assignments: quicker to compile)
-        src = i if i < n else rows[i - n]
-        out_ids[i] = ids[i] if i < n else nb_ids[src]
-        for a in range(4):
-            out_x[i, a] = x[src, a] if i < n else nb_x[src, a]
-            for b in range(4):
-                out_P[i, a, b] = P[src, a, b] if i < n else nb_P[src, a, b]
-    return out_ids, out_x, out_P, k
