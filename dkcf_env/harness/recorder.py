@@ -164,7 +164,10 @@ class Recorder:
         for name in TRUTH:
             getattr(self, name).setflags(write=False)
 
-    def finish(self, scenario: Scenario, variant: str, seed: int) -> Recording:
+    def finish(self, scenario: Scenario, variant: str, seed: int,
+               localization: str = "estimated") -> Recording:
+        """The :class:`Recording` of the episode, ``localization`` the poses its agents were
+        given (:data:`~dkcf_env.harness.recording.LOCALIZATIONS`)."""
         if self._last_ids is not None:
             self.object_ids[:] = self._last_ids
         if self.counts:
@@ -194,4 +197,5 @@ class Recorder:
             tracks={key: TrackLog.from_frames(f) for key, f in self.tracks.items()},
             messages=self.messages,
             scenario=jsonable(scenario.to_dict()),
+            localization=localization,
         )

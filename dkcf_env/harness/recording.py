@@ -35,6 +35,9 @@ from trackers.tracks import TrackSet
 #: Version of the on-disk format; bumped whenever the array layout changes incompatibly.
 FORMAT_VERSION = 1
 VIEWS = ("local", "global")
+#: the poses a recording's agents were given: "estimated" (what each robot believed, ``pose``
+#: and ``pose_cov``) or "true" (``true_pose``, see :mod:`dkcf_env.harness.observers`)
+LOCALIZATIONS = ("estimated", "true")
 
 
 @dataclass(frozen=True)
@@ -166,8 +169,14 @@ class Recording:
     version: int = FORMAT_VERSION
     # (N,) int64 each robot's beam count; None with scans: B for every robot (equal lidars)
     n_beams: np.ndarray | None = None
+    # the poses the agents were given (LOCALIZATIONS); pose and pose_cov are the believed
+    # ones either way
+    localization: str = "estimated"
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.localization, str) and self.localization in LOCALIZATIONS):
+            raise ValueError(f"Recording: localization must be one of {list(LOCALIZATIONS)}, "
+                             f"got {self.localization!r}")
         if self.scans is not None and self.n_beams is None:
             self.n_beams = np.full(len(self.agents), self.scans.shape[2], np.int64)
 
@@ -231,6 +240,7 @@ class Recording:
             "tracks": [[a, v] for a, v in self.tracks],
             "messages": list(self.messages),
             "scenario": self.scenario,
+            "localization": self.localization,
         }
         arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
         # a temporary name of our own in the same folder (concurrent saves to one path never
@@ -377,6 +387,10 @@ def _check_meta(path: Path, meta: object) -> dict:
                              f"not [agent, view] of agents {agents} and views {list(VIEWS)}")
     if not all(isinstance(m, str) for m in meta["messages"]):
         raise ValueError(f"Recording.load: {path}: metadata 'messages' must be names")
+    localization = meta.setdefault("localization", "estimated")  # files written before it
+    if not (isinstance(localization, str) and localization in LOCALIZATIONS):
+        raise ValueError(f"Recording.load: {path}: metadata 'localization' must be one of "
+                         f"{list(LOCALIZATIONS)}, got {localization!r}")
     return meta
 
 
@@ -461,4 +475,4 @@ def _load_checked(cls: type[Recording], path: Path, zf: zipfile.ZipFile,
                seed=meta["seed"], dt=float(meta["dt"]), agents=list(agents), t=t,
                object_ids=object_ids, scans=scans, n_beams=n_beams, detections=detections, tracks=tracks,
                messages=messages, scenario=meta["scenario"], version=meta["version"],
-               **arrays)
+               localization=meta["localization"], **arrays)

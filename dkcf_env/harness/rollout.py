@@ -26,6 +26,15 @@ again (same poses, same network realisation), which makes variant sweeps over a 
 episodes cheap and exactly paired; :func:`track_variants` ("simulate once, track the first,
 replay the rest") is how :func:`run_variants` and the sweep run many variants on one world.
 
+Every entry point takes ``localization``: ``"estimated"`` (the default) gives each agent what
+its robot believes (the recorded ``pose`` and ``pose_cov``); ``"true"`` gives it the recorded
+``true_pose`` with the near-certain :data:`TRUE_POSE_COV` on the same scans (the physics does
+not depend on the agents): the variant under perfect localization, paired with its
+estimated-pose run (a reference, not a guaranteed upper bound of every metric: with equal,
+tiny position sigmas the inverse-sigma weights stop discounting any robot). Only what the agents are given changes: the recording's ``pose``
+and ``pose_cov`` stay what the robots believed, and ``Recording.localization`` and
+``EpisodeResult.localization`` say which one the agents got.
+
 Scenario overrides (``network.latency_mean``, ``robots.0.lidar.n_beams``) and agent overrides
 (``detector.eps``, ``tracker.max_misses``) are both dotted paths; :func:`split_overrides` tells
 them apart by their first segment.
@@ -40,20 +49,25 @@ from typing import Any
 
 import numpy as np
 
+from dkcf_env.harness.observers import (
+    TRUE_POSE_COV,
+    check_localization,
+    detection_observer,
+    scan_observer,
+)
 from dkcf_env.harness.recorder import TRUTH, Recorder
-from dkcf_env.harness.recording import Recording
+from dkcf_env.harness.recording import LOCALIZATIONS, Recording
 from dkcf_env.harness.scoring import score
 from dkcf_env.world.network import Network
 from dkcf_env.world.scenario import Scenario, get_scenario
 from dkcf_env.world.seeding import network_rng
-from trackers.fusion.messages import position_sigma
-from trackers.perception.observation import parsed_frames
 from trackers.perception.static_map import StaticMap
 from trackers.variants import PARTS, configure, make_agent
 
-__all__ = ["EpisodeResult", "Recording", "Simulation", "detection_key", "make_scenario",
-           "replay", "run_episode", "run_variants", "simulate", "split_overrides",
-           "static_map_of", "track", "track_variants"]
+__all__ = ["LOCALIZATIONS", "TRUE_POSE_COV", "EpisodeResult", "Recording", "Simulation",
+           "check_localization", "detection_key", "make_scenario", "replay", "run_episode",
+           "run_variants", "simulate", "split_overrides", "static_map_of", "track",
+           "track_variants"]
 
 
 @dataclass
@@ -70,6 +84,8 @@ class EpisodeResult:
         frames: ``{frame index: (H, W, 3) uint8 top-down image}`` for the frames asked for
             with ``capture``; empty otherwise.
         world_to_pixel: the camera's world (m) -> pixel (column, row) mapping of ``frames``.
+        localization: the poses the agents were given, "estimated" or "true" (see
+            :data:`LOCALIZATIONS`; the metric rows do not say it).
     """
 
     scenario: str
@@ -80,6 +96,7 @@ class EpisodeResult:
     agent_stats: dict[str, dict] = field(default_factory=dict)
     frames: dict[int, np.ndarray] = field(default_factory=dict)
     world_to_pixel: Any = None
+    localization: str = "estimated"
 
 
 def make_scenario(
@@ -301,12 +318,14 @@ def _track_frames(sc: Scenario, seed: int, rec: Recorder, agents: Mapping,
 
 
 def _result(sc: Scenario, variant: str, seed: int, rec: Recorder, agents: Mapping,
-            score_options: Mapping[str, Any] | None, record: bool) -> EpisodeResult:
+            score_options: Mapping[str, Any] | None, record: bool,
+            localization: str) -> EpisodeResult:
     """Score the tracked recorder ``rec`` and wrap it as an :class:`EpisodeResult`."""
-    recording = rec.finish(sc, variant, seed)
+    recording = rec.finish(sc, variant, seed, localization)
     rows = _label(score(recording, **dict(score_options or {})), variant, seed)
     stats = {a: dict(agents[a].stats) for a in agents}
-    return EpisodeResult(sc.name, variant, int(seed), rows, recording if record else None, stats)
+    return EpisodeResult(sc.name, variant, int(seed), rows, recording if record else None, stats,
+                         localization=localization)
 
 
 def track(
@@ -316,38 +335,30 @@ def track(
     agent_overrides: Mapping[str, Any] | None = None,
     score_options: Mapping[str, Any] | None = None,
     use_map: bool = True,
+    localization: str = "estimated",
 ) -> EpisodeResult:
     """Run one ``variant`` agent per robot on a :class:`Simulation` and score it (phase 2 of
     :func:`run_episode`): every frame, each agent observes its robot's recorded scan, pose and
-    pose covariance, then messages travel and are fused. The simulation is not changed, so
-    one simulation can be tracked by any number of variants, each getting the result of its
-    own :func:`run_episode`.
+    pose covariance (or true pose, see ``localization``), then messages travel and are fused.
+    The simulation is not changed, so one simulation can be tracked by any number of variants
+    and localizations, each getting the result of its own :func:`run_episode`.
 
     Args: as :func:`run_episode`'s.
     """
+    check_localization(localization)
     agents = _make_agents(simulation.scenario, simulation.scenario.agents, variant, use_map,
                           agent_overrides)
-    return _track(simulation, agents, variant, record, score_options)
+    return _track(simulation, agents, variant, record, score_options, localization)
 
 
 def _track(simulation: Simulation, agents: Mapping, variant: str, record: bool,
-           score_options: Mapping[str, Any] | None) -> EpisodeResult:
+           score_options: Mapping[str, Any] | None, localization: str) -> EpisodeResult:
     """:func:`track` with the agents made (one per robot, in the scenario's agent order)."""
     sc, seed = simulation.scenario, simulation.seed
     rec = simulation._recorder.with_fresh_outputs()
-    # the env's observations, parsed once as a whole (the same arrays observe() would parse
-    # from each frame; observe() takes a ParsedObservation as parsed); robot i's scans are its
-    # own n_beams[i] beams (a team's lidars may differ)
-    rows = [(agents[a].observe,
-             parsed_frames(rec.scans[:, i, :b], rec.pose[:, i], rec.pose_cov[:, i], b, a))
-            for i, (a, b) in enumerate(zip(rec.agents, rec.n_beams.tolist()))]
-
-    def observe(k: int, t: float) -> None:
-        for agent_observe, frame in rows:
-            agent_observe(frame(k), t)
-
+    observe = scan_observer(agents, rec, localization)
     _track_frames(sc, seed, rec, agents, observe, positions_trusted=True)
-    res = _result(sc, variant, seed, rec, agents, score_options, record)
+    res = _result(sc, variant, seed, rec, agents, score_options, record, localization)
     res.frames, res.world_to_pixel = simulation.frames, simulation.world_to_pixel
     return res
 
@@ -363,6 +374,7 @@ def run_episode(
     score_options: Mapping[str, Any] | None = None,
     capture: Callable[[int, int], bool] | None = None,
     use_map: bool = True,
+    localization: str = "estimated",
 ) -> EpisodeResult:
     """Simulate one episode with one ``variant`` agent per robot and score it:
     :func:`simulate`, then :func:`track` (see the module docstring for why in two phases).
@@ -383,11 +395,19 @@ def run_episode(
         use_map: give each robot's detector the arena's static structure
             (:func:`static_map_of`) so lidar points on walls and obstacles are not clustered
             as objects (the robots of the paper localize in a map). Default True.
+        localization: the poses the agents are given: "estimated" (default: what each robot
+            believes, the recorded ``pose`` and ``pose_cov``) or "true" (its true pose with
+            :data:`TRUE_POSE_COV`, on the same scans: the variant under perfect
+            localization). The recording's ``pose`` and ``pose_cov`` are the believed ones
+            either way; ``Recording.localization`` and ``EpisodeResult.localization`` say
+            which the agents got, the metric rows do not.
     """
+    check_localization(localization)
     sc = make_scenario(scenario, seconds, overrides)
     # the agents first: a bad variant or override fails before anything is simulated
     agents = _make_agents(sc, sc.agents, variant, use_map, agent_overrides)
-    return _track(simulate(sc, seed, capture=capture), agents, variant, record, score_options)
+    return _track(simulate(sc, seed, capture=capture), agents, variant, record, score_options,
+                  localization)
 
 
 def _label(rows: list[dict], variant: str, seed: int) -> list[dict]:
@@ -400,31 +420,38 @@ def replay(
     agent_overrides: Mapping[str, Any] | None = None,
     score_options: Mapping[str, Any] | None = None,
     use_map: bool = True,
+    localization: str = "estimated",
 ) -> EpisodeResult:
     """Run ``variant`` on the detections and poses of ``recording`` without re-simulating.
 
     The agents receive the recorded detections (``observe_detections``) with the position
-    sigma of the recorded pose covariance, and messages travel on a network realised from the
-    recording's seed exactly as in the original run, so replaying a recording with its own
-    variant reproduces its tracks.
+    sigma of the pose covariance they were computed with, and messages travel on a network
+    realised from the recording's seed exactly as in the original run, so replaying a
+    recording with its own variant reproduces its tracks.
+
+    The recorded detections were computed with the poses of ``recording.localization``. A
+    replay with another ``localization`` (see :func:`run_episode`; "true" on a recording of
+    estimated poses, the usual case) detects again: every agent observes the recorded scans
+    with the poses asked for, as :func:`track` does (the result of :func:`track` with that
+    localization, bit for bit); ValueError when the recording holds no scans.
     The returned recording shares the ground truth and poses of ``recording``.
     """
+    check_localization(localization)
+    redetect = localization != recording.localization
+    if redetect and recording.scans is None:
+        raise ValueError(f"replay: localization={localization!r} needs the recording's scans "
+                         f"(its detections were computed with {recording.localization!r} poses) "
+                         "and this recording holds none")
     sc = Scenario.from_dict(recording.scenario)
     agents = _make_agents(sc, recording.agents, variant, use_map, agent_overrides)
     # no scans of its own: the truth and observations are the recording's (set below)
     rec = Recorder(recording.agents, recording.n_frames, len(recording.object_ids), 0)
-    rows = [(agents[a], recording.detections[a].at, recording.pose_cov[:, i])
-            for i, a in enumerate(recording.agents)]
-
-    def observe(k: int, t: float) -> None:
-        for agent, detections_at, pose_cov in rows:
-            z, R = detections_at(k)
-            agent.observe_detections(t, z, R, position_sigma(pose_cov[k]))
-
     for name in TRUTH:
         setattr(rec, name, getattr(recording, name))  # shared, never written
+    observe = (scan_observer(agents, recording, localization) if redetect
+               else detection_observer(agents, recording, localization))
     _track_frames(sc, recording.seed, rec, agents, observe, positions_trusted=False)
-    return _result(sc, variant, recording.seed, rec, agents, score_options, record=True)
+    return _result(sc, variant, recording.seed, rec, agents, score_options, True, localization)
 
 
 def detection_key(variant: str, agent_overrides: Mapping[str, Any] | None = None) -> str:
@@ -447,6 +474,7 @@ def track_variants(
     score_options: Mapping[str, Any] | None = None,
     use_map: bool = True,
     isolate: bool = False,
+    localization: str = "estimated",
 ) -> Iterator[EpisodeResult | Exception]:
     """Simulate once, track the first, replay the rest: the result of each variant's own
     :func:`run_episode` on one simulated world, at the cost of its tracker only.
@@ -461,7 +489,9 @@ def track_variants(
         variants: variant names, or ``(name, agent_overrides)`` pairs (dotted agent overrides,
             see :func:`trackers.variants.configure`); a name may repeat with other overrides.
         record: keep each result's recording (it is kept internally for the replays anyway).
-        score_options, use_map: as :func:`run_episode`'s.
+        score_options, use_map, localization: as :func:`run_episode`'s (``localization``
+            applies to every variant; a bad one raises ValueError at once, whatever
+            ``isolate``).
         isolate: False: the first error raises, and every variant is configured before anything
             is simulated, so a bad variant or override fails first. True: a failed variant
             yields its exception (traceback attached) in its place and the others go on; a
@@ -472,6 +502,7 @@ def track_variants(
         One :class:`EpisodeResult` (or, with ``isolate``, exception) per variant, in order, each
         computed when asked for.
     """
+    check_localization(localization)
     jobs: list[tuple[str, Any, Any]] = []  # (variant, agent overrides, detection key or error)
     for item in variants:
         variant, agent_overrides = (item, None) if isinstance(item, str) else item
@@ -504,10 +535,12 @@ def track_variants(
                 raise exc.with_traceback(tb)
             base = tracked.get(key)
             if base is None:
-                res = track(simulated(), variant, True, agent_overrides, score_options, use_map)
+                res = track(simulated(), variant, True, agent_overrides, score_options, use_map,
+                            localization)
                 tracked[key] = res.recording
             else:
-                res = replay(base, variant, agent_overrides, score_options, use_map)
+                res = replay(base, variant, agent_overrides, score_options, use_map,
+                             localization)
                 res.frames = state["simulation"].frames
                 res.world_to_pixel = state["simulation"].world_to_pixel
         except Exception as exc:
@@ -526,20 +559,24 @@ def run_variants(
     overrides: Mapping[str, Any] | None = None,
     capture: Callable[[int, int], bool] | None = None,
     agent_overrides: Mapping[str, Any] | None = None,
+    localization: str = "estimated",
 ) -> dict[str, EpisodeResult]:
     """One episode per variant on one scenario and seed, simulated once (:func:`simulate`: the
     world does not depend on the trackers) and tracked by :func:`track_variants`: every variant
     gets the tracks and metrics of its own :func:`run_episode`. The captured ``frames``
     (top-down pictures of the world) are shared by all results. ``agent_overrides`` (dotted,
-    see :func:`trackers.variants.configure`) apply to every variant.
+    see :func:`trackers.variants.configure`) apply to every variant, and so does
+    ``localization`` (see :func:`run_episode`).
 
     Returns:
         ``{variant: EpisodeResult}`` in the order of ``variants``; every result has its
-        recording. A bad variant or override raises ValueError before anything is simulated.
+        recording. A bad variant, override or localization raises ValueError before anything
+        is simulated.
     """
     variants = list(dict.fromkeys(variants))
     if not variants:
         raise ValueError("run_variants: variants is empty")
     results = track_variants(lambda: simulate(scenario, seed, seconds, overrides, capture),
-                             [(v, agent_overrides) for v in variants])
+                             [(v, agent_overrides) for v in variants],
+                             localization=localization)
     return dict(zip(variants, results))
