@@ -126,3 +126,20 @@ def test_a_bad_variants_file_registers_nothing(tmp_path):
     path.write_text('name = "x"\n')
     with pytest.raises(ValueError, match="must be a \\[variant\\] table"):
         V.load_variants_file(path)
+
+
+def test_the_team_reaches_factories_that_take_it():
+    """The fusion agent gets the team (a stranger's message is then rejected); a factory
+    without a ``team`` keyword is built as before."""
+    from trackers.fusion.messages import make_message
+    from trackers.tracks import TrackSet
+
+    team = ("robot_0", "robot_1")
+    agent = V.make_agent("dkcf", "robot_0", beam_angles=ANGLES, range_max=8.0, team=team)
+    agent.observe_detections(0.0, np.zeros((0, 2)), np.zeros((0, 2, 2)), 0.1)
+    stranger = make_message("robot_9", 0.0, 0.1, TrackSet.empty(), np.zeros(0, np.int64),
+                            np.zeros((0, 2)), np.zeros((0, 2, 2)))
+    agent.fuse([stranger], 0.0)
+    assert agent.stats["messages_rejected_unknown_sender"] == 1
+    local = V.make_agent("local", "robot_0", beam_angles=ANGLES, range_max=8.0, team=team)
+    assert isinstance(local, LocalAgent)

@@ -30,11 +30,13 @@ ValueError that names the dotted path to use.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
+import inspect
 import os
 import re
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -390,6 +392,7 @@ def make_agent(
     beam_angles: np.ndarray,
     range_max: float,
     overrides: Mapping[str, Any] | None = None,
+    team: Sequence[str] | None = None,
 ) -> TrackingAgent:
     """Build the agent of ``variant`` for robot ``name``.
 
@@ -400,6 +403,9 @@ def make_agent(
         range_max: lidar maximum range, m.
         overrides: dotted-path part overrides, e.g. ``{"detector.eps": 0.2}`` or
             ``{"detector": DetectorConfig(eps=0.2)}``; see the module docstring.
+        team: the agent names of the robot's team, its own included. Passed to a factory
+            that takes a ``team`` keyword (the fusion agent: it then rejects messages from
+            outside the team); a factory without one is built as before.
 
     Raises:
         ValueError: on an unknown variant or a bad override (see :func:`configure`), or bad
@@ -407,4 +413,16 @@ def make_agent(
     """
     cfg = configure(variant, overrides)
     parts = {p: getattr(cfg, p) for p in PARTS if getattr(cfg, p) is not None}
+    if team is not None and _takes_team(cfg.factory):
+        parts["team"] = tuple(team)
     return cfg.factory(name, beam_angles=beam_angles, range_max=range_max, **parts)
+
+
+@functools.lru_cache(maxsize=64)
+def _takes_team(factory: Callable[..., Any]) -> bool:
+    """Whether ``factory`` accepts a ``team`` keyword (or any keyword)."""
+    try:
+        params = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == "team" or p.kind is p.VAR_KEYWORD for p in params)

@@ -161,7 +161,7 @@ def _make_agents(sc: Scenario, agents: Sequence[str], variant: str, use_map: boo
     kw.update(agent_overrides or {})
     return {
         a: make_agent(variant, a, beam_angles=beam_angles(sc.robots[i].lidar),
-                      range_max=sc.robots[i].lidar.range_max, overrides=kw)
+                      range_max=sc.robots[i].lidar.range_max, overrides=kw, team=sc.agents)
         for i, a in enumerate(agents)
     }  # fmt: skip
 

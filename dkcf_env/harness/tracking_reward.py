@@ -96,7 +96,8 @@ class TrackingRewardWrapper(BaseParallelWrapper):
         kw.update(self._agent_overrides)
         self.agents_by_name = {
             a: make_agent(self.variant, a, beam_angles=u.beam_angles[a],
-                          range_max=sc.robots[i].lidar.range_max, overrides=kw)
+                          range_max=sc.robots[i].lidar.range_max, overrides=kw,
+                          team=u.possible_agents)
             for i, a in enumerate(u.possible_agents)}
 
     def reset(self, seed: int | None = None, options: dict | None = None):
