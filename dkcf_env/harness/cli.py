@@ -3,6 +3,13 @@
 ``dkcf run`` is the main job: the paper scenario, one episode per variant (local, dkcf,
 dkcf-adaptive by default) on the same seed, a printed MOTA table, and figures plus recordings in
 ``runs/<name>/``.
+
+Every argument is checked before any work starts, :func:`parse_args` (flag values, variant
+names, the scenario with its overrides, the agent overrides of every variant, the size of a
+sweep, output names): an invalid one prints one line naming the flag and the value and exits
+with status 2, and no output folder is created. ``dkcf sweep`` exits with 1 when any trial
+failed (their tracebacks are in their trial files) and 2 when the output folder is busy or
+holds another grid.
 """
 
 from __future__ import annotations
@@ -10,6 +17,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -29,6 +38,57 @@ BENCH_SECTIONS = {
 }
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (no usage block) and exit with status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        message = " ".join(str(message).split())
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _int(text: str, least: int, what: str) -> int:
+    try:
+        value = int(text.strip())
+    except (ValueError, AttributeError):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if value < least:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    return _int(text, 1, "a positive integer")
+
+
+def _nonnegative_int(text: str) -> int:
+    return _int(text, 0, "a non-negative integer")
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, got {text!r}")
+    return value
+
+
+def _run_name(text: str) -> str:
+    """A run name: one folder name inside --out-dir (no path separators, not . or ..)."""
+    seps = {"/", "\\", os.sep, *([os.altsep] if os.altsep else [])}
+    if not text or text in (".", "..") or "\0" in text or any(c in text for c in seps):
+        raise argparse.ArgumentTypeError(f"expected a plain folder name (no path separators, "
+                                         f"not '.' or '..'), got {text!r}")
+    return text
+
+
+def _video_path(text: str) -> str:
+    if Path(text).suffix.lower() not in (".mp4", ".gif") or not Path(text).stem:
+        raise argparse.ArgumentTypeError(f"expected a .mp4 or .gif file, got {text!r}")
+    return text
+
+
 def _csv_list(text: str) -> list[str]:
     items = [s.strip() for s in text.split(",") if s.strip()]
     if not items:
@@ -36,16 +96,46 @@ def _csv_list(text: str) -> list[str]:
     return items
 
 
+def _variant_list(text: str) -> list[str]:
+    from trackers.variants import variant_names
+
+    items = _csv_list(text)
+    known = variant_names()
+    unknown = [v for v in items if v not in known]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown variant(s) {', '.join(map(repr, unknown))} "
+                                         f"in {text!r}; known: {', '.join(known)}")
+    if len(set(items)) != len(items):
+        raise argparse.ArgumentTypeError(f"a variant is repeated in {text!r}")
+    return items
+
+
+def _variant(text: str) -> str:
+    if "," in text:
+        raise argparse.ArgumentTypeError(f"expected one variant, got {text!r}")
+    return _variant_list(text)[0]
+
+
+class _Override(tuple):
+    """A parsed ``--override``: ``(path, value)`` that remembers its text for error messages."""
+
+    text: str
+
+
 def _override(text: str) -> tuple[str, object]:
     """``path=value`` with value parsed as JSON when it parses (numbers, true/false, lists)."""
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"override {text!r} is not of the form path=value")
     key, raw = text.split("=", 1)
+    if not key.strip():
+        raise argparse.ArgumentTypeError(f"override {text!r} has an empty path")
     try:
         value = json.loads(raw)
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):
         value = raw
-    return key.strip(), value
+    pair = _Override((key.strip(), value))
+    pair.text = text
+    return pair
 
 
 def format_table(rows: Sequence[dict], columns: Sequence[str]) -> str:
@@ -108,16 +198,34 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from dkcf_env.harness.rollout import split_overrides
     from dkcf_env.harness.sweep import run_sweep
+    from dkcf_env.harness.sweep_store import SweepFolderBusy, SweepFolderConflict
 
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     overrides, agent_overrides = split_overrides(dict(args.override or []))
-    res = run_sweep(seeds, args.variants, args.out, scenario=args.scenario, seconds=args.seconds,
-                    overrides_grid=[overrides] if overrides else None, backend=args.backend,
-                    workers=args.workers, address=args.address,
-                    agent_overrides=agent_overrides or None)  # fmt: skip
-    print((Path(args.out) / "summary.md").read_text())
+    try:
+        res = run_sweep(seeds, args.variants, args.out, scenario=args.scenario,
+                        seconds=args.seconds, overrides_grid=[overrides] if overrides else None,
+                        backend=args.backend, workers=args.workers, address=args.address,
+                        agent_overrides=agent_overrides or None,
+                        trial_timeout=args.trial_timeout, force=args.force)  # fmt: skip
+    except (SweepFolderBusy, SweepFolderConflict) as exc:
+        print(f"dkcf sweep: error: {exc}", file=sys.stderr)
+        return 2
+    print(res.summary_path.read_text())
     print(f"{res.n_run} trials run, {res.n_skipped} already done, {len(res.failed)} failed; "
           f"outputs in {res.out_dir}/ (trials.csv, summary.md, box plots)")
+    if res.failed:
+        from dkcf_env.harness.sweep_store import trial_path
+
+        paths = sorted(str(trial_path(res.out_dir, r["trial_id"])) for r in res.failed)
+        print(f"dkcf sweep: {len(res.failed)} of {len(res.records)} trials failed; the error and "
+              f"traceback of each are in its trial file:", file=sys.stderr)
+        for path in paths[:10]:
+            print(f"  {path}", file=sys.stderr)
+        if len(paths) > 10:
+            print(f"  ... and {len(paths) - 10} more in {res.out_dir / 'trials'}/",
+                  file=sys.stderr)  # fmt: skip
+        return 1
     return 0
 
 
@@ -198,12 +306,12 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="dkcf", description=__doc__.split("\n\n")[0])
+    p = _Parser(prog="dkcf", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp: argparse.ArgumentParser, seconds_default: float | None) -> None:
         sp.add_argument("--scenario", default="paper", help="preset name (paper, empty)")
-        sp.add_argument("--seconds", type=float, default=seconds_default,
+        sp.add_argument("--seconds", type=_seconds, default=seconds_default,
                         help="episode length in simulated seconds (default: the scenario's)")
         sp.add_argument("--override", type=_override, action="append", metavar="PATH=VALUE",
                         help="scenario or agent override, a dotted path: e.g. "
@@ -213,21 +321,28 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="the main job: one episode per variant, MOTA table, figures")
     common(r, None)
-    r.add_argument("--variants", type=_csv_list, default=list(DEFAULT_VARIANTS))
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--name", default="paper", help="run name: outputs go to OUT_DIR/NAME")
+    r.add_argument("--variants", type=_variant_list, default=list(DEFAULT_VARIANTS))
+    r.add_argument("--seed", type=_nonnegative_int, default=0)
+    r.add_argument("--name", type=_run_name, default="paper",
+                   help="run name (a folder name): outputs go to OUT_DIR/NAME")
     r.add_argument("--out-dir", default="runs")
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("sweep", help="Monte Carlo sweep over seeds x variants -> Table I")
     common(s, None)
-    s.add_argument("--variants", type=_csv_list, default=["dkcf", "dkcf-adaptive"])
-    s.add_argument("--seeds", type=int, default=100, help="number of seeds")
-    s.add_argument("--first-seed", type=int, default=0)
+    s.add_argument("--variants", type=_variant_list, default=["dkcf", "dkcf-adaptive"])
+    s.add_argument("--seeds", type=_positive_int, default=100, help="number of seeds")
+    s.add_argument("--first-seed", type=_nonnegative_int, default=0)
     s.add_argument("--out", default="runs/sweep", help="output folder (resumable)")
     s.add_argument("--backend", choices=("local", "ray", "serial"), default="local")
-    s.add_argument("--workers", type=int, default=None)
+    s.add_argument("--workers", type=_positive_int, default=None)
     s.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
+    s.add_argument("--trial-timeout", type=_seconds, default=None, metavar="SECONDS",
+                   help="fail a trial still running after SECONDS (default: no limit)")
+    s.add_argument("--force", action="store_true",
+                   help="sweep into a folder holding another grid's trials or a trials.csv / "
+                        "summary.md no sweep of it wrote: the outputs then cover every trial "
+                        "file in the folder")
     s.set_defaults(func=cmd_sweep)
 
     b = sub.add_parser("bench", help="speed benchmarks (ratios measured side by side; needs a "
@@ -237,16 +352,86 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("render", help="write an episode video with track overlays")
     common(v, 20.0)
-    v.add_argument("--variant", default="dkcf-adaptive")
-    v.add_argument("--seed", type=int, default=0)
-    v.add_argument("--every", type=int, default=1, help="render every k-th control period")
-    v.add_argument("--out", default="runs/episode.mp4", help=".mp4 (or .gif)")
+    v.add_argument("--variant", type=_variant, default="dkcf-adaptive")
+    v.add_argument("--seed", type=_nonnegative_int, default=0)
+    v.add_argument("--every", type=_positive_int, default=1,
+                   help="render every k-th control period")
+    v.add_argument("--out", type=_video_path, default="runs/episode.mp4", help=".mp4 (or .gif)")
     v.set_defaults(func=cmd_render)
+    p.commands = {"run": r, "sweep": s, "bench": b, "render": v}  # type: ignore[attr-defined]
     return p
 
 
+def _check_semantics(args: argparse.Namespace, fail) -> None:
+    """What the flags' types cannot check alone: the scenario with its length and overrides,
+    every variant with the agent overrides, the size of a sweep and the output paths.
+    ``fail(message)`` reports an error (and exits)."""
+    from dkcf_env.harness.rollout import make_scenario, split_overrides
+    from dkcf_env.harness.sweep_trials import MAX_TRIALS
+    from trackers.variants import configure
+
+    errors = (ValueError, TypeError, KeyError, IndexError)
+    try:
+        make_scenario(args.scenario, None, None)
+    except errors as exc:
+        fail(f"argument --scenario: {exc}")
+    if args.seconds is not None:
+        try:
+            make_scenario(args.scenario, args.seconds, None)
+        except errors as exc:
+            fail(f"argument --seconds: {args.seconds!r}: {exc}")
+    pairs = list(args.override or [])
+    paths = [k for k, _ in pairs]
+    if len(set(paths)) != len(paths):
+        fail(f"argument --override: a path is given twice in {paths}")
+    text = {k: getattr(pair, "text", f"{k}={v}") for pair in pairs for k, v in [pair]}
+    overrides, agent_overrides = split_overrides(dict(pairs))
+    variants = args.variants if hasattr(args, "variants") else [args.variant]
+
+    def check(apply, given: dict, what: str) -> None:
+        """``apply(given)``, each override alone first, so an error names its override."""
+        for key, value in given.items():
+            try:
+                apply({key: value})
+            except errors as exc:
+                fail(f"argument --override: {text[key]!r}{what}: {exc}")
+        try:
+            apply(given)
+        except errors as exc:
+            fail(f"argument --override: {', '.join(map(repr, text.values()))}{what}: {exc}")
+
+    check(lambda o: make_scenario(args.scenario, args.seconds, o), overrides, "")
+    for variant in variants:
+        check(lambda o, v=variant: configure(v, o), agent_overrides, f" (variant {variant!r})")
+    if args.command == "sweep":
+        n = args.seeds * len(variants)
+        if n > MAX_TRIALS:
+            fail(f"argument --seeds: {args.seeds} seeds x {len(variants)} variants = {n} trials "
+                 f"exceed the limit of {MAX_TRIALS} trials per sweep")
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            fail(f"argument --out: {args.out!r} exists and is not a folder")
+    elif args.command == "run":
+        out = Path(args.out_dir) / args.name
+        if out.exists() and not out.is_dir():
+            fail(f"argument --name: {str(out)!r} exists and is not a folder")
+    elif Path(args.out).is_dir():
+        fail(f"argument --out: {args.out!r} is a folder")
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The validated arguments of ``dkcf`` (everything :func:`main` checks before any work);
+    an invalid argument prints one line naming the flag and its value and raises
+    ``SystemExit(2)``. Creates nothing."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command in ("run", "sweep", "render"):
+        _check_semantics(args, parser.commands[args.command].error)
+    return args
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     return int(args.func(args) or 0)
 
 

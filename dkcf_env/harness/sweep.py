@@ -46,29 +46,61 @@ every run):
 local and global view, mean / median / std / range per variant and the difference of means to
 the first variant) and ``<metric>_boxplot*.png`` (paper Fig. 3).
 
-One sweep at a time per ``out_dir``: a run removes stale temporary files left by a killed run.
+* **One sweep at a time per ``out_dir``**: a sweep holds an exclusive lock on the folder
+  (``flock`` on ``out_dir/.sweep.lock``, which names its pid, removed at the end); a second
+  sweep into it raises :class:`~dkcf_env.harness.sweep_store.SweepFolderBusy` naming the folder
+  and that pid before touching anything. Once it holds the lock, a run removes the stale
+  temporary files of a killed run (whose lock died with it).
+* **One grid per ``out_dir``**: ``trials.csv`` and ``summary.md`` describe the trials of the
+  folder, so a sweep refuses (:class:`~dkcf_env.harness.sweep_store.SweepFolderConflict`, a
+  ValueError, before any trial runs) a folder holding trial files of another grid, and a
+  ``trials.csv`` or ``summary.md`` that no sweep of the folder's trial files wrote (see
+  :func:`~dkcf_env.harness.sweep_store.foreign_outputs`). ``force=True`` allows both: the
+  trials are added to the folder and the outputs are rebuilt from *every* trial file in it.
+* **Bounded**: a sweep has at most :data:`~dkcf_env.harness.sweep_trials.MAX_TRIALS` trials;
+  a larger grid is refused, naming its size, before any trial is built.
+* **Timeouts**: with ``trial_timeout``, a trial still running after that many seconds fails
+  with :class:`~dkcf_env.harness.sweep_trials.TrialTimeout` (see
+  :mod:`~dkcf_env.harness.sweep_backends`: an alarm in the process running it, and on the
+  process pool a worker that does not respond is killed and the pool replaced).
+* Output files get the permissions of the umask (``0o666 & ~umask``), as the PNGs do.
 """
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import os
+import threading
+import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from dkcf_env.harness.sweep_backends import check_picklable, run_jobs
+from dkcf_env.harness.sweep_backends import check_picklable, run_jobs, unimportable_main
 from dkcf_env.harness.sweep_store import (
     TMP_PREFIX,
     TRIALS_DIR,
+    SweepFolderBusy,
+    SweepFolderConflict,
+    folder_lock,
+    foreign_outputs,
     load_records,
     trial_path,
     write_json_atomic,
 )
 from dkcf_env.harness.sweep_summary import SweepResult, assemble
-from dkcf_env.harness.sweep_trials import Trial, episode_trial, group_by_simulation, make_trials
+from dkcf_env.harness.sweep_trials import (
+    MAX_TRIALS,
+    Trial,
+    TrialTimeout,
+    episode_trial,
+    failure_record,
+    group_by_simulation,
+    make_trials,
+)
 
-__all__ = ["run_sweep"]
+__all__ = ["MAX_TRIALS", "SweepFolderBusy", "SweepFolderConflict", "TrialTimeout", "run_sweep"]
 
 
 def run_sweep(
@@ -90,6 +122,8 @@ def run_sweep(
     start_method: str = "spawn",
     share_simulation: bool = True,
     agent_overrides: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
+    trial_timeout: float | None = None,
+    force: bool = False,
 ) -> SweepResult:
     """Run every trial of seeds x variants (x overrides) not yet finished in ``out_dir``.
 
@@ -123,10 +157,24 @@ def run_sweep(
             one episode per trial, bit for bit, for the cost of the extra variants' trackers
             only. Ignored with a custom ``trial_fn``. A shared group is one unit of work (its
             trials finish together).
+        trial_timeout: seconds a trial may run (None: no limit); a trial past it is recorded as
+            failed with :class:`~dkcf_env.harness.sweep_trials.TrialTimeout`. The alarm is
+            SIGALRM, so ``backend="serial"`` needs the main thread, and there (and on Ray) a
+            trial stuck in code that never returns to Python is not interrupted; the local
+            pool then kills its worker ``KILL_GRACE_S`` later. With shared simulations the
+            first trial of a group also spends the simulation's time.
+        force: allow an ``out_dir`` holding other trial files or foreign outputs (see the
+            module docstring); the outputs then cover every trial file there.
+
+    A ``trial_fn`` defined in a ``__main__`` that a spawned worker cannot import (a script on
+    stdin, ``python -c``, a notebook) cannot run on the ``"spawn"``/``"forkserver"`` pool:
+    the trials then run serially in this process, with a RuntimeWarning saying so.
 
     Returns:
-        :class:`~dkcf_env.harness.sweep_summary.SweepResult`. Raises ValueError for an invalid sweep definition; errors inside
-        trials never propagate (see the module docstring).
+        :class:`~dkcf_env.harness.sweep_summary.SweepResult`. Raises ValueError for an invalid
+        sweep definition (:class:`~dkcf_env.harness.sweep_store.SweepFolderConflict` for a
+        folder of another grid) and SweepFolderBusy for a folder another sweep is running in;
+        errors inside trials never propagate (see the module docstring).
     """
     if backend not in ("local", "ray", "serial"):
         raise ValueError(f"run_sweep: backend must be 'local', 'ray' or 'serial', got {backend!r}")
@@ -135,10 +183,27 @@ def run_sweep(
         raise ValueError(f"run_sweep: workers must be a positive int, got {workers!r}")
     if start_method not in multiprocessing.get_all_start_methods():
         raise ValueError(f"run_sweep: start_method {start_method!r} is not available here")
+    if trial_timeout is not None and (isinstance(trial_timeout, bool) or not isinstance(
+            trial_timeout, (int, float)) or not math.isfinite(trial_timeout)
+            or trial_timeout <= 0):  # fmt: skip
+        raise ValueError(f"run_sweep: trial_timeout must be a finite number of seconds > 0, "
+                         f"got {trial_timeout!r}")
     shared = trial_fn is None and share_simulation
     trial_fn = episode_trial if trial_fn is None else trial_fn
     if not callable(trial_fn):
         raise ValueError(f"run_sweep: trial_fn must be callable, got {trial_fn!r}")  # noqa: TRY004
+    if backend == "local" and start_method != "fork" and not shared and unimportable_main(trial_fn):
+        warnings.warn(
+            f"run_sweep: trial_fn {trial_fn.__qualname__!r} is defined in a __main__ that worker "
+            f"processes cannot import (a script on stdin, python -c, a notebook), so the "
+            f"{start_method!r} pool could not run it: running the trials serially in this "
+            f"process instead (define trial_fn in an importable module to run them in "
+            f"parallel)", RuntimeWarning, stacklevel=2)  # fmt: skip
+        backend = "serial"
+    if (trial_timeout is not None and backend == "serial"
+            and threading.current_thread() is not threading.main_thread()):  # fmt: skip
+        raise ValueError("run_sweep: trial_timeout with backend='serial' needs the main thread "
+                         "(it uses SIGALRM); use backend='local' here")
     variants = [variants] if isinstance(variants, str) else list(variants)
     trials = make_trials(seeds, variants, scenario, overrides_grid, seconds, agent_overrides)
     if backend != "serial":
@@ -147,9 +212,37 @@ def run_sweep(
     out_dir = Path(out_dir)
     tdir = out_dir / TRIALS_DIR
     tdir.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out_dir):
+        return _run_locked(out_dir, trials, variants, trial_fn if not shared else None, backend,
+                           workers, address, start_method, trial_timeout, progress, retry_failed,
+                           summary_metrics, plots, force)  # fmt: skip
+
+
+def _run_locked(out_dir: Path, trials: list[Trial], variants: list[str], job_fn, backend,
+                workers, address, start_method, trial_timeout, progress, retry_failed,
+                summary_metrics, plots, force) -> SweepResult:
+    """:func:`run_sweep` once the folder lock is held (``job_fn`` None: shared simulations)."""
+    tdir = out_dir / TRIALS_DIR
     for folder in (out_dir, tdir):  # temporary files left by a sweep killed mid-write
         for stale in folder.glob(TMP_PREFIX + "*"):
             stale.unlink(missing_ok=True)
+    grid = {t.trial_id for t in trials}
+    others = sorted(p.stem for p in tdir.glob("*.json")
+                    if not p.name.startswith(TMP_PREFIX) and p.stem not in grid)  # fmt: skip
+    if others and not force:
+        raise SweepFolderConflict(
+            f"run_sweep: {out_dir} holds {len(others)} trial file(s) of another grid (e.g. "
+            f"{others[0]}); its trials.csv and summary.md would cover this grid only. Use "
+            f"another folder, or pass force=True (dkcf sweep --force) to add this grid: the "
+            f"outputs then cover every trial file in the folder"
+        )
+    foreign = foreign_outputs(out_dir)
+    if foreign and not force:
+        raise SweepFolderConflict(
+            f"run_sweep: {foreign[0]} was not written by a sweep of the trial files in "
+            f"{out_dir} and would be overwritten; move it away, or pass force=True "
+            f"(dkcf sweep --force) to overwrite it"
+        )
 
     existing = load_records(out_dir, trials)
     done_ids = {tid for tid, rec in existing.items() if rec["status"] == "ok" or not retry_failed}
@@ -162,26 +255,34 @@ def run_sweep(
         desc=f"sweep {out_dir.name}", unit="trial", dynamic_ncols=True,
     )  # fmt: skip
     n_failed = 0
+    by_id = {t.trial_id: t for t in pending}
 
     def on_record(rec: dict) -> None:
         nonlocal n_failed
-        write_json_atomic(trial_path(out_dir, rec["trial_id"]), rec)
+        try:
+            write_json_atomic(trial_path(out_dir, rec["trial_id"]), rec)
+        except (TypeError, ValueError) as exc:  # not JSON: fail this trial, not the sweep
+            rec = failure_record(by_id[rec["trial_id"]], exc)
+            write_json_atomic(trial_path(out_dir, rec["trial_id"]), rec)
         n_failed += rec["status"] != "ok"
         bar.update(1)
         if n_failed:
             bar.set_postfix(failed=n_failed)
 
     # units of work: one shared simulation per group, or one trial each
-    jobs = group_by_simulation(pending) if shared else [(t,) for t in pending]
-    job_fn = None if shared else trial_fn
+    jobs = group_by_simulation(pending) if job_fn is None else [(t,) for t in pending]
     try:
         if jobs:
-            run_jobs(backend, job_fn, jobs, on_record, workers, address, start_method)
+            run_jobs(backend, job_fn, jobs, on_record, workers, address, start_method,
+                     trial_timeout)  # fmt: skip
     finally:
         bar.close()
 
+    if others:  # force: the outputs cover the whole folder, this grid's variants first
+        every = {Trial.from_fields(r["trial"]).variant for r in load_records(out_dir).values()}
+        variants = variants + sorted(every - set(variants))
     records, rows, csv_path, summary_path, plot_paths = assemble(
-        out_dir, trials, variants, summary_metrics, plots
+        out_dir, None if others else trials, variants, summary_metrics, plots
     )
     return SweepResult(
         out_dir=out_dir,

@@ -6,6 +6,12 @@ A unit of work (a *job*) is a tuple of trials: one trial through a trial functio
 record to ``on_record`` as it arrives, in the driver process. Worker processes get
 :func:`execute_job` and the trial function by reference (module path), so both must be
 importable top-level callables.
+
+A ``timeout`` (seconds per trial) is enforced in the process that runs the trial (SIGALRM,
+:func:`~dkcf_env.harness.sweep_trials.execute_trial`); on the process pool a worker still busy
+:data:`KILL_GRACE_S` past its job's timeouts (stuck where the alarm cannot reach, e.g. in C
+code) is killed, its job recorded as timed out and the pool replaced; serial and Ray rely on
+the alarm alone.
 """
 
 from __future__ import annotations
@@ -15,16 +21,22 @@ import multiprocessing
 import os
 import pickle
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from dkcf_env.harness.sweep_trials import (
     Trial,
+    TrialTimeout,
     execute_shared_episodes,
     execute_trial,
     failure_record,
 )
+
+#: Seconds a pool worker may run past its job's trial timeouts (its start-up included) before
+#: the driver kills it.
+KILL_GRACE_S = 10.0
 
 
 def available_cpus() -> int:
@@ -46,32 +58,40 @@ def check_picklable(trial_fn: Callable) -> None:
         ) from None
 
 
+def unimportable_main(fn: Callable) -> bool:
+    """True when ``fn`` lives in a ``__main__`` that a spawned process cannot import again (a
+    script read from stdin, ``python -c``, most notebooks): workers could not unpickle it."""
+    if getattr(fn, "__module__", None) != "__main__":
+        return False
+    file = getattr(sys.modules.get("__main__"), "__file__", None)
+    return not file or not os.path.isfile(file)
+
+
 def execute_job(trial_fn: Callable[[Trial], list[dict]] | None,
-                job: Sequence[Trial]) -> list[dict]:
+                job: Sequence[Trial], timeout: float | None = None) -> list[dict]:
     """Records of one unit of work: ``job``'s trials through ``trial_fn`` one by one, or, with
-    ``trial_fn=None``, one shared simulation (:func:`execute_shared_episodes`)."""
+    ``trial_fn=None``, one shared simulation (:func:`execute_shared_episodes`); ``timeout``
+    seconds per trial (None: none)."""
     if trial_fn is None:
-        return execute_shared_episodes(job)
-    return [execute_trial(trial_fn, t) for t in job]
+        return execute_shared_episodes(job, timeout)
+    return [execute_trial(trial_fn, t, timeout) for t in job]
 
 
 def run_jobs(backend: str, trial_fn: Callable[[Trial], list[dict]] | None,
              jobs: Sequence[tuple[Trial, ...]], on_record: Callable[[dict], None],
-             workers: int | None, address: str | None, start_method: str) -> None:
+             workers: int | None, address: str | None, start_method: str,
+             timeout: float | None = None) -> None:
     """Run ``jobs`` on ``backend`` ("serial", "local" or "ray"), each record to ``on_record``;
-    ``workers`` None means every usable core (local) or the cluster's CPUs (ray)."""
+    ``workers`` None means every usable core (local) or the cluster's CPUs (ray); ``timeout``
+    seconds per trial (see the module docstring)."""
     if backend == "serial":
-        _run_serial(trial_fn, jobs, on_record)
+        for job in jobs:
+            for rec in execute_job(trial_fn, job, timeout):
+                on_record(rec)
     elif backend == "local":
-        _run_local(trial_fn, jobs, on_record, workers or available_cpus(), start_method)
+        _run_local(trial_fn, jobs, on_record, workers or available_cpus(), start_method, timeout)
     else:
-        _run_ray(trial_fn, jobs, on_record, workers, address)
-
-
-def _run_serial(trial_fn, jobs, on_record) -> None:
-    for job in jobs:
-        for rec in execute_job(trial_fn, job):
-            on_record(rec)
+        _run_ray(trial_fn, jobs, on_record, workers, address, timeout)
 
 
 def _pool_pass(trial_fn, jobs, on_record, workers, ctx) -> list[tuple[Trial, ...]]:
@@ -95,16 +115,87 @@ def _pool_pass(trial_fn, jobs, on_record, workers, ctx) -> list[tuple[Trial, ...
     return lost
 
 
-def _run_local(trial_fn, jobs, on_record, workers, start_method) -> None:
+def _kill_workers(pool: cf.ProcessPoolExecutor) -> None:
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        proc.kill()
+
+
+def _timed_pass(trial_fn, jobs, on_record, workers, ctx, timeout) -> list[tuple[Trial, ...]]:
+    """:func:`_pool_pass` with a deadline per job: at most ``workers`` jobs in flight (so each
+    starts when submitted), and a job still running :data:`KILL_GRACE_S` past its trials'
+    timeouts is recorded as timed out, its worker killed and the pool replaced (the other jobs
+    in flight then run again). Returns the jobs lost to a worker that died on its own."""
+    queue, lost = list(jobs), []
+    while queue:
+        pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(queue)), mp_context=ctx)
+        in_flight: dict[cf.Future, tuple[tuple[Trial, ...], float]] = {}
+        recycle = broken = False
+        try:
+            while (queue or in_flight) and not (recycle or broken):
+                while queue and len(in_flight) < workers:
+                    job = queue.pop(0)
+                    deadline = time.monotonic() + timeout * len(job) + KILL_GRACE_S
+                    in_flight[pool.submit(execute_job, trial_fn, job, timeout)] = (job, deadline)
+                wait_s = min(d for _, d in in_flight.values()) - time.monotonic()
+                done, _ = cf.wait(in_flight, timeout=max(0.0, wait_s),
+                                  return_when=cf.FIRST_COMPLETED)  # fmt: skip
+                for fut in done:
+                    job, _ = in_flight.pop(fut)
+                    try:
+                        recs = fut.result()
+                    except cf.process.BrokenProcessPool:
+                        lost.append(job)
+                        broken = True
+                        continue
+                    except Exception as exc:  # noqa: BLE001 (e.g. a result that cannot be unpickled)
+                        recs = [failure_record(t, exc) for t in job]
+                    for rec in recs:
+                        on_record(rec)
+                now = time.monotonic()
+                for fut, (job, deadline) in list(in_flight.items()):
+                    if deadline <= now and not fut.done():
+                        del in_flight[fut]
+                        recycle = True
+                        for t in job:
+                            on_record(failure_record(t, TrialTimeout(
+                                f"the trial ran past the trial timeout of {timeout:g} s and "
+                                f"did not respond: its worker process was killed")))
+        finally:
+            if recycle or broken:
+                _kill_workers(pool)
+            pool.shutdown(wait=True, cancel_futures=True)
+        again = []
+        for fut, (job, _) in in_flight.items():  # unfinished when the pool went down
+            exc = fut.exception() if fut.done() and not fut.cancelled() else None
+            if fut.done() and not fut.cancelled() and exc is None:
+                recs = fut.result()
+            elif exc is not None and not isinstance(exc, cf.process.BrokenProcessPool):
+                recs = [failure_record(t, exc) for t in job]
+            else:  # lost with the pool: at fault only if a worker died on its own
+                (lost if broken else again).append(job)
+                continue
+            for rec in recs:
+                on_record(rec)
+        queue[:0] = again
+    return lost
+
+
+def _run_local(trial_fn, jobs, on_record, workers, start_method, timeout=None) -> None:
     ctx = multiprocessing.get_context(start_method)
-    lost = _pool_pass(trial_fn, jobs, on_record, workers, ctx)
+
+    def one_pass(jobs, n_workers):
+        if timeout is None:
+            return _pool_pass(trial_fn, jobs, on_record, n_workers, ctx)
+        return _timed_pass(trial_fn, jobs, on_record, n_workers, ctx, timeout)
+
+    lost = one_pass(jobs, workers)
     # A worker that dies (segfault, os._exit, OOM kill) breaks the whole pool, and every
     # unfinished job is lost with it. Rerun those trial by trial, each in a fresh single-worker
     # pool, so the trial that kills its worker is identified and recorded as failed, and the
     # others (shared-simulation partners included) finish.
     for job in sorted(lost, key=jobs.index):
         for trial in job:
-            if _pool_pass(trial_fn, [(trial,)], on_record, 1, ctx):
+            if one_pass([(trial,)], 1):
                 on_record(failure_record(
                     trial, RuntimeError("the worker process died while running this trial")))
 
@@ -122,7 +213,7 @@ def _module_root(fn: Callable) -> str | None:
     return str(root)
 
 
-def _run_ray(trial_fn, jobs, on_record, workers, address) -> None:
+def _run_ray(trial_fn, jobs, on_record, workers, address, timeout=None) -> None:
     import ray
 
     started = False
@@ -155,7 +246,7 @@ def _run_ray(trial_fn, jobs, on_record, workers, address) -> None:
         while queue or in_flight:
             while queue and len(in_flight) < workers:
                 job = queue.pop(0)
-                in_flight[remote.remote(fn_ref, job)] = job
+                in_flight[remote.remote(fn_ref, job, timeout)] = job
             done, _ = ray.wait(list(in_flight), num_returns=1)
             job = in_flight.pop(done[0])
             try:

@@ -3,18 +3,25 @@
 ``out_dir/trials/<trial_id>.json`` holds a trial's record (see
 :func:`dkcf_env.harness.sweep_trials.execute_trial`); every file is written through a
 temporary sibling and ``os.replace``, so a reader (or a resumed sweep) sees a whole file or
-none. ``trials.csv`` is rebuilt from the records in a canonical sorted order.
+none. ``trials.csv`` is rebuilt from the records in a canonical sorted order. Files are created
+with the permissions the umask gives (``0o666 & ~umask``, as ``open`` does), not mkstemp's 0600.
+
+One sweep at a time per folder: :func:`folder_lock` takes an exclusive ``flock`` on
+``out_dir/.sweep.lock`` (which holds the holder's pid) for the whole run.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import errno
+import fcntl
 import io
 import json
 import os
 import re
-import tempfile
-from collections.abc import Iterable, Sequence
+import secrets
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +36,16 @@ VIEW_ORDER = ("local", "global")
 TRIALS_DIR = "trials"
 #: Prefix of the temporary files of atomic writes (a sweep removes those left by a killed one).
 TMP_PREFIX = ".tmp-"
+#: The lock file of a folder a sweep is running in (removed when the sweep ends).
+LOCK_NAME = ".sweep.lock"
+
+
+class SweepFolderBusy(RuntimeError):
+    """Another sweep holds the lock of the output folder."""
+
+
+class SweepFolderConflict(ValueError):
+    """The output folder holds another grid's trials, or outputs no sweep of it wrote."""
 
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
@@ -42,7 +59,7 @@ def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
 
 def write_text_atomic(path: Path, text: str) -> Path:
     """Write ``text`` to exactly ``path`` through a fsynced temporary sibling and os.replace."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=TMP_PREFIX, suffix=".part")
+    fd, tmp = _create_temp(path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)
@@ -54,6 +71,55 @@ def write_text_atomic(path: Path, text: str) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+def _create_temp(folder: Path) -> tuple[int, str]:
+    """A new temporary file in ``folder``, created like ``open(..., "x")`` does (mode 0o666
+    masked by the umask; mkstemp would make it 0600)."""
+    for _ in range(100):
+        tmp = os.path.join(folder, f"{TMP_PREFIX}{secrets.token_hex(8)}.part")
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(errno.EEXIST, "no free temporary file name", str(folder))
+
+
+@contextlib.contextmanager
+def folder_lock(out_dir: Path) -> Iterator[Path]:
+    """Hold the exclusive lock of ``out_dir`` (which must exist) while the block runs.
+
+    A non-blocking ``flock`` on ``out_dir/.sweep.lock``, which then holds this process's pid;
+    the file is removed on exit. Raises :class:`SweepFolderBusy` naming the folder and the
+    holder's pid when another sweep (of any process) holds it. The lock dies with its process,
+    so a killed sweep never leaves the folder locked.
+    """
+    path = out_dir / LOCK_NAME
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode("ascii", "replace").strip() or "unknown"
+            os.close(fd)
+            raise SweepFolderBusy(
+                f"another sweep is running in {out_dir} (pid {holder}, lock file {path}); "
+                f"wait for it or use another output folder"
+            ) from None
+        try:  # the file may have been removed by the holder that just released it: retry
+            if os.stat(path).st_ino == os.fstat(fd).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield path
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(path)  # before the unlock: a waiter that opened it retries (see above)
+        os.close(fd)
 
 
 def trial_path(out_dir: str | os.PathLike, trial: Trial | str) -> Path:
@@ -158,3 +224,45 @@ def rows_to_csv(rows: Sequence[dict]) -> str:
     for r in rows:
         writer.writerow([_csv_cell(r.get(c)) for c in cols])
     return buf.getvalue()
+
+
+# ---------------------------------------------------------------------------- ownership
+def _csv_trial_ids(text: str) -> list[str] | None:
+    """The trial ids of a ``trials.csv`` text, or None when it does not have our header."""
+    try:
+        reader = csv.reader(io.StringIO(text, newline=""))
+        header = next(reader)
+        if tuple(header[: len(TRIAL_COLUMNS)]) != TRIAL_COLUMNS:
+            return None
+        return sorted({row[0] for row in reader if row})
+    except (csv.Error, StopIteration):
+        return None
+
+
+def foreign_outputs(out_dir: str | os.PathLike) -> list[Path]:
+    """``trials.csv`` / ``summary.md`` of ``out_dir`` that no sweep of its trial files wrote.
+
+    A sweep's ``trials.csv`` is a function of the trial files it lists, so it is ours exactly
+    when rebuilding it from those files gives the same bytes (a hand-edited table, another
+    tool's file, or one listing trials whose files are gone is not); a ``summary.md`` is ours
+    when it starts with the summary's title.
+    """
+    out_dir = Path(out_dir)
+    foreign = []
+    path = out_dir / "trials.csv"
+    if path.exists():
+        try:
+            text = path.read_bytes().decode("utf-8")
+        except (OSError, UnicodeDecodeError):
+            text = None
+        ids = None if text is None else _csv_trial_ids(text)
+        records = {} if ids is None else load_records(out_dir, ids)
+        if ids is None or len(records) != len(ids) or text != rows_to_csv(
+                records_to_rows(records[k] for k in sorted(records))):  # fmt: skip
+            foreign.append(path)
+    path = out_dir / "summary.md"
+    if path.exists():
+        with open(path, "rb") as fh:
+            if not fh.read(64).startswith(b"# Sweep summary\n"):
+                foreign.append(path)
+    return foreign

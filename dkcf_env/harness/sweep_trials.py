@@ -11,14 +11,17 @@ the world is simulated once and every trial's variant tracks it
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import hashlib
 import itertools
 import json
 import math
 import re
+import signal
 import time
 import traceback
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence, Sized
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +36,13 @@ TRIAL_COLUMNS = ("trial_id", "scenario", "variant", "seed", "seconds", "override
 #: some trial of the sweep has agent overrides, so sweeps without any keep their layout.
 AGENT_OVERRIDES_COLUMN = "agent_overrides"
 _ID_UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
+#: The most trials one sweep may have: :func:`make_trials` refuses a larger grid (naming its
+#: size) before building any trial, so no ``seeds`` value can exhaust the memory.
+MAX_TRIALS = 1_000_000
+
+
+class TrialTimeout(Exception):  # noqa: N818 (reads as the reason in a trial record)
+    """A trial ran past the sweep's ``trial_timeout``."""
 
 
 def _canonical_value(path: str, value: Any, name: str = "overrides") -> Any:
@@ -180,11 +190,29 @@ def _override_sets(name: str, given: Any, grid: bool) -> list[Mapping[str, Any]]
             vals = given[p]
             if isinstance(vals, (str, bytes)) or not isinstance(vals, Sequence) or not vals:
                 raise ValueError(f"run_sweep: {name}[{p!r}] must be a non-empty list of values")
+        _check_count(math.prod(len(given[p]) for p in paths), f"{name} combinations")
         return [dict(zip(paths, combo)) for combo in itertools.product(*(given[p] for p in paths))]
-    configs = list(given)
+    configs = _bounded_list(name, given)
     if not configs or not all(isinstance(c, Mapping) for c in configs):
         raise ValueError(f"run_sweep: {name} must be a mapping or a list of mappings")
     return configs
+
+
+def _check_count(n: int, what: str) -> None:
+    if n > MAX_TRIALS:
+        raise ValueError(f"run_sweep: {n} {what} exceed the limit of MAX_TRIALS = {MAX_TRIALS} "
+                         f"trials per sweep; split the sweep")
+
+
+def _bounded_list(name: str, values: Iterable) -> list:
+    """``list(values)``, refused (ValueError naming the count) when longer than MAX_TRIALS; an
+    unsized iterable is read no further than that."""
+    if isinstance(values, Sized):
+        _check_count(len(values), name)
+        return list(values)
+    out = list(itertools.islice(values, MAX_TRIALS + 1))
+    _check_count(len(out), f"or more {name}")
+    return out
 
 
 def make_trials(
@@ -202,9 +230,10 @@ def make_trials(
     Cartesian product) or a sequence of override mappings (one configuration each); None means
     no overrides. ``agent_overrides`` (dotted paths of variant parts, e.g.
     ``{"detector.eps": 0.3}``) is one mapping given to every trial, or a sequence of them (one
-    configuration each); None means none. Duplicates (e.g. a repeated seed) raise ValueError.
+    configuration each); None means none. Duplicates (e.g. a repeated seed) raise ValueError, and
+    so does a sweep of more than :data:`MAX_TRIALS` trials (before any trial is built).
     """
-    seeds = list(seeds)
+    seeds = _bounded_list("seeds", seeds)
     variants = [variants] if isinstance(variants, str) else list(variants)
     if not seeds:
         raise ValueError("run_sweep: seeds is empty")
@@ -212,6 +241,9 @@ def make_trials(
         raise ValueError("run_sweep: variants is empty")
     configs = _override_sets("overrides_grid", overrides_grid, grid=True)
     agent_configs = _override_sets("agent_overrides", agent_overrides, grid=False)
+    n = len(configs) * len(agent_configs) * len(variants) * len(seeds)
+    _check_count(n, f"trials ({len(seeds)} seeds x {len(variants)} variants x {len(configs)} "
+                    f"override sets x {len(agent_configs)} agent override sets)")
     trials = [
         Trial(scenario=scenario, variant=v, seed=s, seconds=seconds, overrides=tuple(c.items()),
               agent_overrides=tuple(a.items()))
@@ -220,9 +252,9 @@ def make_trials(
         for v in variants
         for s in seeds
     ]
-    ids = [t.trial_id for t in trials]
-    if len(set(ids)) != len(ids):
-        dup = sorted({i for i in ids if ids.count(i) > 1})
+    counts = collections.Counter(t.trial_id for t in trials)
+    if len(counts) != len(trials):
+        dup = sorted(i for i, c in counts.items() if c > 1)
         raise ValueError(
             f"run_sweep: duplicate trials {dup[:5]} (repeated seed, variant or config)"
         )
@@ -270,7 +302,7 @@ def group_by_simulation(trials: Sequence[Trial]) -> list[tuple[Trial, ...]]:
     return [tuple(g) for g in groups.values()]
 
 
-def execute_shared_episodes(trials: Sequence[Trial]) -> list[dict]:
+def execute_shared_episodes(trials: Sequence[Trial], timeout: float | None = None) -> list[dict]:
     """Records of trials sharing one :func:`simulation_key`: the world is simulated once
     (:func:`dkcf_env.harness.rollout.simulate`) and each trial's variant, with its agent
     overrides, tracks it (:func:`dkcf_env.harness.rollout.track_variants`: the first of each
@@ -281,7 +313,8 @@ def execute_shared_episodes(trials: Sequence[Trial]) -> list[dict]:
     Never raises for an error of a trial, and a trial fails only for its own reasons: a bad
     variant or agent override fails that trial before anything is simulated; a failed track
     or replay fails that trial alone (the next trial then tracks the scans itself); a failed
-    simulation, which no tracker can cause, fails every trial with its error.
+    simulation, which no tracker can cause, fails every trial with its error. ``timeout``: see
+    :func:`execute_trial` (the first trial's time includes the simulation).
     """
     from dkcf_env.harness import rollout
 
@@ -304,7 +337,7 @@ def execute_shared_episodes(trials: Sequence[Trial]) -> list[dict]:
             raise result
         return list(result.metrics)
 
-    return [execute_trial(tracked, t) for t in trials]
+    return [execute_trial(tracked, t, timeout) for t in trials]
 
 
 def _check_rows(rows: Any, trial: Trial) -> list[dict]:
@@ -344,16 +377,45 @@ def _check_rows(rows: Any, trial: Trial) -> list[dict]:
     return out
 
 
-def execute_trial(trial_fn: Callable[[Trial], list[dict]], trial: Trial) -> dict:
+@contextlib.contextmanager
+def _alarm(timeout: float | None) -> Iterator[None]:
+    """Raise :class:`TrialTimeout` in the block once it has run ``timeout`` seconds (SIGALRM:
+    the main thread only; code that never returns to the interpreter is not interrupted)."""
+    if timeout is None:
+        yield
+        return
+
+    def on_alarm(signum: int, frame: Any) -> None:
+        raise TrialTimeout(f"the trial ran past the trial timeout of {timeout:g} s")
+
+    old = signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, timeout)
+    try:
+        yield
+    finally:
+        try:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+        finally:
+            signal.signal(signal.SIGALRM, old)
+
+
+def execute_trial(trial_fn: Callable[[Trial], list[dict]], trial: Trial,
+                  timeout: float | None = None) -> dict:
     """Run one trial and return its record; never raises for an error of the trial itself.
 
     The record is plain JSON data: ``trial_id``, ``trial`` (fields), ``status`` ("ok" |
     "failed"), ``rows``, ``error`` and ``traceback`` (None when ok) and ``wall_s`` (wall-clock
-    seconds, informational only; it is not part of ``trials.csv``).
+    seconds, informational only; it is not part of ``trials.csv``). Rows that JSON cannot
+    write (a set, an object) fail the trial. With ``timeout`` (seconds), a trial still running
+    then is interrupted (SIGALRM, so this must run in a main thread) and fails with
+    :class:`TrialTimeout`.
     """
     start = time.perf_counter()
     try:
-        rows = _check_rows(trial_fn(trial), trial)
+        with _alarm(timeout):
+            result = trial_fn(trial)
+        rows = _check_rows(result, trial)
+        json.dumps(rows, sort_keys=True)  # TypeError / ValueError here fail this trial only
         status, error, tb = "ok", None, None
     except Exception as exc:  # noqa: BLE001 (a failing trial is data, not a reason to stop)
         rows, status = [], "failed"

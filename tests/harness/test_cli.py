@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -70,9 +71,12 @@ def test_sweep_and_run_take_agent_overrides_as_dotted_paths(tmp_path, capsys):
         rows = list(csv.DictReader(fh))
     assert {r["agent_overrides"] for r in rows} == {'{"tracker.max_misses":3}'}
     assert {r["overrides"] for r in rows} == {'{"network.latency_mean":0.2}'}
-    with pytest.raises(ValueError, match=r"'detector__eps'.*'detector\.eps'"):
-        main(["run", "--seconds", "1", "--out-dir", str(tmp_path), "--override",
+    with pytest.raises(SystemExit) as exc:  # refused before anything runs, one line
+        main(["run", "--seconds", "1", "--out-dir", str(tmp_path / "r"), "--override",
               "detector__eps=0.3"])  # fmt: skip
+    assert exc.value.code == 2
+    assert re.search(r"'detector__eps'.*'detector\.eps'", capsys.readouterr().err)
+    assert not (tmp_path / "r").exists()
 
 
 def test_render_writes_a_video(tmp_path):
