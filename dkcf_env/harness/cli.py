@@ -185,6 +185,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         plots.scene_frame(res.frames[last], res.world_to_pixel, rec, last,
                           out / f"scene_{variant}.png")  # fmt: skip
         rows += res.metrics
+        for receiver, senders in res.silent_senders.items():
+            print(f"warning: {variant}: {receiver} accepted no message of "
+                  f"{', '.join(senders)} (every one rejected: see agent_stats "
+                  "messages_rejected_*); its fusion was local tracking", file=sys.stderr)
     rows.sort(key=lambda r: (r["robot"], r["view"] != "local", args.variants.index(r["variant"])))
     table = format_table(rows, TABLE_COLUMNS)
     print(table)

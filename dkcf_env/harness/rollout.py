@@ -97,6 +97,9 @@ class EpisodeResult:
     frames: dict[int, np.ndarray] = field(default_factory=dict)
     world_to_pixel: Any = None
     localization: str = "estimated"
+    #: per receiving agent, the neighbours none of whose messages it accepted although some
+    #: arrived (fusion with them was silently local tracking); empty when every link worked
+    silent_senders: dict[str, list[str]] = field(default_factory=dict)
 
 
 def make_scenario(
@@ -324,8 +327,10 @@ def _result(sc: Scenario, variant: str, seed: int, rec: Recorder, agents: Mappin
     recording = rec.finish(sc, variant, seed, localization)
     rows = _label(score(recording, **dict(score_options or {})), variant, seed)
     stats = {a: dict(agents[a].stats) for a in agents}
+    silent = {a: list(agent.rejected_senders()) for a, agent in agents.items()
+              if hasattr(agent, "rejected_senders") and agent.rejected_senders()}
     return EpisodeResult(sc.name, variant, int(seed), rows, recording if record else None, stats,
-                         localization=localization)
+                         localization=localization, silent_senders=silent)
 
 
 def track(

@@ -418,3 +418,15 @@ def test_recorder_frame_path_equals_dict_path(object_ids):
                  "scans"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert a.visible.any()
+
+
+def test_an_episode_names_the_links_whose_messages_were_all_rejected():
+    """Messages that are all stale on arrival (max_age below the network's latency) never
+    reach fusion: the result says so per receiver (dkcf run prints it) instead of passing off
+    local tracking as fusion; a working episode names none."""
+    bad = run_episode("paper", "dkcf", seed=0, seconds=4.0,
+                      agent_overrides={"consensus.limits.max_age": 1e-3})
+    assert bad.silent_senders == {"robot_0": ["robot_1"], "robot_1": ["robot_0"]}
+    assert bad.agent_stats["robot_0"]["messages_rejected_stale"] > 0
+    assert run_episode("paper", "dkcf", seed=0, seconds=4.0).silent_senders == {}
+    assert run_episode("paper", "local", seed=0, seconds=2.0).silent_senders == {}
