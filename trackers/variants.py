@@ -404,8 +404,9 @@ def make_agent(
         overrides: dotted-path part overrides, e.g. ``{"detector.eps": 0.2}`` or
             ``{"detector": DetectorConfig(eps=0.2)}``; see the module docstring.
         team: the agent names of the robot's team, its own included. Passed to a factory
-            that takes a ``team`` keyword (the fusion agent: it then rejects messages from
-            outside the team); a factory without one is built as before.
+            that takes a ``team`` keyword or ``**kwargs`` (both built-in agents do; the fusion
+            agent then rejects messages from outside the team); a factory without one is
+            built as before.
 
     Raises:
         ValueError: on an unknown variant or a bad override (see :func:`configure`), or bad

@@ -24,7 +24,9 @@ import json
 import math
 import os
 import secrets
+import struct
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -277,7 +279,7 @@ class Recording:
             zf = zipfile.ZipFile(path)
         except FileNotFoundError:
             raise
-        except (OSError, zipfile.BadZipFile, EOFError, ValueError) as e:
+        except _UNREADABLE as e:
             raise ValueError(f"Recording.load: {path} is not a valid dkcf-env recording "
                              f"({type(e).__name__}: {e})") from None
         with zf:
@@ -293,6 +295,12 @@ MIN_LOAD_BUDGET = 64 * 2**20
 _META_FIELDS = {"format": str, "version": int, "scenario_name": str, "variant": str,
                 "seed": int, "dt": float, "agents": list, "tracks": list, "messages": list,
                 "scenario": dict}
+
+
+#: What reading a damaged archive raises (a flipped byte can make zlib, the zip structure
+#: parser or numpy's header parser fail in any of these ways).
+_UNREADABLE = (OSError, EOFError, zipfile.BadZipFile, ValueError, RuntimeError, zlib.error,
+               struct.error, NotImplementedError, KeyError, OverflowError, SyntaxError)
 
 
 class _Reader:
@@ -334,7 +342,7 @@ class _Reader:
                                      f"size ({key!r})")
                 fh.seek(0)
                 arr = np.lib.format.read_array(fh, allow_pickle=False)
-        except (OSError, EOFError, zipfile.BadZipFile, ValueError, RuntimeError) as e:
+        except _UNREADABLE as e:
             raise self.invalid(f"{e}") from None
         _check_array(self.path, key, arr, kinds, shape)
         return arr

@@ -43,6 +43,8 @@ class LocalAgent:
         range_max: the lidar's maximum range, m: readings at or beyond it are no return.
         detector: detection parameters (its ``range_max`` is replaced by the argument).
         tracker: local tracker thresholds.
+        team: accepted for the factory contract every agent shares (``make_agent`` passes the
+            team); a local agent fuses nothing, so it is not used.
     """
 
     def __init__(
@@ -53,6 +55,7 @@ class LocalAgent:
         range_max: float,
         detector: DetectorConfig = DEFAULT_DETECTOR,
         tracker: TrackerConfig = DEFAULT_TRACKER,
+        team: Sequence[str] | None = None,
     ) -> None:
         angles = np.array(beam_angles, dtype=np.float64).reshape(-1)
         if len(angles) == 0 or not np.isfinite(angles).all():
