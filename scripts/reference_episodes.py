@@ -9,6 +9,11 @@ Usage::
 
     python scripts/reference_episodes.py record before.json    # on the commit before a change
     python scripts/reference_episodes.py check before.json     # after it: exit 1 on any change
+    python scripts/reference_episodes.py check                 # against the committed file
+
+The committed ``scripts/reference_episodes.json`` was recorded on the development machine at
+the commit that wrote it; another CPU may round MuJoCo's or the kernels' floats differently,
+so on a new machine record a fingerprint of the parent commit first and check against that.
 
 ``check`` prints each differing key (episode, array or metric) so a change can be located. The
 set covers the paper variants and the extensions, the shared-simulation path (``run_variants``:
@@ -27,6 +32,9 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
+#: The committed fingerprints (see the module docstring for when they apply).
+COMMITTED = Path(__file__).with_name("reference_episodes.json")
 
 #: (label, scenario, variants, seed, seconds, scenario overrides)
 EPISODES = (
@@ -127,7 +135,8 @@ def compare(reference: dict, current: dict) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("mode", choices=("record", "check"))
-    parser.add_argument("path", type=Path, help="the fingerprint JSON file")
+    parser.add_argument("path", type=Path, nargs="?", default=COMMITTED,
+                        help=f"the fingerprint JSON file (default: {COMMITTED.name})")
     args = parser.parse_args(argv)
     current = fingerprints()
     if args.mode == "record":
