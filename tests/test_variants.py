@@ -143,3 +143,20 @@ def test_the_team_reaches_factories_that_take_it():
     assert agent.stats["messages_rejected_unknown_sender"] == 1
     local = V.make_agent("local", "robot_0", beam_angles=ANGLES, range_max=8.0, team=team)
     assert isinstance(local, LocalAgent)
+
+
+def test_the_variants_page_names_every_builtin_and_its_toml_loads(tmp_path):
+    """docs/variants.md cannot fall behind the registry: its table lists exactly the built-in
+    variants, and its TOML example registers."""
+    import re
+    from pathlib import Path
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "variants.md").read_text()
+    section = page.split("## The registered variants", 1)[1].split("\n## ", 1)[0]
+    listed = set(re.findall(r"^\| `([^`]+)` \|", section, re.MULTILINE))
+    assert listed == set(V.BUILTIN_VARIANTS)
+    toml = re.search(r"```toml\n(.*?)```", page, re.S).group(1)
+    path = tmp_path / "v.toml"
+    path.write_text(toml)
+    names = V.load_variants_file(path)
+    assert V.VARIANTS[names[-1]].consensus.limits.max_age == 2.0
