@@ -393,8 +393,74 @@ def _empty() -> Scenario:
     return dataclasses.replace(p, name="empty", arena=Arena(size=p.arena.size))
 
 
+def _team4() -> Scenario:
+    """A team of four in a larger, more occluded arena: 16 m x 12 m, six obstacles, two
+    drifting and two accurate robots (robot_3 with a 180-beam, 270-degree, 6 m lidar), seven
+    cylinders on crossing paths."""
+    arena = Arena(
+        size=(16.0, 12.0),
+        boxes=(
+            BoxObstacle(center=(-4.0, 2.5), half_size=(0.8, 0.4)),
+            BoxObstacle(center=(3.5, -2.5), half_size=(0.4, 1.0), yaw=0.3),
+            BoxObstacle(center=(0.0, 0.2), half_size=(1.0, 0.35), yaw=-0.2),
+            BoxObstacle(center=(5.5, 3.0), half_size=(0.5, 0.5)),
+        ),
+        cylinders=(CylinderObstacle(center=(-5.5, -3.0), radius=0.4),
+                   CylinderObstacle(center=(2.0, 3.8), radius=0.35)),
+    )
+    short = LidarSpec(n_beams=180, fov=1.5 * math.pi, range_max=6.0)
+    robots = (
+        RobotSpec(name="robot_0", start=(-6.5, 0.0, 0.0),
+                  localization=LocalizationSpec.drifting()),
+        RobotSpec(name="robot_1", start=(6.5, 0.0, math.pi),
+                  localization=LocalizationSpec.accurate()),
+        RobotSpec(name="robot_2", start=(0.0, -4.8, 0.5 * math.pi),
+                  localization=LocalizationSpec.drifting()),
+        RobotSpec(name="robot_3", start=(0.0, 4.8, -0.5 * math.pi), lidar=short,
+                  localization=LocalizationSpec.accurate()),
+    )
+    objects = (
+        ObjectPath(start=(-7.0, 4.0), end=(-1.0, 4.0), speed=0.4, phase=0.0, phase_jitter=0.1),
+        ObjectPath(start=(-2.0, -5.0), end=(-2.0, 1.5), speed=0.35, phase=0.2, phase_jitter=0.1),
+        ObjectPath(start=(0.8, -5.2), end=(6.8, -4.6), speed=0.45, phase=0.4, phase_jitter=0.1),
+        ObjectPath(start=(1.0, 1.8), end=(7.0, 1.8), speed=0.3, phase=0.6, phase_jitter=0.1),
+        ObjectPath(start=(-7.2, -4.6), end=(-3.0, -4.6), speed=0.4, phase=0.8, phase_jitter=0.1),
+        ObjectPath(start=(-3.5, 1.35), end=(3.0, 1.35), speed=0.5, phase=0.1, phase_jitter=0.1),
+        ObjectPath(start=(4.5, 5.0), end=(7.2, 5.0), speed=0.25, phase=0.5, phase_jitter=0.1),
+    )
+    return Scenario(name="team4", arena=arena, robots=robots, objects=objects, seconds=120.0)
+
+
+def _team8() -> Scenario:
+    """A team of eight: team4's arena grown to 20 m x 16 m with four more robots (drifting and
+    accurate alternating, the odd ones with the short 270-degree lidar) and three more
+    cylinders."""
+    base = _team4()
+    hx, hy = 10.0, 8.0
+    arena = dataclasses.replace(base.arena, size=(2 * hx, 2 * hy))
+    short = base.robots[3].lidar
+    extra = (
+        RobotSpec(name="robot_4", start=(-9.0, 6.5, 0.0),
+                  localization=LocalizationSpec.drifting()),
+        RobotSpec(name="robot_5", start=(9.0, 6.5, math.pi), lidar=short,
+                  localization=LocalizationSpec.accurate()),
+        RobotSpec(name="robot_6", start=(-9.0, -6.5, 0.0),
+                  localization=LocalizationSpec.drifting()),
+        RobotSpec(name="robot_7", start=(9.0, -6.5, math.pi), lidar=short,
+                  localization=LocalizationSpec.accurate()),
+    )
+    objects = base.objects + (
+        ObjectPath(start=(-9.0, 7.2), end=(-2.0, 7.2), speed=0.4, phase=0.3, phase_jitter=0.1),
+        ObjectPath(start=(2.0, -7.2), end=(9.0, -7.2), speed=0.4, phase=0.7, phase_jitter=0.1),
+        ObjectPath(start=(8.5, -5.0), end=(8.5, 4.0), speed=0.35, phase=0.9, phase_jitter=0.1),
+    )
+    return Scenario(name="team8", arena=arena, robots=base.robots + extra, objects=objects,
+                    seconds=120.0)
+
+
 #: Preset name -> factory.
-PRESETS: dict[str, typing.Callable[[], Scenario]] = {"paper": _paper, "empty": _empty}
+PRESETS: dict[str, typing.Callable[[], Scenario]] = {"paper": _paper, "empty": _empty,
+                                                     "team4": _team4, "team8": _team8}
 
 
 def get_scenario(name: str | Scenario = "paper") -> Scenario:
