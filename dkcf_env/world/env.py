@@ -308,8 +308,7 @@ class DkcfTrackingEnv(ParallelEnv, EzPickle):
         """A :class:`~dkcf_env.world.network.Network` for this episode's agents, on the episode's
         network stream (every call returns a network with the same realisation)."""
         seeds = self._require_reset()
-        return Network(self.scenario.network, self.possible_agents,
-                       np.random.default_rng(seeds.network))
+        return Network.for_scenario(self.scenario, np.random.default_rng(seeds.network))
 
     def _require_reset(self) -> EpisodeSeeds:
         if self._seeds is None:

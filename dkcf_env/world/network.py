@@ -6,20 +6,29 @@ receiver, independently: the copy is discarded when the two robots are farther a
 ``drop_prob``, otherwise queued with latency ``U[latency_mean - latency_jitter,
 latency_mean + latency_jitter]`` (uniform, so the latency is bounded, has exactly the mean
 ``latency_mean`` and is never negative because ``latency_jitter <= latency_mean`` is enforced).
+
+Which pairs are linked at all is the ``topology`` (``"all"``: every pair, the default;
+``"ring"``: each robot with its two neighbours in the agents' order, cyclically; ``"line"``:
+the same without closing the ring); copies to unlinked receivers are counted as ``no_link``.
+With ``occlusion`` a copy is also lost (``occluded``) when the straight line between the two
+robots at send time touches a static obstacle (:meth:`Network.for_scenario` wires the arena's
+obstacles in). Range, occlusion and position updates make links appear and disappear as the
+robots move. Every send draws the same random numbers whatever the links, so changing the
+topology never shifts another copy's drop or latency.
 """
 
 from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from trackers.numerics.checks import is_real
 
-__all__ = ["Network", "NetworkSpec"]
+__all__ = ["TOPOLOGIES", "Network", "NetworkSpec", "linked"]
 
 
 @dataclass(frozen=True)
@@ -36,6 +45,10 @@ class NetworkSpec:
     """Probability that one copy of a message is lost, in [0, 1]."""
     max_range: float = math.inf
     """Maximum distance in m between sender and receiver at send time (> 0; inf = unlimited)."""
+    topology: str = "all"
+    """Which pairs are linked: "all", "ring" or "line" (neighbours in the agents' order)."""
+    occlusion: bool = False
+    """Whether static obstacles between two robots block their link (at send time)."""
 
     def __post_init__(self) -> None:
         for name in ("latency_mean", "latency_jitter", "drop_prob", "max_range"):
@@ -59,10 +72,29 @@ class NetworkSpec:
         if not self.max_range > 0:
             raise ValueError(f"NetworkSpec.max_range must be > 0 (inf = unlimited), got "
                              f"{self.max_range!r}")
+        if self.topology not in TOPOLOGIES:
+            raise ValueError(f"NetworkSpec.topology must be one of {TOPOLOGIES}, got "
+                             f"{self.topology!r}")
+        if not isinstance(self.occlusion, bool):
+            raise ValueError(f"NetworkSpec.occlusion must be true or false, got "  # noqa: TRY004
+                             f"{self.occlusion!r}")
+
+
+#: Link topologies of :class:`NetworkSpec`.
+TOPOLOGIES = ("all", "ring", "line")
+
+
+def linked(topology: str, n: int, i: int, j: int) -> bool:
+    """Whether agents ``i != j`` of ``n`` (in the agents' order) are linked in ``topology``."""
+    if topology == "all":
+        return True
+    d = abs(i - j)
+    return d == 1 or (topology == "ring" and n > 2 and d == n - 1)
 
 
 _STAT_KEYS = (
-    "sent", "queued", "dropped", "out_of_range", "delivered", "latency_sum", "latency_max",
+    "sent", "queued", "dropped", "out_of_range", "no_link", "occluded", "delivered",
+    "latency_sum", "latency_max",
 )
 
 
@@ -75,7 +107,8 @@ class Network:
     Payloads are opaque: stored and returned as the same objects, never copied or inspected.
     """
 
-    def __init__(self, spec: NetworkSpec, agents: Sequence[str], rng: np.random.Generator):
+    def __init__(self, spec: NetworkSpec, agents: Sequence[str], rng: np.random.Generator,
+                 blocked: Callable[[tuple[float, float], tuple[float, float]], bool] | None = None):
         if not isinstance(spec, NetworkSpec):
             raise TypeError(f"spec must be a NetworkSpec, got {type(spec).__name__}")
         if not isinstance(rng, np.random.Generator):
@@ -88,19 +121,40 @@ class Network:
             raise ValueError(f"agent names must be unique, got {names!r}")
         if not names:
             raise ValueError("agents must not be empty")
+        if spec.occlusion and blocked is None:
+            raise ValueError("NetworkSpec.occlusion needs the obstacles: build the network with "
+                             "Network.for_scenario(scenario, rng) or pass blocked=")
         self._spec = spec
         self._rng = rng
+        self._blocked = blocked if spec.occlusion else None
         self._agents = tuple(names)
         self._index = {a: i for i, a in enumerate(names)}
         self._pos = np.full((len(names), 2), np.nan)
-        # per sender: the receivers' indices and names, in the order of agents
-        self._others = [[(j, b) for j, b in enumerate(names) if j != i] for i in range(len(names))]
+        # per sender: the receivers' indices and names, in the order of agents, and whether the
+        # topology links them
+        n = len(names)
+        self._others = [[(j, b) for j, b in enumerate(names) if j != i] for i in range(n)]
+        self._links = [[linked(spec.topology, n, i, j) for j, _ in self._others[i]]
+                       for i in range(n)]
+        self._all_linked = spec.topology == "all"
         self._inbox: dict[str, list[tuple[float, int, float, object]]] = {a: [] for a in names}
         self._seq = 0
         self._stats = {a: dict.fromkeys(_STAT_KEYS, 0) for a in names}
         for s in self._stats.values():
             s["latency_sum"] = 0.0
             s["latency_max"] = 0.0
+
+    @classmethod
+    def for_scenario(cls, scenario, rng: np.random.Generator) -> Network:
+        """The network of ``scenario`` (a :class:`~dkcf_env.world.scenario.Scenario`): its
+        spec and agents, and its static obstacles as the occluders of ``occlusion``."""
+        arena = scenario.arena
+        obstacles = (*arena.boxes, *arena.cylinders)
+
+        def blocked(p: tuple[float, float], q: tuple[float, float]) -> bool:
+            return any(o.segment_distance(p, q) <= 0.0 for o in obstacles)
+
+        return cls(scenario.network, scenario.agents, rng, blocked=blocked)
 
     @property
     def spec(self) -> NetworkSpec:
@@ -165,21 +219,27 @@ class Network:
 
     def send(self, sender: str, payload: object, t: float) -> int:
         """Broadcast ``payload`` at time ``t`` (s) to every other agent; return the number of
-        copies queued (in range and not dropped). With a finite ``max_range`` the positions
-        of the sender and of every receiver must have been set."""
+        copies queued (linked, in range, not occluded and not dropped). With a finite
+        ``max_range`` or ``occlusion`` the positions of the sender and of every receiver must
+        have been set."""
         i = self._check_agent(sender, "sender")
         t = self._check_time(t)
         spec = self._spec
         others = self._others[i]
-        if spec.max_range < math.inf and others:
+        blocked = self._blocked
+        if (spec.max_range < math.inf or blocked is not None) and others:
             idx = [i, *(j for j, _ in others)]
             pos = self._pos[idx]
             missing = [self._agents[k] for k, p in zip(idx, pos) if np.isnan(p[0])]
             if missing:
                 raise ValueError(f"no position set for agent(s) {missing}; call update_positions")
             in_range = (np.hypot(*(pos[1:] - pos[0]).T) <= spec.max_range).tolist()
+            p0 = tuple(pos[0].tolist())
+            visible = (None if blocked is None else
+                       [not blocked(p0, tuple(p.tolist())) for p in pos[1:]])
         else:
-            in_range = None
+            in_range = visible = None
+        links = None if self._all_linked else self._links[i]
         u = self._rng.random((len(others), 2)).tolist()
         seq = self._seq
         self._seq += 1
@@ -188,8 +248,12 @@ class Network:
         queued = 0
         for k, (_, name) in enumerate(others):
             u_drop, u_lat = u[k]
-            if in_range is not None and not in_range[k]:
+            if links is not None and not links[k]:
+                st["no_link"] += 1
+            elif in_range is not None and not in_range[k]:
                 st["out_of_range"] += 1
+            elif visible is not None and not visible[k]:
+                st["occluded"] += 1
             elif u_drop < spec.drop_prob:
                 st["dropped"] += 1
             else:

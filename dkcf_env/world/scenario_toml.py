@@ -142,6 +142,8 @@ def _scalar(hint: Any, value: Any, path: str) -> str:
         return str(int(value))
     if hint is str:
         return _string(value)
+    if hint is bool:
+        return "true" if value else "false"
     raise TypeError(f"{path}: no TOML form for the field type {hint!r}")
 
 

@@ -10,6 +10,7 @@ import pytest
 from scipy.stats import binom, kstest
 
 from dkcf_env.world.network import Network, NetworkSpec
+from dkcf_env.world.scenario import get_scenario
 
 AB = ["a", "b"]
 
@@ -300,3 +301,67 @@ def test_time_types_give_the_same_schedule_and_errors():
         with pytest.raises(ValueError) as e:
             net.send("a", 1, bad)
         assert str(e.value) == f"t must be a finite number, got {bad!r}"
+
+
+# ----------------------------------------------------------------------------- topology, occlusion
+def _topology_net(topology="all", n=4, seed=3, **kw):
+    from dkcf_env.world.network import Network, NetworkSpec
+
+    spec = NetworkSpec(latency_mean=0.0, latency_jitter=0.0, drop_prob=0.3, topology=topology,
+                       **kw)
+    return Network(spec, [f"r{i}" for i in range(n)], np.random.default_rng(seed))
+
+
+@pytest.mark.parametrize(("topology", "expect"), [
+    ("all", {"r1", "r2", "r3"}), ("ring", {"r1", "r3"}), ("line", {"r1"})])
+def test_topology_decides_who_hears_whom(topology, expect):
+    from dkcf_env.world.network import NetworkSpec
+
+    spec = NetworkSpec(latency_mean=0.0, latency_jitter=0.0, drop_prob=0.0, topology=topology)
+    from dkcf_env.world.network import Network
+
+    net = Network(spec, ["r0", "r1", "r2", "r3"], np.random.default_rng(0))
+    net.send("r0", "m", 0.0)
+    got = {a for a in ("r1", "r2", "r3") if net.deliver(a, 0.0) == ["m"]}
+    assert got == expect
+    assert net.stats["r0"]["no_link"] == 3 - len(expect)
+
+
+def test_topology_never_shifts_the_random_draws_of_linked_pairs():
+    """The ring's links drop and delay exactly the copies the all-to-all network does."""
+    full, ring = _topology_net("all"), _topology_net("ring")
+    for k in range(200):
+        for net in (full, ring):
+            net.send("r0", k, float(k))
+    full_r1 = full.deliver("r1", 1e9)
+    assert ring.deliver("r1", 1e9) == full_r1 and 0 < len(full_r1) < 200
+    assert ring.deliver("r2", 1e9) == []
+
+
+def test_occlusion_blocks_links_behind_obstacles_and_they_come_back():
+    """Two robots either side of the paper's box 0: no copy gets through; once one has moved
+    into the open, the link is back (links appear and disappear as robots move)."""
+    from dkcf_env.world.network import Network
+
+    sc = get_scenario("paper").with_overrides({"network.occlusion": True,
+                                               "network.drop_prob": 0.0})
+    net = Network.for_scenario(sc, np.random.default_rng(0))
+    box = sc.arena.boxes[0]
+    cx, cy = box.center
+    net.update_positions({"robot_0": np.array([cx - 1.5, cy]), "robot_1": np.array([cx + 1.5, cy])})
+    assert net.send("robot_0", "m", 0.0) == 0
+    assert net.stats["robot_0"]["occluded"] == 1
+    net.update_positions({"robot_1": np.array([cx + 1.5, cy + 2.0])})
+    net.update_positions({"robot_0": np.array([cx - 1.5, cy + 2.0])})
+    assert net.send("robot_0", "m", 1.0) == 1
+    with pytest.raises(ValueError, match="for_scenario"):
+        Network(sc.network, sc.agents, np.random.default_rng(0))
+
+
+def test_bad_topology_is_named():
+    from dkcf_env.world.network import NetworkSpec
+
+    with pytest.raises(ValueError, match="NetworkSpec.topology"):
+        NetworkSpec(topology="star")
+    with pytest.raises(ValueError, match="NetworkSpec.occlusion"):
+        NetworkSpec(occlusion="yes")
