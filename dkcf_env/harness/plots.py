@@ -14,41 +14,46 @@ figure shows can be checked against the data it was given.
 
 from __future__ import annotations
 
+import math
 import os
-import re
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from matplotlib import patheffects
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Polygon, Rectangle
 from scipy.optimize import linear_sum_assignment
 
 from dkcf_env.harness.metrics import DEFAULT_THRESHOLD
+from dkcf_env.harness.plots_style import (
+    OBSTACLE_COLOR,
+    OBSTACLE_EDGE,
+    PALETTE,
+    ROBOT_PALETTE,
+    UNASSIGNED_COLOR,
+    WALL_COLOR,
+    natural_key,
+    new_figure,
+    object_colors,
+    robot_colors,
+    save_png,
+)
+from dkcf_env.harness.plots_sweep import metric_boxplot, metric_boxplot_figure, mota_boxplot
+
+__all__ = [
+    "PALETTE", "ROBOT_PALETTE", "UNASSIGNED_COLOR", "VIEWS", "assign_tracks", "error_over_time",
+    "error_over_time_figure", "metric_boxplot", "metric_boxplot_figure", "mota_boxplot",
+    "nearest_errors", "object_colors", "overlay_array", "overlay_figure", "position_errors",
+    "robot_colors", "save_png", "scene_frame", "scene_frame_figure", "tracks_vs_truth",
+    "tracks_vs_truth_figure", "world_to_pixel_fn",
+]  # fmt: skip
 
 VIEWS = ("local", "global")
-#: Colour cycle for objects (truth and the tracks assigned to them) and robots.
-PALETTE = (
-    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd",
-    "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf",
-)  # fmt: skip
-UNASSIGNED_COLOR = "#555555"
-
-
-def _new_figure(width_in: float, height_in: float, dpi: float) -> Figure:
-    fig = Figure(figsize=(width_in, height_in), dpi=dpi)
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def save_png(fig: Figure, path: str | os.PathLike, **kwargs: Any) -> Path:
-    """Write ``fig`` as PNG to exactly ``path`` (parent folders created) and return the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, format="png", **kwargs)
-    return path
+_new_figure = new_figure  # the old private names
+_natural_key = natural_key
 
 
 def _agents_views(recording, agents, views) -> list[tuple[str, str]]:
@@ -62,6 +67,9 @@ def _agents_views(recording, agents, views) -> list[tuple[str, str]]:
         )
     return pairs
 
+
+def _robot_color(recording) -> dict[str, str]:
+    return dict(zip(recording.agents, robot_colors(len(recording.agents))))
 
 # ---------------------------------------------------------------------------- assignment
 def _frame_slices(frames: np.ndarray, n_frames: int) -> np.ndarray:
@@ -165,43 +173,91 @@ def _track_polylines(log) -> list[tuple[int, np.ndarray]]:
 
 
 # ---------------------------------------------------------------------------- tracks vs truth
+def _draw_arena(ax, scenario: Mapping[str, Any]) -> bool:
+    """Walls, boxes and pillars of a scenario's plain data (``Recording.scenario``) as patches
+    under everything else; False (nothing drawn) when the data has no arena."""
+    arena = scenario.get("arena") if isinstance(scenario, Mapping) else None
+    if not isinstance(arena, Mapping) or "size" not in arena:
+        return False
+    w, h = (float(v) for v in arena["size"])
+    th = float(arena.get("wall_thickness", 0.1))
+    style = {"facecolor": WALL_COLOR, "edgecolor": "none", "zorder": 0.6}
+    for i, (x0, y0, dx, dy) in enumerate([
+        (-w / 2 - th, -h / 2 - th, w + 2 * th, th), (-w / 2 - th, h / 2, w + 2 * th, th),
+        (-w / 2 - th, -h / 2, th, h), (w / 2, -h / 2, th, h),
+    ]):  # fmt: skip
+        ax.add_patch(Rectangle((x0, y0), dx, dy, gid=f"wall:{i}", **style))
+    style = {"facecolor": OBSTACLE_COLOR, "edgecolor": OBSTACLE_EDGE, "lw": 0.8, "zorder": 0.6}
+    for i, box in enumerate(arena.get("boxes") or ()):
+        (cx, cy), (hx, hy), yaw = box["center"], box["half_size"], float(box.get("yaw", 0.0))
+        c, s = math.cos(yaw), math.sin(yaw)
+        corners = [(cx + c * a - s * b, cy + s * a + c * b)
+                   for a, b in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))]  # fmt: skip
+        ax.add_patch(Polygon(corners, closed=True, gid=f"obstacle:box:{i}", **style))
+    for i, cyl in enumerate(arena.get("cylinders") or ()):
+        ax.add_patch(Circle(tuple(cyl["center"]), float(cyl["radius"]),
+                            gid=f"obstacle:cylinder:{i}", **style))  # fmt: skip
+    return True  # the patches count in the autoscaled limits, with every line
+
+
 def tracks_vs_truth_figure(
     recording,
     agents: Sequence[str] | None = None,
     views: Sequence[str] = VIEWS,
     gate: float = DEFAULT_THRESHOLD,
-    show_robots: bool = False,
+    show_robots: bool = True,
     dpi: float = 100,
 ) -> Figure:
     """Estimated tracks (dashed) vs ground truth (solid) in the world/map frame (paper Fig. 1).
 
     One panel per (robot, view) present in the recording (rows: robots, columns: views; the
-    panels of the figure's visible axes come in that order): one solid line per object over the
-    whole episode, one dashed line per track id (coloured like the object it was assigned to
-    most often, grey if never), and, with ``show_robots``, the robot's true path dotted.
+    panels of the figure's visible axes come in that order), every panel on the same x and y
+    scale, in metres: the arena's walls and obstacles (from ``recording.scenario``, when it
+    has them) at the bottom, then, with ``show_robots``, the panel robot's true path dotted in
+    its colour, one solid line per object over the whole episode, and on top one dashed line
+    per track id (coloured like the object it was assigned to most often, grey if never).
+    Every panel has a legend (objects, track style, robot path, obstacles).
     """
     pairs = _agents_views(recording, agents, views)
     row_of = {a: i for i, a in enumerate(dict.fromkeys(a for a, _ in pairs))}
     col_of = {v: j for j, v in enumerate(v for v in views if any(v == w for _, w in pairs))}
-    fig = _new_figure(5.0 * len(col_of), 4.5 * len(row_of), dpi)
+    fig = new_figure(6.2 * len(col_of), 4.5 * len(row_of), dpi)
     axes = fig.subplots(len(row_of), len(col_of), squeeze=False, sharex=True, sharey=True)
     for ax in axes.flat:  # a panel without tracks stays hidden
         ax.set_visible(False)
+    obj_color = object_colors(len(recording.object_ids))
+    rob_color = _robot_color(recording)
     for agent, view in pairs:
         ax = axes[row_of[agent], col_of[view]]
         ax.set_visible(True)
-        for m, oid in enumerate(recording.object_ids.tolist()):
-            xy = recording.object_pos[:, m]
-            ax.plot(xy[:, 0], xy[:, 1], "-", lw=2.0, alpha=0.6,
-                    color=PALETTE[m % len(PALETTE)], gid=f"truth:{oid}")  # fmt: skip
-        owner = _majority_object(recording, agent, view, gate)
-        for tid, xy in _track_polylines(recording.tracks[(agent, view)]):
-            m = owner.get(tid)
-            color = UNASSIGNED_COLOR if m is None else PALETTE[m % len(PALETTE)]
-            ax.plot(xy[:, 0], xy[:, 1], "--", lw=1.2, color=color, gid=f"track:{tid}")
+        has_arena = _draw_arena(ax, recording.scenario)
+        handles = []
         if show_robots:
             xy = recording.true_pose[:, recording.agent_index(agent), :2]
-            ax.plot(xy[:, 0], xy[:, 1], ":", lw=1.0, color="k", gid=f"robot:{agent}")
+            (h,) = ax.plot(xy[:, 0], xy[:, 1], ":", lw=1.4, color=rob_color[agent], zorder=1.0,
+                           gid=f"robot:{agent}", label=f"{agent} path (true)")  # fmt: skip
+            handles.append(h)
+        for m, oid in enumerate(recording.object_ids.tolist()):
+            xy = recording.object_pos[:, m]
+            (h,) = ax.plot(xy[:, 0], xy[:, 1], "-", lw=2.0, alpha=0.6, color=obj_color[m],
+                           zorder=2.0, gid=f"truth:{oid}", label=f"object {oid}")  # fmt: skip
+            handles.append(h)
+        owner = _majority_object(recording, agent, view, gate)
+        unassigned = False
+        for tid, xy in _track_polylines(recording.tracks[(agent, view)]):
+            m = owner.get(tid)
+            unassigned |= m is None
+            color = UNASSIGNED_COLOR if m is None else obj_color[m]
+            ax.plot(xy[:, 0], xy[:, 1], "--", lw=1.2, color=color, zorder=3.0, gid=f"track:{tid}")
+        handles.append(Line2D([], [], ls="--", lw=1.2, color="k", label="track (object colour)"))
+        if unassigned:
+            handles.append(Line2D([], [], ls="--", lw=1.2, color=UNASSIGNED_COLOR,
+                                  label="track, no object"))  # fmt: skip
+        if has_arena:
+            handles.append(Rectangle((0, 0), 1, 1, facecolor=OBSTACLE_COLOR,
+                                     edgecolor=OBSTACLE_EDGE, label="obstacle / wall"))  # fmt: skip
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7,
+                  borderaxespad=0.0, frameon=False)  # fmt: skip
         ax.set_title(f"{agent} ({view})")
         ax.set_aspect("equal", adjustable="box")
         ax.grid(True, alpha=0.3)
@@ -212,6 +268,7 @@ def tracks_vs_truth_figure(
     fig.suptitle(
         f"{recording.variant}, seed {recording.seed}: tracks (dashed) vs ground truth (solid)"
     )
+    fig.subplots_adjust(left=0.07, right=0.84, wspace=0.5, bottom=0.08, top=0.9)
     return fig
 
 
@@ -231,120 +288,34 @@ def error_over_time_figure(
 ) -> Figure:
     """Position error over time per object (paper Fig. 2): one panel per (robot, view).
 
-    One line per object (:func:`position_errors`); gaps where no track is assigned.
+    One line per object (:func:`position_errors`), coloured as in :func:`tracks_vs_truth`;
+    gaps where no track is assigned. The panels share their time and error axes, and each
+    has a legend naming the objects.
     """
     pairs = _agents_views(recording, agents, views)
-    fig = _new_figure(8.0, 2.4 * len(pairs) + 0.6, dpi)
-    axes = fig.subplots(len(pairs), 1, squeeze=False, sharex=True)[:, 0]
+    fig = new_figure(9.2, 2.4 * len(pairs) + 0.6, dpi)
+    axes = fig.subplots(len(pairs), 1, squeeze=False, sharex=True, sharey=True)[:, 0]
+    obj_color = object_colors(len(recording.object_ids))
     for ax, (agent, view) in zip(axes, pairs):
         err = position_errors(recording, agent, view, method=method, gate=gate)
         for m, oid in enumerate(recording.object_ids.tolist()):
-            ax.plot(recording.t, err[:, m], lw=1.0, color=PALETTE[m % len(PALETTE)],
+            ax.plot(recording.t, err[:, m], lw=1.0, color=obj_color[m],
                     label=f"object {oid}", gid=f"error:{oid}")  # fmt: skip
         ax.set_ylabel("error (m)")
         ax.set_title(f"{agent} ({view})", fontsize=10)
         ax.grid(True, alpha=0.3)
-        ax.set_ylim(bottom=0.0)
-    axes[0].legend(loc="upper right", fontsize=8, ncol=min(4, max(1, len(recording.object_ids))))
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False,
+                  borderaxespad=0.0)  # fmt: skip
+    axes[0].set_ylim(bottom=0.0)
     axes[-1].set_xlabel("time (s)")
     fig.suptitle(f"{recording.variant}, seed {recording.seed}: position error ({method} track)")
+    fig.subplots_adjust(left=0.09, right=0.84)
     return fig
 
 
 def error_over_time(recording, path: str | os.PathLike, **kwargs: Any) -> Path:
     """Write :func:`error_over_time_figure` as PNG to ``path``; returns ``path``."""
     return save_png(error_over_time_figure(recording, **kwargs), path)
-
-
-# ---------------------------------------------------------------------------- box plots
-def _as_rows(rows: Any) -> list[Mapping[str, Any]]:
-    if hasattr(rows, "to_dict"):  # a pandas DataFrame
-        rows = rows.to_dict("records")
-    return list(rows)
-
-
-def metric_boxplot_figure(
-    rows: Any,
-    metric: str = "mota",
-    variants: Sequence[str] | None = None,
-    views: Sequence[str] = VIEWS,
-    title: str | None = None,
-    dpi: float = 100,
-) -> Figure:
-    """Box plots of ``metric`` over trials (paper Fig. 3): one panel per variant, side by side.
-
-    ``rows`` are ``trials.csv`` rows (dicts with variant, robot, view and the metric; a pandas
-    DataFrame works too). Each panel has one box per (robot, view), over the finite values.
-    ``variants`` fixes the panel order (default sorted).
-    """
-    rows = _as_rows(rows)
-    if not rows:
-        raise ValueError("metric_boxplot: no rows")
-    for i, r in enumerate(rows):
-        for key in ("variant", "robot", "view"):
-            if key not in r:
-                raise ValueError(f"metric_boxplot: row {i} has no {key!r}")
-    present = {r["variant"] for r in rows}
-    order = [v for v in (variants or sorted(present)) if v in present]
-    if not order:
-        raise ValueError(f"metric_boxplot: none of the variants {list(variants)} is in the rows")
-    robots = sorted({r["robot"] for r in rows}, key=_natural_key)
-    views = [v for v in views if any(r["view"] == v for r in rows)]
-    groups = [(robot, view) for robot in robots for view in views]
-
-    fig = _new_figure(max(4.0, 1.0 + 0.9 * len(groups)) * len(order), 4.5, dpi)
-    axes = fig.subplots(1, len(order), squeeze=False, sharey=True)[0]
-    for ax, variant in zip(axes, order):
-        data, labels, colors = [], [], []
-        for gi, (robot, view) in enumerate(groups):
-            vals = np.array(
-                [_as_float(r.get(metric)) for r in rows
-                 if r["variant"] == variant and r["robot"] == robot and r["view"] == view],
-                dtype=float,
-            )  # fmt: skip
-            data.append(vals[np.isfinite(vals)])
-            labels.append(f"{robot}\n{view}")
-            colors.append(PALETTE[robots.index(robot) % len(PALETTE)])
-        keep = [i for i, d in enumerate(data) if len(d)]
-        if keep:
-            bp = ax.boxplot(
-                [data[i] for i in keep], positions=[i + 1 for i in keep],
-                tick_labels=[labels[i] for i in keep], patch_artist=True, widths=0.6,
-            )  # fmt: skip
-            for i, box, med in zip(keep, bp["boxes"], bp["medians"]):
-                robot, view = groups[i]
-                box.set_facecolor(colors[i])
-                box.set_alpha(0.35 if view != "local" else 0.6)
-                box.set_gid(f"box:{variant}:{robot}:{view}")
-                med.set_gid(f"median:{variant}:{robot}:{view}")
-                med.set_color("k")
-        ax.set_xlim(0.3, len(groups) + 0.7)
-        ax.set_title(variant)
-        ax.grid(True, axis="y", alpha=0.3)
-    axes[0].set_ylabel(metric.upper())
-    fig.suptitle(title or f"{metric.upper()} over trials")
-    fig.tight_layout()
-    return fig
-
-
-def _as_float(value: Any) -> float:
-    if value is None or value == "":
-        return float("nan")
-    return float(value)
-
-
-def _natural_key(text: str) -> tuple:
-    return tuple(int(s) if s.isdigit() else s for s in re.split(r"(\d+)", str(text)))
-
-
-def metric_boxplot(rows: Any, path: str | os.PathLike, **kwargs: Any) -> Path:
-    """Write :func:`metric_boxplot_figure` as PNG to ``path``; returns ``path``."""
-    return save_png(metric_boxplot_figure(rows, **kwargs), path)
-
-
-def mota_boxplot(rows: Any, path: str | os.PathLike, **kwargs: Any) -> Path:
-    """MOTA box plots per variant and robot (paper Fig. 3) as PNG at ``path``."""
-    return metric_boxplot(rows, path, metric="mota", **kwargs)
 
 
 # ---------------------------------------------------------------------------- scene overlay
@@ -387,6 +358,9 @@ def overlay_figure(
     robots: Mapping[str, np.ndarray] | None = None,
     sigma: float = 2.0,
     dpi: float = 100,
+    time: float | None = None,
+    scale_bar: bool = True,
+    legend: bool = True,
 ) -> Figure:
     """A top-down frame with truth and tracks drawn on it, at the frame's exact pixel size.
 
@@ -398,21 +372,29 @@ def overlay_figure(
         objects: (M, 2) true object positions (world), drawn as open white circles outlined
             in black (visible on light and dark floors).
         robots: ``{agent: (3,) [x, y, yaw]}`` true poses, drawn as a dot and a heading stick.
+        time: the frame's time (s), written in the top-left corner (None: not written).
+        scale_bar: a bar of a round length in metres in the bottom-left corner.
+        legend: a legend of the robots' colours and the truth marker, bottom right.
+
+    Robots take :func:`robot_colors` in the order of ``robots`` then ``tracks`` (never red,
+    the colour of the scene's objects).
     """
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] not in (3, 4) or rgb.shape[0] < 2 or rgb.shape[1] < 2:
         raise ValueError(f"overlay: rgb must be an (H, W, 3|4) image, got shape {rgb.shape}")
     to_px = world_to_pixel_fn(world_to_pixel)
     H, W = rgb.shape[:2]
-    fig = _new_figure(W / dpi, H / dpi, dpi)
+    fig = new_figure(W / dpi, H / dpi, dpi)
     ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
     ax.imshow(rgb, interpolation="nearest", origin="upper")
     ax.set_xlim(-0.5, W - 0.5)
     ax.set_ylim(H - 0.5, -0.5)
     ax.set_axis_off()
     agent_names = list(dict.fromkeys([*(robots or {}), *tracks]))
-    color = {a: PALETTE[(i + 3) % len(PALETTE)] for i, a in enumerate(agent_names)}
+    color = dict(zip(agent_names, robot_colors(len(agent_names))))
     marker_size = max(4.0, min(H, W) / 60)
+    font = max(5.0, min(H, W) / 60)  # points
+    halo = [patheffects.withStroke(linewidth=2.5, foreground="k")]
     if objects is not None and len(objects):
         uv = to_px(np.asarray(objects, float).reshape(-1, 2))
         (ring,) = ax.plot(uv[:, 0], uv[:, 1], "o", mfc="none", mec="w", mew=1.5,
@@ -436,7 +418,39 @@ def overlay_figure(
         for tid, mean, cov in zip(np.asarray(ts.ids).tolist(), x[:, [0, 2]], P):
             e = to_px(_ellipse(mean, cov, sigma))
             ax.plot(e[:, 0], e[:, 1], "-", color=color[agent], lw=1, gid=f"ellipse:{agent}:{tid}")
+    pad = 0.03 * min(H, W)
+    if time is not None:
+        ax.text(pad, pad, f"t = {time:.1f} s", color="w", fontsize=font * 1.2, ha="left",
+                va="top", path_effects=halo, gid="timestamp")  # fmt: skip
+    if scale_bar:
+        _scale_bar(ax, to_px, W, H, pad, font, halo)
+    if legend and agent_names:
+        handles = [Line2D([], [], color=color[a], marker="x", mew=2, ms=marker_size, lw=1,
+                          label=f"{a} (tracks, {sigma:g}\u03c3)") for a in agent_names]
+        if objects is not None and len(objects):
+            handles.append(Line2D([], [], ls="none", marker="o", mfc="none", mec="k", mew=1.5,
+                                  ms=marker_size * 1.2, label="object (truth)"))
+        leg = ax.legend(handles=handles, loc="lower right", fontsize=font, framealpha=0.75,
+                        borderaxespad=0.4, handlelength=1.5)
+        leg.set_gid("legend")
     return fig
+
+
+def _scale_bar(ax, to_px, W: int, H: int, pad: float, font: float, halo) -> None:
+    """A bar of 1, 2 or 5 x 10^k metres (at most a fifth of the width), bottom left."""
+    uv = to_px(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]))
+    px_per_m = float(np.mean(np.linalg.norm(uv[1:] - uv[0], axis=1)))
+    if not (math.isfinite(px_per_m) and px_per_m > 0):
+        return
+    top = 0.2 * W / px_per_m
+    k = math.floor(math.log10(top))
+    length = max(m * 10.0**k for m in (1, 2, 5) if m * 10.0**k <= top)
+    x0, y0 = pad, H - 1 - pad
+    (bar,) = ax.plot([x0, x0 + length * px_per_m], [y0, y0], "-", color="w", lw=max(2.0, H / 200),
+                     solid_capstyle="butt", gid=f"scale_bar:{length:g}")  # fmt: skip
+    bar.set_path_effects([patheffects.withStroke(linewidth=max(2.0, H / 200) + 2, foreground="k")])
+    ax.text(x0 + 0.5 * length * px_per_m, y0 - 0.01 * H, f"{length:g} m", color="w",
+            fontsize=font, ha="center", va="bottom", path_effects=halo)  # fmt: skip
 
 
 def overlay_array(rgb: np.ndarray, world_to_pixel: WorldToPixel, tracks, **kwargs) -> np.ndarray:
@@ -467,6 +481,7 @@ def scene_frame_figure(
         a: recording.tracks[(a, view)].at(frame) for a in agents if (a, view) in recording.tracks
     }
     robots = {a: recording.true_pose[frame, i] for a, i in idx.items()}
+    kwargs.setdefault("time", float(recording.t[frame]))
     return overlay_figure(
         rgb, world_to_pixel, tracks, objects=recording.object_pos[frame], robots=robots, **kwargs
     )

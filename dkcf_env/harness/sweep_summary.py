@@ -1,18 +1,27 @@
 """A sweep's summary: statistics over seeds, the paper's Table I as Markdown, and the assembly
 of every output (``trials.csv``, ``summary.md``, box plots) from the trial files.
+
+A sweep of several configurations (scenario and/or agent override sets) also gets a
+comparison of the configurations (means with 95% t intervals over seeds, and differences to the
+first configuration paired by seed), box plots named by the swept values, and, when one path is
+swept over numbers, a line plot of each summary metric against it. A sweep of one
+configuration gets exactly the outputs it always had.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from dkcf_env.harness.sweep_stats import CI_LEVEL, MeanCI, paired_difference, per_seed
 from dkcf_env.harness.sweep_store import (
     TRIALS_DIR,
     load_records,
@@ -23,6 +32,9 @@ from dkcf_env.harness.sweep_store import (
     write_text_atomic,
 )
 from dkcf_env.harness.sweep_trials import AGENT_OVERRIDES_COLUMN, Trial
+
+#: Metrics of the comparison across configurations (those in the rows, then the summary's).
+COMPARE_METRICS = ("mota", "idf1", "gospa")
 
 
 @dataclass(frozen=True)
@@ -61,12 +73,71 @@ def _groups(rows: Sequence[dict]) -> list[tuple[tuple[str, ...], list[dict]]]:
     plus the agent overrides as a third item for rows that have some."""
     out: dict[tuple[str, ...], list[dict]] = {}
     for r in rows:
-        key = (r["scenario"], r["overrides"])
-        if r.get(AGENT_OVERRIDES_COLUMN, "{}") != "{}":
-            key += (r[AGENT_OVERRIDES_COLUMN],)
-        out.setdefault(key, []).append(r)
+        out.setdefault(_config_key(r), []).append(r)
     # the order of trials.csv: by agent overrides after the overrides ("{}" when none)
     return sorted(out.items(), key=lambda kv: (*kv[0][:2], kv[0][2] if len(kv[0]) > 2 else "{}"))
+
+
+def _config_key(row: dict) -> tuple[str, ...]:
+    key = (row["scenario"], row["overrides"])
+    if row.get(AGENT_OVERRIDES_COLUMN, "{}") != "{}":
+        key += (row[AGENT_OVERRIDES_COLUMN],)
+    return key
+
+
+def _config_values(key: tuple[str, ...]) -> dict:
+    """``{"scenario": name, path: value, ...}`` of a configuration (scenario and agent paths)."""
+    out = {"scenario": key[0], **json.loads(key[1])}
+    if len(key) > 2:
+        out.update(json.loads(key[2]))
+    return out
+
+
+def _value_text(value) -> str:
+    return value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
+
+
+def config_labels(keys: Sequence[tuple[str, ...]]) -> list[str]:
+    """Readable names of configurations: ``path=value`` of every path whose value differs
+    between them (``scenario=<name>`` first when the scenario does; ``path=default`` where a
+    configuration leaves the path alone), joined by ", "."""
+    vals = [_config_values(k) for k in keys]
+    paths = sorted(set().union(*vals), key=lambda p: (p != "scenario", p))
+    varying = [p for p in paths if len({json.dumps(v.get(p)) + str(p in v) for v in vals}) > 1]
+    labels = [", ".join(f"{p}={_value_text(v[p]) if p in v else 'default'}" for p in varying)
+              for v in vals]  # fmt: skip
+    return [lab or f"configuration {i + 1}" for i, lab in enumerate(labels)]
+
+
+def swept_number(keys: Sequence[tuple[str, ...]]) -> tuple[str, list[float]] | None:
+    """``(path, value of each configuration)`` when exactly one path differs between the
+    configurations and every one sets it to a number; None otherwise."""
+    if len(keys) < 2:
+        return None
+    vals = [_config_values(k) for k in keys]
+    paths = set().union(*vals)
+    varying = [p for p in paths if len({json.dumps(v.get(p)) + str(p in v) for v in vals}) > 1]
+    if len(varying) != 1 or varying[0] == "scenario":
+        return None
+    xs = [v.get(varying[0]) for v in vals]
+    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+               for x in xs):  # fmt: skip
+        return None
+    return varying[0], [float(x) for x in xs]
+
+
+def file_slugs(labels: Sequence[str]) -> list[str]:
+    """File-name parts of configuration labels: ``path_value`` pieces joined by ``__``, other
+    characters than letters, digits and ``._+-`` as ``_``; a slug longer than 80 characters, or
+    one that two labels share, gets the first 8 hex digits of its label's SHA-256."""
+    slugs = [re.sub(r"[^A-Za-z0-9._+-]+", "_", lab.replace(", ", "__").replace("=", "_"))
+             for lab in labels]  # fmt: skip
+    out = []
+    for lab, slug in zip(labels, slugs):
+        if len(slug) > 80 or slugs.count(slug) > 1:
+            slug = slug[:72].rstrip("_") + "_" + hashlib.sha256(lab.encode()).hexdigest()[:8]
+        out.append(slug)
+    return out
 
 
 def summary_stats(
@@ -142,6 +213,11 @@ def summary_markdown(
                                 f"| *{_fmt(s.mean - base.mean, sign=True)}* | --- | --- | --- | |"
                             )
             lines.append("")
+    groups = _groups(rows)
+    if len(groups) > 1:
+        present_metrics = [m for m in dict.fromkeys([*COMPARE_METRICS, *metrics])
+                           if any(m in r for r in rows)]  # fmt: skip
+        lines += comparison_markdown(groups, present_metrics, order)
     if failed:
         lines.append("## Failed trials")
         lines.append("")
@@ -150,6 +226,78 @@ def summary_markdown(
             lines.append(f"- `{rec['trial_id']}`: {err[0] if err else 'unknown error'}")
         lines.append("")
     return "\n".join(lines)
+
+
+def _ci_text(s: MeanCI, sign: bool = False) -> str:
+    if s.n < 2 or not (math.isfinite(s.lo) and math.isfinite(s.hi)):
+        return "n/a"
+    return f"[{_fmt(s.lo, sign=sign)}, {_fmt(s.hi, sign=sign)}]"
+
+
+def comparison_markdown(
+    groups: Sequence[tuple[tuple[str, ...], list[dict]]],
+    metrics: Sequence[str],
+    variants: Sequence[str],
+) -> list[str]:
+    """Lines of the "Comparison across configurations" section of ``summary.md``.
+
+    ``groups`` are ``(configuration key, rows)`` in ``trials.csv`` order (the first is the
+    baseline). Per metric, robot, view and variant: each configuration's mean with its 95% t
+    interval over seeds (n - 1 degrees of freedom; n counts finite values), and for every
+    configuration after the first the mean of its per-seed differences to the first one
+    (paired by seed: seeds both ran with a finite value) with that mean's t interval.
+    """
+    keys = [k for k, _ in groups]
+    labels = config_labels(keys)
+    level = f"{round(100 * CI_LEVEL)}%"
+    lines = ["## Comparison across configurations", ""]
+    lines.append("Configurations (C1 is the baseline of the paired differences):")
+    lines.append("")
+    for i, (key, grows) in enumerate(groups):
+        agents = f", agent overrides `{key[2]}`" if len(key) > 2 else ""
+        lines.append(f"- C{i + 1}: `{labels[i]}` (scenario `{key[0]}`, overrides `{key[1]}`"
+                     f"{agents}; {len({r['seed'] for r in grows})} seeds)")  # fmt: skip
+    lines.append("")
+    lines.append(f"{level} CI: t interval of the mean over seeds. &Delta; vs C1: mean over the "
+                 "seeds both configurations ran of the per-seed difference to C1 (paired by "
+                 f"seed), with its {level} t interval; pairs counts those seeds.")  # fmt: skip
+    lines.append("")
+    robots = sorted({r["robot"] for _, g in groups for r in g}, key=natural_key)
+    views = sorted({r["view"] for _, g in groups for r in g}, key=view_key)
+    for metric in metrics:
+        by: dict[tuple, list[tuple[int, float]]] = {}
+        for ci, (_, grows) in enumerate(groups):
+            for r in grows:
+                by.setdefault((ci, r["robot"], r["view"], r["variant"]), []).append(
+                    (r["seed"], r.get(metric)))
+        lines.append(f"### {metric.upper()} across configurations")
+        lines.append("")
+        lines.append(f"| Variant (View) | Configuration | Mean | {level} CI | n "
+                     f"| &Delta; vs C1 | {level} CI (&Delta;) | pairs |")  # fmt: skip
+        lines.append("|---|---|---:|---|---:|---:|---|---:|")
+        for robot in robots:
+            lines.append(f"| ***{robot}*** | | | | | | | |")
+            for view in views:
+                for var in variants:
+                    base = by.get((0, robot, view, var))
+                    for ci in range(len(groups)):
+                        vals = by.get((ci, robot, view, var))
+                        if vals is None:
+                            continue
+                        s = MeanCI.of(v for _, v in vals)
+                        cells = f"| {_fmt(s.mean)} | {_ci_text(s)} | {s.n} "
+                        if ci == 0:
+                            cells += "| --- | --- | |"
+                        elif base is None:
+                            cells += "| n/a | n/a | 0 |"
+                        else:
+                            d = paired_difference(per_seed(vals), per_seed(base))
+                            cells += (f"| *{_fmt(d.mean, sign=True)}* | {_ci_text(d, sign=True)} "
+                                      f"| {d.n} |")  # fmt: skip
+                        lines.append(f"| {var} ({view.capitalize()}) | C{ci + 1}: {labels[ci]} "
+                                     + cells)  # fmt: skip
+        lines.append("")
+    return lines
 
 
 # ---------------------------------------------------------------------------- assembly
@@ -166,7 +314,7 @@ class SweepResult:
         rows: ``trials.csv`` rows (dicts) of the finished trials, canonical order.
         n_run: trials executed by this call; n_skipped: trials found finished on disk.
         csv_path, summary_path: the written ``trials.csv`` and ``summary.md``.
-        plot_paths: the box-plot PNGs written.
+        plot_paths: the PNGs written (box plots; for a sweep of one number, line plots).
     """
 
     out_dir: Path
@@ -210,10 +358,13 @@ def assemble(
     summary_metrics: Sequence[str] = ("mota",),
     plots: bool = True,
 ) -> tuple[dict, list, Path, Path, tuple[Path, ...]]:
-    """(Re)build ``trials.csv``, ``summary.md`` and the box plots from the trial files.
+    """(Re)build ``trials.csv``, ``summary.md`` and the figures from the trial files.
 
-    ``trials`` restricts the outputs to those trials (default: every file in ``out_dir``).
-    Returns ``(records, rows, csv_path, summary_path, plot_paths)``.
+    Figures, per summary metric: one box plot per configuration (``<metric>_boxplot.png`` for
+    a sweep of one configuration, else ``<metric>_boxplot_<swept values>.png``), and, when one
+    path is swept over numbers, ``<metric>_vs_<path>.png`` (the mean against the value, with
+    95% bands). ``trials`` restricts the outputs to those trials (default: every file in
+    ``out_dir``). Returns ``(records, rows, csv_path, summary_path, plot_paths)``.
     """
     out_dir = Path(out_dir)
     records = load_records(out_dir, trials)
@@ -226,21 +377,39 @@ def assemble(
     )
     plot_paths: list[Path] = []
     if plots and rows:
-        from dkcf_env.harness import plots as _plots
-
-        groups = _groups(rows)
-        for metric in summary_metrics:
-            for key, grows in groups:
-                suffix = ""
-                if len(groups) > 1:
-                    suffix = "_" + hashlib.sha256("|".join(key).encode()).hexdigest()[:8]
-                path = out_dir / f"{metric}_boxplot{suffix}.png"
-                title = f"{metric.upper()} over {len({r['seed'] for r in grows})} seeds, "
-                title += f"scenario {key[0]}" + (f", overrides {key[1]}" if key[1] != "{}" else "")
-                title += f", agent overrides {key[2]}" if len(key) > 2 else ""
-                plot_paths.append(
-                    _plots.metric_boxplot(
-                        grows, path, metric=metric, variants=variants, title=title
-                    )
-                )
+        plot_paths = _write_plots(out_dir, rows, summary_metrics, variants)
     return records, rows, csv_path, summary_path, tuple(plot_paths)
+
+
+def _write_plots(out_dir: Path, rows, metrics, variants) -> list[Path]:
+    from dkcf_env.harness import plots_sweep
+
+    groups = _groups(rows)
+    keys = [k for k, _ in groups]
+    labels = config_labels(keys)
+    slugs = file_slugs(labels)
+    swept = swept_number(keys)
+    paths: list[Path] = []
+    for metric in metrics:
+        for i, (key, grows) in enumerate(groups):
+            n_seeds = len({r["seed"] for r in grows})
+            if len(groups) > 1:
+                path = out_dir / f"{metric}_boxplot_{slugs[i]}.png"
+                title = f"{metric.upper()} over {n_seeds} seeds, {labels[i]}"
+            else:
+                path = out_dir / f"{metric}_boxplot.png"
+                title = f"{metric.upper()} over {n_seeds} seeds, scenario {key[0]}"
+                title += f", overrides {key[1]}" if key[1] != "{}" else ""
+                title += f", agent overrides {key[2]}" if len(key) > 2 else ""
+            paths.append(plots_sweep.metric_boxplot(grows, path, metric=metric,
+                                                    variants=variants, title=title))
+        if swept is not None and any(metric in r for r in rows):
+            name, xs = swept
+            x_of = dict(zip(keys, xs))
+            paths.append(plots_sweep.metric_line(
+                rows, out_dir / f"{metric}_vs_{file_slugs([name])[0]}.png",
+                lambda r: x_of[_config_key(r)], metric=metric, variants=variants, xlabel=name,
+                title=f"{metric.upper()} against {name} (mean over seeds, "
+                      f"{round(100 * CI_LEVEL)}% t interval)",
+            ))  # fmt: skip
+    return paths

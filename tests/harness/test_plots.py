@@ -148,7 +148,7 @@ def test_tracks_vs_truth_png(rec, tmp_path):
     path = plots.tracks_vs_truth(rec, tmp_path / "sub" / "tracks.png", dpi=50)
     assert path == tmp_path / "sub" / "tracks.png"
     img = read_png(path)
-    assert img.shape[:2] == (2 * 4.5 * 50, 2 * 5.0 * 50)  # rows x cols of 5 x 4.5 in panels
+    assert img.shape[:2] == (2 * 4.5 * 50, 2 * 6.2 * 50)  # rows x cols of 6.2 x 4.5 in panels
 
 
 def test_unknown_agent_raises(rec):
@@ -245,7 +245,7 @@ def test_error_over_time_lines_are_the_errors(rec, tmp_path):
             assert np.nanmean(err) < 0.2
     path = plots.error_over_time(rec, tmp_path / "err.png", dpi=60)
     img = read_png(path)
-    assert img.shape[:2] == (round((2.4 * 4 + 0.6) * 60), 8 * 60)
+    assert img.shape[:2] == (round((2.4 * 4 + 0.6) * 60), round(9.2 * 60))
 
 
 # ----------------------------------------------------------------------------- box plots
@@ -374,3 +374,112 @@ def test_figures_from_a_saved_and_loaded_recording_are_identical(rec, tmp_path):
     a = plots.tracks_vs_truth(rec, tmp_path / "a.png")
     b = plots.tracks_vs_truth(loaded, tmp_path / "b.png")
     np.testing.assert_array_equal(iio.imread(a), iio.imread(b))
+
+
+# ----------------------------------------------------------------------------- paper-figure style
+def _legend_labels(ax) -> list[str]:
+    leg = ax.get_legend()
+    assert leg is not None, f"panel {ax.get_title()!r} has no legend"
+    return [t.get_text() for t in leg.get_texts()]
+
+
+def test_tracks_vs_truth_panels_have_legends_shared_scales_and_the_arena_below(rec):
+    scen = {"arena": {"size": (12.0, 10.0), "wall_thickness": 0.1,
+                      "boxes": [{"center": (-2.0, 2.0), "half_size": (0.6, 0.4), "yaw": 0.3}],
+                      "cylinders": [{"center": (3.0, 3.0), "radius": 0.35}]}}  # fmt: skip
+    with_arena = make_recording()
+    with_arena.scenario = scen
+    fig = plots.tracks_vs_truth_figure(with_arena)
+    axes = [ax for ax in fig.axes if ax.get_visible()]
+    assert len({ax.get_xlim() for ax in axes}) == 1 and len({ax.get_ylim() for ax in axes}) == 1
+    colours = plots.robot_colors(2)
+    for ax, (agent, _) in zip(axes, itertools.product(with_arena.agents, VIEWS)):
+        labels = _legend_labels(ax)
+        assert [f"object {oid}" for oid in with_arena.object_ids] == [
+            lab for lab in labels if lab.startswith("object ")]
+        assert f"{agent} path (true)" in labels and "obstacle / wall" in labels
+        patches = {p.get_gid().split(":")[0] + ":" + p.get_gid().split(":")[1] for p in ax.patches}
+        assert patches == {"wall:0", "wall:1", "wall:2", "wall:3", "obstacle:box",
+                           "obstacle:cylinder"}  # fmt: skip
+        kinds = lines_by_kind(ax)
+        (robot,) = kinds["robot"]
+        assert robot.get_color() == colours[with_arena.agent_index(agent)]
+        # walls and obstacles under the robot path, under the truth, under the tracks
+        z_patch = max(p.get_zorder() for p in ax.patches)
+        assert z_patch < robot.get_zorder() < min(ln.get_zorder() for ln in kinds["truth"])
+        assert max(ln.get_zorder() for ln in kinds["truth"]) < min(
+            ln.get_zorder() for ln in kinds["track"])
+        # the whole arena is inside the limits (x from -6.1 to 6.1)
+        assert ax.get_xlim()[0] <= -6.1 and ax.get_xlim()[1] >= 6.1
+    # without an arena in the recording: no patches, legend still there
+    fig = plots.tracks_vs_truth_figure(rec, show_robots=False)
+    ax = fig.axes[0]
+    assert not ax.patches and "obstacle / wall" not in _legend_labels(ax)
+
+
+def test_error_over_time_every_panel_has_a_legend_and_one_y_scale(rec):
+    fig = plots.error_over_time_figure(rec)
+    assert len({ax.get_ylim() for ax in fig.axes}) == 1
+    assert fig.axes[0].get_ylim()[0] == 0.0
+    for ax in fig.axes:
+        assert _legend_labels(ax) == [f"object {oid}" for oid in rec.object_ids]
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 9, 23])
+def test_palettes_are_distinct_for_any_team_size(n):
+    robots, objects = plots.robot_colors(n), plots.object_colors(n)
+    assert len(robots) == len(set(robots)) == n and len(objects) == len(set(objects)) == n
+    assert not set(robots) & set(objects)  # no robot ever takes an object's colour
+    assert plots.robot_colors(n + 3)[:n] == robots  # a larger team keeps the smaller's colours
+
+
+def _team_recording(n_robots: int) -> Recording:
+    base = make_recording(T=40)
+    agents = [f"robot_{i}" for i in range(n_robots)]
+    T = len(base.t)
+    tracks = {(a, v): base.tracks[("robot_0", v)] for a in agents for v in VIEWS}
+    pose = np.zeros((T, n_robots, 3))
+    pose[:, :, 0] = np.linspace(-4, 4, n_robots)
+    return Recording(
+        scenario_name="synthetic", variant="dkcf", seed=0, dt=base.dt, agents=agents, t=base.t,
+        object_ids=base.object_ids, object_pos=base.object_pos, object_vel=base.object_vel,
+        visible=np.ones((T, n_robots, 3), bool), true_pose=pose, pose=pose,
+        pose_cov=np.tile(np.eye(3) * 0.01, (T, n_robots, 1, 1)),
+        detections={a: base.detections["robot_0"] for a in agents}, tracks=tracks,
+    )  # fmt: skip
+
+
+def test_a_team_of_five_gets_five_distinct_colours():
+    rec5 = _team_recording(5)
+    fig = plots.tracks_vs_truth_figure(rec5, views=("local",))
+    robot_lines = [ln for ax in fig.axes for ln in ax.get_lines()
+                   if (ln.get_gid() or "").startswith("robot:")]  # fmt: skip
+    assert len(robot_lines) == 5 and len({ln.get_color() for ln in robot_lines}) == 5
+    obj = {ln.get_color() for ax in fig.axes for ln in ax.get_lines()
+           if (ln.get_gid() or "").startswith("truth:")}  # fmt: skip
+    assert not obj & {ln.get_color() for ln in robot_lines}
+    fig = plots.scene_frame_figure(background(), A, rec5, 10)
+    ax = fig.axes[0]
+    dots = {ln.get_gid(): ln.get_color() for ln in ax.get_lines()
+            if (ln.get_gid() or "").startswith("robot_dot:")}  # fmt: skip
+    assert len(dots) == 5 and len(set(dots.values())) == 5
+    tracks = {ln.get_gid(): ln.get_color() for ln in ax.get_lines()
+              if (ln.get_gid() or "").startswith("tracks:")}  # fmt: skip
+    assert all(tracks[f"tracks:{a}"] == dots[f"robot_dot:{a}"] for a in rec5.agents)
+
+
+def test_scene_frame_has_a_timestamp_a_scale_bar_and_a_legend(rec):
+    fig = plots.scene_frame_figure(background(), A, rec, 30)
+    ax = fig.axes[0]
+    (stamp,) = [t for t in ax.texts if t.get_gid() == "timestamp"]
+    assert stamp.get_text() == f"t = {rec.t[30]:.1f} s"
+    (bar,) = [ln for ln in ax.get_lines() if (ln.get_gid() or "").startswith("scale_bar:")]
+    length = float(bar.get_gid().split(":")[1])
+    # 20 px per metre (A): the bar is `length` metres long, a round length, at most W / 5
+    assert np.ptp(bar.get_xdata()) == pytest.approx(20.0 * length)
+    assert length in (1.0, 2.0) and 20.0 * length <= 260 / 5
+    assert any(t.get_text() == f"{length:g} m" for t in ax.texts)
+    labels = _legend_labels(ax)
+    assert labels == [f"{a} (tracks, 2\u03c3)" for a in rec.agents] + ["object (truth)"]
+    bare = plots.overlay_figure(background(), A, {}, scale_bar=False, legend=False)
+    assert not bare.axes[0].texts and bare.axes[0].get_legend() is None
