@@ -160,3 +160,107 @@ def test_the_variants_page_names_every_builtin_and_its_toml_loads(tmp_path):
     path.write_text(toml)
     names = V.load_variants_file(path)
     assert V.VARIANTS[names[-1]].consensus.limits.max_age == 2.0
+
+
+CONFIGURED = [
+    ("dkcf", {"detector.eps": 0.25, "consensus.limits.max_age": 2.0,
+              "consensus.association.gate_probability": 0.95}),
+    ("dkcf-adaptive", {"aligner.prior": None, "aligner.prior_std": (0.3, 0.05),
+                       "weights.tau": 0.1, "tracker.max_misses": 9}),
+    ("local", {"detector": V.VARIANTS["local"].detector.__class__(eps=0.2,
+                                                                  cylinder_radius=0.1)}),
+]
+
+
+@pytest.mark.parametrize("name", sorted(V.BUILTIN_VARIANTS))
+def test_every_builtin_round_trips_through_json_data(name):
+    import json
+
+    cfg = V.VARIANTS[name]
+    data = V.variant_to_data(cfg)
+    assert data["factory"] == V.factory_path(cfg.factory) and data["name"] == name
+    assert V.variant_from_data(json.loads(json.dumps(data))) == cfg
+
+
+@pytest.mark.parametrize(("base", "overrides"), CONFIGURED)
+def test_configured_variants_round_trip_through_json_data(base, overrides):
+    import json
+
+    V.register_variant("rt-custom", {"base": base, "description": "mine"})
+    cfg = V.configure("rt-custom", overrides)
+    data = json.loads(json.dumps(V.variant_to_data(cfg)))
+    back = V.variant_from_data(data)
+    assert back == cfg and back.name == "rt-custom" and back.description == "mine"
+    if base == "dkcf-adaptive":  # tuples are lists in the data, tuples again when rebuilt
+        assert data["parts"]["aligner"]["fields"]["prior_std"] == [0.3, 0.05]
+        assert back.aligner.prior_std == (0.3, 0.05)
+        assert data["parts"]["consensus"]["fields"]["limits"]["type"] == (
+            "trackers.fusion.messages:MessageLimits")
+
+
+def test_variant_data_that_cannot_be_written_names_the_field():
+    from trackers.perception.static_map import StaticMap
+
+    with pytest.raises(ValueError, match="factory"):
+        V.variant_to_data(dataclasses.replace(V.VARIANTS["local"], factory=lambda *a, **k: 0))
+    walls = np.array([[[1.0, 1.0], [-1.0, 1.0]]])
+    with_map = V.configure("local", {"detector.static_map": StaticMap.from_boxes(walls=walls)})
+    with pytest.raises(ValueError, match="detector.static_map"):
+        V.variant_to_data(with_map)
+
+    @dataclasses.dataclass(frozen=True)
+    class Local:
+        x: float = 1.0
+
+    with pytest.raises(ValueError, match="aligner: Local cannot be imported"):
+        V.variant_to_data(dataclasses.replace(V.VARIANTS["local"], aligner=Local()))
+    with pytest.raises(ValueError, match="weights: a config dataclass"):
+        V.variant_to_data(dataclasses.replace(V.VARIANTS["local"], weights={"rule": "x"}))
+
+
+def _data(**changes):
+    data = V.variant_to_data(V.VARIANTS["dkcf"])
+    data.update(changes)
+    return data
+
+
+def _with_field(part, name, value):
+    data = V.variant_to_data(V.VARIANTS["dkcf"])
+    data["parts"][part]["fields"][name] = value
+    return data
+
+
+@pytest.mark.parametrize(("data", "match"), [
+    (_data(extra=1), "keys must be"),
+    ({k: v for k, v in _data().items() if k != "parts"}, "keys must be"),
+    (_data(name=3), "name: a string"),
+    (_data(factory="os:getcwd"), "factory: 'os:getcwd' does not take"),
+    (_data(factory="math:pi"), "not callable"),
+    (_data(factory="../x:y"), "dotted names"),
+    (_data(parts={"detector": None}), "parts: a mapping of exactly"),
+    (_with_field("tracker", "nope", 1), "parts.tracker.nope: TrackerConfig has no field"),
+    (_with_field("tracker", "max_misses", -3), "parts.tracker: TrackerConfig"),
+    (_with_field("consensus", "limits", {"type": "collections:OrderedDict", "fields": {}}),
+     "parts.consensus.limits.type: 'collections:OrderedDict' is not a dataclass"),
+    (_with_field("consensus", "limits", {"type": "x"}), "parts.consensus.limits: a config"),
+    (_with_field("consensus", "rule", {"a": 1}), "parts.consensus.rule: a config"),
+])
+def test_bad_variant_data_names_the_field(data, match):
+    with pytest.raises(ValueError, match=match):
+        V.variant_from_data(data)
+
+
+def test_variant_data_of_code_not_installed_is_a_variant_import_error():
+    with pytest.raises(V.VariantImportError, match="no_such_pkg"):
+        V.variant_from_data(_data(factory="no_such_pkg.mod:Agent"))
+    bad = _with_field("consensus", "limits", {"type": "trackers.fusion.messages:Nope",
+                                              "fields": {}})
+    with pytest.raises(V.VariantImportError, match="parts.consensus.limits.type"):
+        V.variant_from_data(bad)
+    assert issubclass(V.VariantImportError, ValueError)
+
+
+def test_a_field_the_data_leaves_out_keeps_its_default():
+    data = V.variant_to_data(V.VARIANTS["dkcf"])
+    del data["parts"]["detector"]["fields"]["static_margin"]
+    assert V.variant_from_data(data) == V.VARIANTS["dkcf"]

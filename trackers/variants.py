@@ -57,9 +57,10 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - python 3.10
     import tomli as tomllib
 
-__all__ = ["BUILTIN_VARIANTS", "PARTS", "VARIANTS", "VariantConfig", "configure", "factory_path",
-           "import_factory", "load_variants_file", "make_agent", "register_variant",
-           "unregister_variant", "variant_names"]
+__all__ = ["BUILTIN_VARIANTS", "PARTS", "VARIANTS", "VariantConfig", "VariantImportError",
+           "configure", "factory_path", "import_factory", "load_variants_file", "make_agent",
+           "register_variant", "unregister_variant", "variant_from_data", "variant_names",
+           "variant_to_data"]
 
 #: Names of the replaceable parts of a variant (fields of :class:`VariantConfig`).
 PARTS = ("detector", "tracker", "aligner", "consensus", "weights")
@@ -319,6 +320,12 @@ def _dotted(table: Mapping[str, Any], prefix: str = ""):
             yield path, tuple(value) if isinstance(value, list) else value
 
 
+class VariantImportError(ValueError):
+    """What :func:`import_factory` (and so :func:`variant_from_data`) raises when an import
+    path is well formed but does not import here (its module is not installed, or lacks the
+    name): the code is missing, not the data wrong."""
+
+
 def import_factory(spec: str, what: str = "factory") -> Callable[..., TrackingAgent]:
     """The callable named by ``"pkg.module:qualname"`` (an agent class or a function with the
     factory signature of :class:`VariantConfig`). ValueError naming ``what`` and ``spec`` when
@@ -326,12 +333,15 @@ def import_factory(spec: str, what: str = "factory") -> Callable[..., TrackingAg
     if not isinstance(spec, str) or spec.count(":") != 1:
         raise ValueError(f"{what}: factory must be 'pkg.module:callable', got {spec!r}")
     module_name, qualname = spec.split(":")
+    if not all(s.isidentifier() for seg in (module_name, qualname) for s in seg.split(".")):
+        raise ValueError(f"{what}: factory must be 'pkg.module:callable' (dotted names), got "
+                         f"{spec!r}")
     try:
         obj: Any = importlib.import_module(module_name)
         for part in qualname.split("."):
             obj = getattr(obj, part)
     except (ImportError, AttributeError) as e:
-        raise ValueError(f"{what}: cannot import factory {spec!r} ({e})") from None
+        raise VariantImportError(f"{what}: cannot import factory {spec!r} ({e})") from None
     if not callable(obj):
         raise ValueError(f"{what}: factory {spec!r} is not callable")
     return obj
@@ -427,3 +437,144 @@ def _takes_team(factory: Callable[..., Any]) -> bool:
     except (TypeError, ValueError):
         return False
     return any(p.name == "team" or p.kind is p.VAR_KEYWORD for p in params)
+
+
+# ---------------------------------------------------------------------- plain data
+_DATA_KEYS = ("name", "factory", "description", "parts")
+
+
+def variant_to_data(cfg: VariantConfig) -> dict[str, Any]:
+    """``cfg`` as plain JSON-able data that :func:`variant_from_data` rebuilds (equal):
+    ``{"name", "factory": "pkg.module:qualname", "description", "parts": {part: None or
+    {"type": "pkg.module:qualname", "fields": {...}}}}``, every part's fields as values (None,
+    bool, int, float, str; tuples as lists; nested dataclasses as ``{"type", "fields"}``).
+
+    Raises:
+        ValueError: naming the field (``factory``, ``detector.static_map``, ...) that cannot
+            be written so: a factory or dataclass that cannot be imported back by name, or a
+            value of another type (an array, a map: a detector's ``static_map`` must be None,
+            the rollout records the map apart).
+    """
+    if not isinstance(cfg, VariantConfig):
+        raise ValueError(f"variant_to_data: expected a VariantConfig, got "  # noqa: TRY004
+                         f"{type(cfg).__name__}")
+    try:
+        factory = factory_path(cfg.factory)
+    except ValueError as e:
+        raise ValueError(f"variant {cfg.name!r}: factory: {e}") from None
+    parts: dict[str, Any] = {}
+    for part in PARTS:
+        value = getattr(cfg, part)
+        if value is not None and not _is_instance(value):
+            raise ValueError(f"variant {cfg.name!r}: {part}: a config dataclass or None, got "
+                             f"{type(value).__name__}")
+        parts[part] = None if value is None else _value_to_data(value, part, cfg.name)
+    return {"name": cfg.name, "factory": factory, "description": cfg.description,
+            "parts": parts}
+
+
+def _is_instance(value: Any) -> bool:
+    return dataclasses.is_dataclass(value) and not isinstance(value, type)
+
+
+def _value_to_data(value: Any, path: str, variant: str) -> Any:
+    """One field's value as plain data (see :func:`variant_to_data`)."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, np.generic) and value.dtype.kind in "biuf":
+        return value.item()
+    if isinstance(value, (tuple, list)):
+        return [_value_to_data(v, f"{path}[{i}]", variant) for i, v in enumerate(value)]
+    if _is_instance(value) and path != "detector.static_map":
+        cls = type(value)
+        type_path = f"{cls.__module__}:{cls.__qualname__}"
+        try:
+            ok = "<" not in cls.__qualname__ and import_factory(type_path) is cls
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ValueError(f"variant {variant!r}: {path}: {cls.__name__} cannot be imported "
+                             f"back by name as {type_path!r} (define it at module level)")
+        return {"type": type_path,
+                "fields": {f.name: _value_to_data(getattr(value, f.name), f"{path}.{f.name}",
+                                                  variant)
+                           for f in dataclasses.fields(value) if f.init}}
+    hint = (" (the map is not stored: give the configuration without it; the rollout records "
+            "whether it was the scenario's)" if path == "detector.static_map" else "")
+    raise ValueError(f"variant {variant!r}: {path}: a {type(value).__name__} cannot be stored "
+                     f"as plain data{hint}")
+
+
+def variant_from_data(data: Mapping[str, Any]) -> VariantConfig:
+    """The :class:`VariantConfig` that :func:`variant_to_data` wrote as ``data``.
+
+    Every import path is checked before use: the factory must import to a callable taking the
+    factory's arguments (``name, *, beam_angles, range_max`` and the parts set), a part or
+    nested config's ``type`` to a dataclass, whose fields the data may name (a field it leaves
+    out keeps its default) and whose own validation then runs; lists become tuples.
+
+    Raises:
+        ValueError: naming the field at fault (``factory``, ``parts.detector.eps``, ...): a
+            missing or unknown key, a value of the wrong JSON type, a path that does not
+            import (:class:`VariantImportError`, a ValueError: the code is not installed here)
+            or names no dataclass, a value the dataclass refuses.
+    """
+    if not isinstance(data, Mapping):
+        raise ValueError(  # noqa: TRY004
+            f"variant data must be a mapping, got {type(data).__name__}")
+    unknown = [k for k in data if k not in _DATA_KEYS]
+    if unknown or any(k not in data for k in _DATA_KEYS):
+        raise ValueError(f"variant data: keys must be {', '.join(_DATA_KEYS)}, got "
+                         f"{', '.join(map(repr, data))}")
+    for key in ("name", "factory", "description"):
+        if not isinstance(data[key], str):
+            raise ValueError(f"variant data: {key}: a string, got {data[key]!r}")  # noqa: TRY004
+    parts = data["parts"]
+    if not isinstance(parts, Mapping) or set(parts) != set(PARTS):
+        raise ValueError(f"variant data: parts: a mapping of exactly {', '.join(PARTS)}, got "
+                         f"{parts!r}"[:300])
+    built = {p: None if parts[p] is None else _config_from_data(parts[p], f"parts.{p}")
+             for p in PARTS}
+    factory = import_factory(data["factory"], "variant data: factory")
+    used = {p: None for p, v in built.items() if v is not None}
+    try:
+        inspect.signature(factory).bind("agent", beam_angles=None, range_max=None, **used)
+    except (TypeError, ValueError):
+        raise ValueError(f"variant data: factory: {data['factory']!r} does not take the "
+                         f"factory's arguments (name, *, beam_angles, range_max, "
+                         f"{', '.join(used) or 'no parts'})") from None
+    return VariantConfig(factory=factory, description=data["description"], name=data["name"],
+                         **built)
+
+
+def _config_from_data(data: Any, path: str) -> Any:
+    """The dataclass written as ``{"type", "fields"}`` (see :func:`variant_from_data`)."""
+    if not (isinstance(data, Mapping) and set(data) == {"type", "fields"}
+            and isinstance(data["type"], str) and isinstance(data["fields"], Mapping)):
+        raise ValueError(f"variant data: {path}: a config must be {{'type': "
+                         f"'pkg.module:qualname', 'fields': {{...}}}}, got {data!r}"[:300])
+    spec = data["type"]
+    cls = import_factory(spec, f"variant data: {path}.type")
+    if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
+        raise ValueError(f"variant data: {path}.type: {spec!r} is not a dataclass")
+    known = {f.name for f in dataclasses.fields(cls) if f.init}
+    kwargs = {}
+    for name, value in data["fields"].items():
+        if name not in known:
+            raise ValueError(f"variant data: {path}.{name}: {cls.__name__} has no field "
+                             f"{name!r}")
+        kwargs[name] = _value_from_data(value, f"{path}.{name}")
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError, ArithmeticError) as e:  # the dataclass's own validation
+        raise ValueError(f"variant data: {path}: {cls.__name__}: {e}") from None
+
+
+def _value_from_data(value: Any, path: str) -> Any:
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, list):
+        return tuple(_value_from_data(v, f"{path}[{i}]") for i, v in enumerate(value))
+    if isinstance(value, Mapping):
+        return _config_from_data(value, path)
+    raise ValueError(f"variant data: {path}: unsupported value {value!r}")

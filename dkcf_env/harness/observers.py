@@ -11,7 +11,7 @@ believed or true poses, or the recorded detections (a replay).
 
 Both observers take the recording's arrays (a :class:`~dkcf_env.harness.recorder.Recorder`
 or a :class:`~dkcf_env.harness.recording.Recording`: ``agents``, ``scans``, ``n_beams``,
-``true_pose``, ``pose``, ``pose_cov``, ``detections``) and never write them.
+``true_pose``, ``pose``, ``pose_cov``, ``odom``, ``detections``) and never write them.
 """
 
 from __future__ import annotations
@@ -58,13 +58,17 @@ def _poses(rec: Any, localization: str) -> tuple[np.ndarray, np.ndarray]:
 
 def scan_observer(agents: Mapping, rec: Any, localization: str) -> Observer:
     """``observe(k, t)``: every agent observes its robot's recorded scan of frame ``k`` with
-    the poses of ``localization`` (``agents`` by name; ``rec`` must hold scans)."""
+    the poses of ``localization`` and its odometry, the env's observation (``scan``, ``pose``,
+    ``pose_cov``, ``odom``; ``odom`` left out for a recording without it) parsed
+    (``agents`` by name; ``rec`` must hold scans)."""
     poses, covs = _poses(rec, localization)
     # the observations, parsed once as a whole (the same arrays observe() would parse from
     # each frame; observe() takes a ParsedObservation as parsed); robot i's scans are its own
     # n_beams[i] beams (a team's lidars may differ)
+    odom = getattr(rec, "odom", None)  # None: a recording written before odometry
     rows = [(agents[a].observe,
-             parsed_frames(rec.scans[:, i, :b], poses[:, i], covs[:, i], b, a))
+             parsed_frames(rec.scans[:, i, :b], poses[:, i], covs[:, i], b, a,
+                           None if odom is None else odom[:, i]))
             for i, (a, b) in enumerate(zip(rec.agents, rec.n_beams.tolist()))]
 
     def observe(k: int, t: float) -> None:

@@ -21,11 +21,12 @@ __all__ = ["MESSAGE_COUNTERS", "TRUTH", "Recorder"]
 MESSAGE_COUNTERS = ("sent", "delivered", "rejected")
 #: the recording's arrays of truth and observations (written while simulating only)
 TRUTH = ("t", "object_ids", "object_pos", "object_vel", "visible", "true_pose", "pose",
-         "pose_cov", "scans", "n_beams")
+         "pose_cov", "odom", "scans", "n_beams")
 
 
 class Recorder:
-    """Accumulates one episode frame by frame: the truth and observations copied into
+    """Accumulates one episode frame by frame: the truth and observations (scans, believed
+    poses and covariances, odometry) copied into
     preallocated arrays as each frame arrives (so later changes to the caller's arrays cannot
     reach the recording); agents' outputs in per-frame lists.
 
@@ -50,13 +51,15 @@ class Recorder:
         self.true_pose = np.zeros((n_frames, n, 3))
         self.pose = np.zeros((n_frames, n, 3))
         self.pose_cov = np.zeros((n_frames, n, 3, 3))
+        self.odom = np.zeros((n_frames, n, 2))
         self.n_beams = np.array(beams, np.int64)
         self.scans = np.zeros((n_frames, n, width), np.float32)
         if any(b != width for b in beams):  # a mixed team: the padding stays NaN
             self.scans.fill(np.nan)
-        # per agent: (name, true_pose, pose, pose_cov, scans, visible) views (frame-major)
+        # per agent: (name, true_pose, pose, pose_cov, odom, scans, visible) views
+        # (frame-major)
         self._rows = [(a, self.true_pose[:, i], self.pose[:, i], self.pose_cov[:, i],
-                       self.scans[:, i, :b], self.visible[:, i])
+                       self.odom[:, i], self.scans[:, i, :b], self.visible[:, i])
                       for i, (a, b) in enumerate(zip(agents, beams))]
         self._columns: dict[int, int] | None = None  # object id -> column, from the first frame
         self._identity = False  # the first frame's ids are 0..M-1 (columns == ids)
@@ -112,10 +115,12 @@ class Recorder:
                 if len(banks) == 1:  # one bank: its rows are the agents in order
                     self.pose[k] = buf[:, :3]
                     self.pose_cov[k] = buf[:, 3:12].reshape(-1, 3, 3)
+                    self.odom[k] = buf[:, 12:14]
                     self.scans[k] = ranges
                 else:
                     self.pose[k, members] = buf[:, :3]
                     self.pose_cov[k, members] = buf[:, 3:12].reshape(-1, 3, 3)
+                    self.odom[k, members] = buf[:, 12:14]
                     self.scans[k, members, :ranges.shape[1]] = ranges
                 for j, c in enumerate(counts):
                     if c:
@@ -123,11 +128,13 @@ class Recorder:
                         visible[members[j]][
                             vis if identity else [columns[int(v)] for v in vis.tolist()]] = True
             return
-        for a, true_pose, pose, pose_cov, scans, visible in self._rows:
+        for a, true_pose, pose, pose_cov, odom, scans, visible in self._rows:
             o, info = obs[a], infos[a]
             true_pose[k] = info["true_pose"]
             pose[k] = o["pose"]
             pose_cov[k] = o["pose_cov"]
+            if "odom" in o:  # the env's always have it; a hand-made one records zeros
+                odom[k] = o["odom"]
             scans[k] = o["scan"]
             vis = info["visible"]
             if len(vis):  # visible[k][...], not visible[k, ...]: numpy's mixed int / array
@@ -165,9 +172,12 @@ class Recorder:
             getattr(self, name).setflags(write=False)
 
     def finish(self, scenario: Scenario, variant: str, seed: int,
-               localization: str = "estimated") -> Recording:
+               localization: str = "estimated", variant_config: object = None,
+               static_map: str | None = None) -> Recording:
         """The :class:`Recording` of the episode, ``localization`` the poses its agents were
-        given (:data:`~dkcf_env.harness.recording.LOCALIZATIONS`)."""
+        given (:data:`~dkcf_env.harness.recording.LOCALIZATIONS`), ``variant_config`` and
+        ``static_map`` the configuration they were built with (see
+        :attr:`~dkcf_env.harness.recording.Recording.variant_config`; None: unknown)."""
         if self._last_ids is not None:
             self.object_ids[:] = self._last_ids
         if self.counts:
@@ -189,6 +199,7 @@ class Recorder:
             true_pose=self.true_pose,
             pose=self.pose,
             pose_cov=self.pose_cov,
+            odom=self.odom,
             scans=self.scans,
             n_beams=self.n_beams,
             detections={
@@ -198,4 +209,6 @@ class Recorder:
             messages=self.messages,
             scenario=jsonable(scenario.to_dict()),
             localization=localization,
+            variant_config=variant_config,
+            static_map=static_map if variant_config is not None else None,
         )

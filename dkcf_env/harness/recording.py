@@ -15,7 +15,11 @@ Layout ("long" format for the ragged parts, like MOT challenge files):
 * detections of each robot are a :class:`DetectionLog` (map-frame centroids and 2x2 covariances);
 * lidar scans are one (T, N, B) array, B the team's largest beam count: robot ``i``'s ranges
   are ``scans[:, i, :n_beams[i]]`` (:meth:`Recording.scans_of`), NaN after them (robots with
-  equal lidars: no padding).
+  equal lidars: no padding);
+* the variant's configuration (:attr:`Recording.variant_config`) is plain JSON in the metadata
+  (:func:`trackers.variants.variant_to_data`), the detector's map left out and named by
+  :attr:`Recording.static_map`, so a recording replays without the code that registered its
+  variant.
 """
 
 from __future__ import annotations
@@ -25,10 +29,12 @@ import math
 import os
 import secrets
 import struct
+import warnings
 import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -40,6 +46,9 @@ VIEWS = ("local", "global")
 #: the poses a recording's agents were given: "estimated" (what each robot believed, ``pose``
 #: and ``pose_cov``) or "true" (``true_pose``, see :mod:`dkcf_env.harness.observers`)
 LOCALIZATIONS = ("estimated", "true")
+#: where the detector's static map of :attr:`Recording.variant_config` came from: "scenario"
+#: (``rollout.static_map_of`` of the recording's scenario, rebuilt so on replay) or None (none)
+STATIC_MAPS = ("scenario", None)
 
 
 @dataclass(frozen=True)
@@ -174,11 +183,26 @@ class Recording:
     # the poses the agents were given (LOCALIZATIONS); pose and pose_cov are the believed
     # ones either way
     localization: str = "estimated"
+    # (T, N, 2) float64 each robot's measured odometry [v, omega] (m/s, rad/s), the
+    # observation's ``odom``; None for files written before it
+    odom: np.ndarray | None = None
+    # the trackers.variants.VariantConfig the agents were built with (agent overrides applied),
+    # its detector's static_map None (see static_map); None when unknown (older files, or code
+    # that is not importable here: then variant_data holds what the file said)
+    variant_config: Any = None
+    # with variant_config: "scenario" when its detector had the scenario's static map
+    # (rollout.static_map_of), None when it had none (STATIC_MAPS)
+    static_map: str | None = None
+    # the plain data of a stored variant configuration whose code does not import here
+    variant_data: dict | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.localization, str) and self.localization in LOCALIZATIONS):
             raise ValueError(f"Recording: localization must be one of {list(LOCALIZATIONS)}, "
                              f"got {self.localization!r}")
+        if self.static_map not in STATIC_MAPS:
+            raise ValueError(f"Recording: static_map must be one of {list(STATIC_MAPS)}, got "
+                             f"{self.static_map!r}")
         if self.scans is not None and self.n_beams is None:
             self.n_beams = np.full(len(self.agents), self.scans.shape[2], np.int64)
 
@@ -220,6 +244,8 @@ class Recording:
             "pose": self.pose,
             "pose_cov": self.pose_cov,
         }
+        if self.odom is not None:
+            arrays["odom"] = self.odom
         if self.scans is not None:
             arrays["scans"] = self.scans
             arrays["n_beams"] = np.asarray(self.n_beams, np.int64)
@@ -244,6 +270,10 @@ class Recording:
             "scenario": self.scenario,
             "localization": self.localization,
         }
+        variant = self._variant_data()
+        if variant is not None:
+            meta["variant_config"] = variant
+            meta["static_map"] = self.static_map
         arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
         # a temporary name of our own in the same folder (concurrent saves to one path never
         # share it), created like any file (the umask applies), then renamed over ``path``
@@ -256,6 +286,20 @@ class Recording:
             tmp.unlink(missing_ok=True)
             raise
         return path
+
+    def _variant_data(self) -> dict | None:
+        """The plain data of :attr:`variant_config` to store (None: nothing to store; a
+        configuration that cannot be written as data is left out with a warning)."""
+        if self.variant_config is None:
+            return self.variant_data
+        from trackers.variants import variant_to_data
+
+        try:
+            return variant_to_data(self.variant_config)
+        except ValueError as e:
+            warnings.warn(f"Recording.save: the variant configuration is not stored, a replay "
+                          f"of the file will need the variant named: {e}", stacklevel=3)
+            return None
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Recording:
@@ -399,7 +443,33 @@ def _check_meta(path: Path, meta: object) -> dict:
     if not (isinstance(localization, str) and localization in LOCALIZATIONS):
         raise ValueError(f"Recording.load: {path}: metadata 'localization' must be one of "
                          f"{list(LOCALIZATIONS)}, got {localization!r}")
+    if meta.setdefault("static_map", None) not in STATIC_MAPS:
+        raise ValueError(f"Recording.load: {path}: metadata 'static_map' must be one of "
+                         f"{list(STATIC_MAPS)}, got {meta['static_map']!r}")
+    if meta.get("variant_config") is None and meta["static_map"] is not None:
+        raise ValueError(f"Recording.load: {path}: metadata 'static_map' without "
+                         "'variant_config'")
     return meta
+
+
+def _read_variant(path: Path, meta: dict) -> tuple[Any, dict | None]:
+    """``(variant_config, variant_data)`` of the metadata: the rebuilt configuration and no
+    data, or None and the data when its code does not import here, or (None, None)."""
+    data = meta.get("variant_config")
+    if data is None:
+        return None, None
+    from trackers.variants import VariantImportError, variant_from_data
+
+    try:
+        cfg = variant_from_data(data)
+    except VariantImportError:
+        return None, data
+    except ValueError as e:
+        raise ValueError(f"Recording.load: {path}: metadata 'variant_config': {e}") from None
+    if getattr(cfg.detector, "static_map", None) is not None:
+        raise ValueError(f"Recording.load: {path}: metadata 'variant_config': "
+                         "parts.detector.static_map must be null (the map is 'static_map')")
+    return cfg, None
 
 
 def _check_frames(path: Path, key: str, frame: np.ndarray, n_frames: int) -> None:
@@ -460,6 +530,8 @@ def _load_checked(cls: type[Recording], path: Path, zf: zipfile.ZipFile,
         "pose_cov": r.read("pose_cov", "f", (n_frames, n, 3, 3)),
     }
     scans, n_beams = _read_scans(r, path, n_frames, n)
+    odom = r.read("odom", "f", (n_frames, n, 2)) if r.has("odom") else None
+    variant_config, variant_data = _read_variant(path, meta)
     detections = {}
     for a in agents:
         if not r.has(f"det/{a}/frame"):
@@ -483,4 +555,6 @@ def _load_checked(cls: type[Recording], path: Path, zf: zipfile.ZipFile,
                seed=meta["seed"], dt=float(meta["dt"]), agents=list(agents), t=t,
                object_ids=object_ids, scans=scans, n_beams=n_beams, detections=detections, tracks=tracks,
                messages=messages, scenario=meta["scenario"], version=meta["version"],
-               localization=meta["localization"], **arrays)
+               localization=meta["localization"], odom=odom, variant_config=variant_config,
+               static_map=meta["static_map"],
+               variant_data=variant_data, **arrays)

@@ -62,7 +62,7 @@ from dkcf_env.world.network import Network
 from dkcf_env.world.scenario import Scenario, get_scenario
 from dkcf_env.world.seeding import network_rng
 from trackers.perception.static_map import StaticMap
-from trackers.variants import PARTS, configure, make_agent
+from trackers.variants import PARTS, VariantConfig, configure, make_agent, variant_from_data
 
 __all__ = ["LOCALIZATIONS", "TRUE_POSE_COV", "EpisodeResult", "Recording", "Simulation",
            "check_localization", "detection_key", "make_scenario", "replay", "run_episode",
@@ -153,20 +153,31 @@ def static_map_of(scenario: Scenario) -> StaticMap:
     return StaticMap.from_boxes(boxes=boxes, circles=circles, walls=walls)
 
 
-def _make_agents(sc: Scenario, agents: Sequence[str], variant: str, use_map: bool,
-                 agent_overrides: Mapping[str, Any] | None) -> dict:
+def _make_agents(sc: Scenario, agents: Sequence[str], variant: str | VariantConfig,
+                 use_map: bool, agent_overrides: Mapping[str, Any] | None) -> tuple[dict, tuple]:
     """One ``variant`` agent per robot; the detector gets the arena map unless ``use_map`` is
     False; ``agent_overrides`` (dotted paths, see :func:`trackers.variants.configure`) come
-    last and win."""
+    last and win. Returns the agents and ``(config, static_map)``, what the recording says of
+    them (:attr:`Recording.variant_config`, :attr:`Recording.static_map`): the configuration
+    with the detector's map left out and "scenario" when it is this scenario's map, or
+    ``(None, None)`` when the detector has a map of another origin."""
     from dkcf_env.world.lidar import beam_angles
 
-    kw: dict[str, Any] = {"detector.static_map": static_map_of(sc)} if use_map else {}
+    arena_map = static_map_of(sc) if use_map else None
+    kw: dict[str, Any] = {"detector.static_map": arena_map} if use_map else {}
     kw.update(agent_overrides or {})
-    return {
-        a: make_agent(variant, a, beam_angles=beam_angles(sc.robots[i].lidar),
-                      range_max=sc.robots[i].lidar.range_max, overrides=kw, team=sc.agents)
+    cfg = configure(variant, kw)
+    made = {
+        a: make_agent(cfg, a, beam_angles=beam_angles(sc.robots[i].lidar),
+                      range_max=sc.robots[i].lidar.range_max, team=sc.agents)
         for i, a in enumerate(agents)
     }  # fmt: skip
+    the_map = getattr(cfg.detector, "static_map", None)
+    if the_map is None:
+        return made, (cfg, None)
+    if the_map is arena_map:
+        return made, (replace(cfg, detector=replace(cfg.detector, static_map=None)), "scenario")
+    return made, (None, None)
 
 
 def _communicate(k: int, t: float, items: Sequence[tuple], network,
@@ -304,7 +315,7 @@ def _track_frames(sc: Scenario, seed: int, rec: Recorder, agents: Mapping,
     then the network (realised from ``seed``, as the env's) carries their messages and every
     agent fuses; the agents' outputs go into ``rec``. Robot positions for the network come from
     ``rec.true_pose``, checked unless ``positions_trusted`` (the env's own poses)."""
-    network = Network(sc.network, sc.agents, network_rng(seed, len(sc.robots)))
+    network = Network.for_scenario(sc, network_rng(seed, len(sc.robots)))
     names = rec.agents
     true_pose = rec.true_pose
     items = _agent_items(agents)
@@ -322,9 +333,10 @@ def _track_frames(sc: Scenario, seed: int, rec: Recorder, agents: Mapping,
 
 def _result(sc: Scenario, variant: str, seed: int, rec: Recorder, agents: Mapping,
             score_options: Mapping[str, Any] | None, record: bool,
-            localization: str) -> EpisodeResult:
-    """Score the tracked recorder ``rec`` and wrap it as an :class:`EpisodeResult`."""
-    recording = rec.finish(sc, variant, seed, localization)
+            localization: str, provenance: tuple) -> EpisodeResult:
+    """Score the tracked recorder ``rec`` and wrap it as an :class:`EpisodeResult`
+    (``provenance`` as :func:`_make_agents` returns it)."""
+    recording = rec.finish(sc, variant, seed, localization, *provenance)
     rows = _label(score(recording, **dict(score_options or {})), variant, seed)
     stats = {a: dict(agents[a].stats) for a in agents}
     silent = {a: list(agent.rejected_senders()) for a, agent in agents.items()
@@ -351,19 +363,21 @@ def track(
     Args: as :func:`run_episode`'s.
     """
     check_localization(localization)
-    agents = _make_agents(simulation.scenario, simulation.scenario.agents, variant, use_map,
-                          agent_overrides)
-    return _track(simulation, agents, variant, record, score_options, localization)
+    agents, provenance = _make_agents(simulation.scenario, simulation.scenario.agents, variant,
+                                      use_map, agent_overrides)
+    return _track(simulation, agents, variant, record, score_options, localization, provenance)
 
 
 def _track(simulation: Simulation, agents: Mapping, variant: str, record: bool,
-           score_options: Mapping[str, Any] | None, localization: str) -> EpisodeResult:
+           score_options: Mapping[str, Any] | None, localization: str,
+           provenance: tuple) -> EpisodeResult:
     """:func:`track` with the agents made (one per robot, in the scenario's agent order)."""
     sc, seed = simulation.scenario, simulation.seed
     rec = simulation._recorder.with_fresh_outputs()
     observe = scan_observer(agents, rec, localization)
     _track_frames(sc, seed, rec, agents, observe, positions_trusted=True)
-    res = _result(sc, variant, seed, rec, agents, score_options, record, localization)
+    res = _result(sc, variant, seed, rec, agents, score_options, record, localization,
+                  provenance)
     res.frames, res.world_to_pixel = simulation.frames, simulation.world_to_pixel
     return res
 
@@ -410,9 +424,9 @@ def run_episode(
     check_localization(localization)
     sc = make_scenario(scenario, seconds, overrides)
     # the agents first: a bad variant or override fails before anything is simulated
-    agents = _make_agents(sc, sc.agents, variant, use_map, agent_overrides)
+    agents, provenance = _make_agents(sc, sc.agents, variant, use_map, agent_overrides)
     return _track(simulate(sc, seed, capture=capture), agents, variant, record, score_options,
-                  localization)
+                  localization, provenance)
 
 
 def _label(rows: list[dict], variant: str, seed: int) -> list[dict]:
@@ -421,10 +435,10 @@ def _label(rows: list[dict], variant: str, seed: int) -> list[dict]:
 
 def replay(
     recording: Recording,
-    variant: str,
+    variant: str | None = None,
     agent_overrides: Mapping[str, Any] | None = None,
     score_options: Mapping[str, Any] | None = None,
-    use_map: bool = True,
+    use_map: bool | None = None,
     localization: str = "estimated",
 ) -> EpisodeResult:
     """Run ``variant`` on the detections and poses of ``recording`` without re-simulating.
@@ -434,6 +448,12 @@ def replay(
     realised from the recording's seed exactly as in the original run, so replaying a
     recording with its own variant reproduces its tracks.
 
+    ``variant`` None (the default) replays the recording's own configuration
+    (:attr:`Recording.variant_config`: no registration needed), with the map it says
+    (:attr:`Recording.static_map`) unless ``use_map`` is given; ValueError when it carries
+    none. A registered name replays that variant, with the arena's map unless ``use_map`` is
+    False. ``agent_overrides`` apply on top of either.
+
     The recorded detections were computed with the poses of ``recording.localization``. A
     replay with another ``localization`` (see :func:`run_episode`; "true" on a recording of
     estimated poses, the usual case) detects again: every agent observes the recorded scans
@@ -442,13 +462,20 @@ def replay(
     The returned recording shares the ground truth and poses of ``recording``.
     """
     check_localization(localization)
+    if variant is None:
+        config = _own_config(recording)
+        use_map = recording.static_map == "scenario" if use_map is None else use_map
+        label = recording.variant
+    else:
+        config, label = variant, variant
+        use_map = True if use_map is None else use_map
     redetect = localization != recording.localization
     if redetect and recording.scans is None:
         raise ValueError(f"replay: localization={localization!r} needs the recording's scans "
                          f"(its detections were computed with {recording.localization!r} poses) "
                          "and this recording holds none")
     sc = Scenario.from_dict(recording.scenario)
-    agents = _make_agents(sc, recording.agents, variant, use_map, agent_overrides)
+    agents, provenance = _make_agents(sc, recording.agents, config, use_map, agent_overrides)
     # no scans of its own: the truth and observations are the recording's (set below)
     rec = Recorder(recording.agents, recording.n_frames, len(recording.object_ids), 0)
     for name in TRUTH:
@@ -456,7 +483,23 @@ def replay(
     observe = (scan_observer(agents, recording, localization) if redetect
                else detection_observer(agents, recording, localization))
     _track_frames(sc, recording.seed, rec, agents, observe, positions_trusted=False)
-    return _result(sc, variant, recording.seed, rec, agents, score_options, True, localization)
+    return _result(sc, label, recording.seed, rec, agents, score_options, True, localization,
+                   provenance)
+
+
+def _own_config(recording: Recording) -> VariantConfig:
+    """The recording's own variant configuration; ValueError saying why there is none."""
+    if recording.variant_config is not None:
+        return recording.variant_config
+    why = "it carries none (written before recordings stored it, or not storable as data)"
+    if recording.variant_data is not None:  # its code does not import here: say what
+        try:
+            variant_from_data(recording.variant_data)
+        except ValueError as e:
+            why = f"it cannot be rebuilt here: {e}"
+    raise ValueError(f"replay: no variant given and the recording's own configuration is "
+                     f"unavailable ({why}); name one, e.g. replay(recording, "
+                     f"{recording.variant!r})")
 
 
 def detection_key(variant: str, agent_overrides: Mapping[str, Any] | None = None) -> str:

@@ -24,6 +24,7 @@ from dkcf_env.harness.recording import (
     Recording,
     TrackLog,
 )
+from trackers.variants import VARIANTS, variant_to_data
 
 T, N, M, B = 6, 2, 3, 8
 AGENTS = ["robot_0", "robot_1"]
@@ -44,7 +45,9 @@ def small_recording() -> Recording:
         true_pose=rng.normal(size=(T, N, 3)), pose=rng.normal(size=(T, N, 3)),
         pose_cov=np.tile(0.01 * np.eye(3), (T, N, 1, 1)), detections=detections,
         tracks=tracks, messages={"sent": np.ones((T, N), np.int64)},
-        scenario={"name": "paper"}, scans=rng.uniform(0, 5, (T, N, B)).astype(np.float32))
+        scenario={"name": "paper"}, scans=rng.uniform(0, 5, (T, N, B)).astype(np.float32),
+        odom=rng.normal(size=(T, N, 2)), variant_config=VARIANTS["dkcf"],
+        static_map="scenario")
 
 
 def _members(rec: Recording, tmp_path) -> dict[str, np.ndarray]:
@@ -61,6 +64,12 @@ def _with_meta(arrays: dict, meta: dict) -> dict:
     return {**arrays, "__meta__": np.frombuffer(json.dumps(meta).encode(), np.uint8)}
 
 
+def _variant_field(part: str, name: str, value) -> dict:
+    data = variant_to_data(VARIANTS["dkcf"])
+    data["parts"][part]["fields"][name] = value
+    return data
+
+
 def _write(tmp_path, arrays: dict, name: str = "bad.npz"):
     path = tmp_path / name
     np.savez_compressed(path, **arrays)
@@ -71,9 +80,10 @@ def test_round_trip_is_exact(tmp_path):
     rec = small_recording()
     back = Recording.load(rec.save(tmp_path / "r.npz"))
     for name in ("t", "object_ids", "object_pos", "object_vel", "visible", "true_pose", "pose",
-                 "pose_cov", "scans"):
+                 "pose_cov", "odom", "scans"):
         a, b = getattr(rec, name), getattr(back, name)
         assert a.dtype == b.dtype and np.array_equal(a, b), name
+    assert back.variant_config == VARIANTS["dkcf"] and back.static_map == "scenario"
     for key, log in rec.tracks.items():
         other = back.tracks[key]
         assert all(np.array_equal(getattr(log, f), getattr(other, f))
@@ -148,10 +158,23 @@ def test_inconsistent_beam_counts_name_the_key(tmp_path, change, key):
     (lambda a: _with_meta(a, {**_meta(a), "tracks": [["robot_9", "local"]]}), "'tracks'"),
     (lambda a: _with_meta(a, {k: v for k, v in _meta(a).items() if k != "messages"}),
      "'messages'"),
+    (lambda a: {**a, "odom": a["odom"][:, :, :1]}, "'odom'"),
+    (lambda a: {**a, "odom": np.full_like(a["odom"], np.inf)}, "'odom'"),
+    (lambda a: {**a, "odom": a["odom"].astype(np.int64)}, "'odom'"),
+    (lambda a: _with_meta(a, {**_meta(a), "static_map": "mine"}), "'static_map'"),
+    (lambda a: _with_meta(a, {k: v for k, v in _meta(a).items() if k != "variant_config"}),
+     "'static_map' without 'variant_config'"),
+    (lambda a: _with_meta(a, {**_meta(a), "variant_config": [1]}), "'variant_config'"),
+    (lambda a: _with_meta(a, {**_meta(a), "variant_config": _variant_field(
+        "tracker", "nope", 1)}), "'variant_config': .*parts.tracker.nope"),
+    (lambda a: _with_meta(a, {**_meta(a), "variant_config": _variant_field(
+        "detector", "static_map", {"type": "trackers.perception.static_map:StaticMap",
+                                   "fields": {}})}), "parts.detector.static_map"),
     (lambda a: {**a, "__meta__": np.frombuffer(b"{not json", np.uint8)}, "not JSON"),
     (lambda a: {**a, "__meta__": np.frombuffer(b"\xff\xfe", np.uint8)}, "not JSON"),
 ])
 def test_inconsistent_files_name_the_key(tmp_path, change, key):
+    """Every check of Recording.load names the file and the key."""
     path = _write(tmp_path, change(_members(small_recording(), tmp_path)))
     with pytest.raises(ValueError, match=key) as info:
         Recording.load(path)
@@ -307,12 +330,58 @@ json_values = st.recursive(
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.sampled_from(["scenario_name", "variant", "seed", "dt", "agents", "tracks",
-                        "messages", "scenario", "format"]), json_values)
+                        "messages", "scenario", "format", "variant_config", "static_map"]),
+       json_values)
 def test_fuzzed_metadata_gives_value_error_or_a_recording(tmp_path_factory, key, value):
     tmp = tmp_path_factory.mktemp("meta")
     arrays = _members(small_recording(), tmp)
     path = _write(tmp, _with_meta(arrays, {**_meta(arrays), key: value}))
     try:
         Recording.load(path)
+    except ValueError:
+        pass
+
+
+def test_files_without_odometry_or_variant_configuration_still_load(tmp_path):
+    """Files written before the odometry and the variant configuration load with both None."""
+    arrays = _members(small_recording(), tmp_path)
+    meta = {k: v for k, v in _meta(arrays).items() if k not in ("variant_config", "static_map")}
+    old = _with_meta({k: v for k, v in arrays.items() if k != "odom"}, meta)
+    back = Recording.load(_write(tmp_path, old, "old.npz"))
+    assert back.odom is None and back.variant_config is None and back.static_map is None
+
+
+def test_a_variant_configuration_of_code_not_installed_here_loads_and_saves_again(tmp_path):
+    """A factory this interpreter cannot import leaves the recording readable: the data is
+    kept (and saved again as it was), the configuration is None."""
+    arrays = _members(small_recording(), tmp_path)
+    data = {**variant_to_data(VARIANTS["dkcf"]), "factory": "not_installed_pkg:Agent"}
+    path = _write(tmp_path, _with_meta(arrays, {**_meta(arrays), "variant_config": data}))
+    back = Recording.load(path)
+    assert back.variant_config is None and back.variant_data == data
+    assert back.static_map == "scenario"
+    again = Recording.load(back.save(tmp_path / "again.npz"))
+    assert again.variant_data == data and again.variant_config is None
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.sampled_from(["name", "factory", "description", "parts", "detector", "tracker",
+                        "consensus", "limits", "eps", "max_misses", "rule", "type"]),
+       json_values)
+def test_fuzzed_variant_data_gives_value_error_or_a_configuration(key, value):
+    """Any one entry of valid variant data replaced by any JSON value: variant_from_data
+    returns a configuration or raises ValueError, nothing else."""
+    from trackers.variants import variant_from_data
+
+    data = json.loads(json.dumps(variant_to_data(VARIANTS["dkcf-adaptive"])))
+    parts = data["parts"]
+    slots = {"name": data, "factory": data, "description": data, "parts": data,
+             "detector": parts, "tracker": parts, "consensus": parts,
+             "limits": parts["consensus"]["fields"], "eps": parts["detector"]["fields"],
+             "max_misses": parts["tracker"]["fields"], "rule": parts["weights"]["fields"],
+             "type": parts["aligner"]}
+    slots[key][key] = value
+    try:
+        variant_from_data(data)
     except ValueError:
         pass

@@ -91,14 +91,17 @@ def test_load_rejects_other_files(tmp_path):
 
 
 def test_replay_with_the_same_variant_reproduces_the_episode(episodes):
+    """By name, or with no variant: the recording's own configuration."""
     for v in ("local", "dkcf-adaptive"):
         res = episodes[v]
-        again = replay(res.recording, v)
-        for key, log in res.recording.tracks.items():
-            other = again.recording.tracks[key]
-            assert np.array_equal(log.ids, other.ids), (v, key)
-            assert np.array_equal(log.x, other.x), (v, key)
-        assert again.metrics == res.metrics
+        assert res.recording.variant_config.name == v
+        for again in (replay(res.recording, v), replay(res.recording)):
+            assert again.variant == v
+            for key, log in res.recording.tracks.items():
+                other = again.recording.tracks[key]
+                assert np.array_equal(log.ids, other.ids), (v, key)
+                assert np.array_equal(log.x, other.x), (v, key)
+            assert again.metrics == res.metrics
 
 
 def test_replay_other_variant_matches_its_simulated_episode(episodes):
@@ -314,6 +317,7 @@ def test_recording_holds_what_the_env_handed_out():
             np.testing.assert_array_equal(rec.scans[k, i], obs[a]["scan"])
             np.testing.assert_array_equal(rec.pose[k, i], obs[a]["pose"])
             np.testing.assert_array_equal(rec.pose_cov[k, i], obs[a]["pose_cov"])
+            np.testing.assert_array_equal(rec.odom[k, i], obs[a]["odom"])
             np.testing.assert_array_equal(rec.true_pose[k, i], infos[a]["true_pose"])
             np.testing.assert_array_equal(np.flatnonzero(rec.visible[k, i]), infos[a]["visible"])
         np.testing.assert_array_equal(rec.object_pos[k], infos[a]["objects"]["pos"])
@@ -333,7 +337,8 @@ def test_recorder_copies_each_frame_and_maps_object_ids_to_columns():
     ids = np.array([7, 2, 5])
     for k in range(3):
         obs = {a: {"scan": np.full(4, k + i, np.float32), "pose": np.full(3, 10.0 * k + i),
-                   "pose_cov": np.eye(3) * (k + 1)} for i, a in enumerate(agents)}
+                   "pose_cov": np.eye(3) * (k + 1), "odom": np.full(2, k - i, np.float32)}
+               for i, a in enumerate(agents)}
         objects = {"ids": ids, "pos": np.full((3, 2), float(k)), "vel": np.zeros((3, 2))}
         infos = {a: {"t": 0.1 * k, "true_pose": np.full(3, -1.0 * k - i), "objects": objects,
                      "visible": np.array([5, 7][: k + i], np.int64)}
@@ -341,8 +346,10 @@ def test_recorder_copies_each_frame_and_maps_object_ids_to_columns():
         rec.truth(k, 0.1 * k, obs, infos)
         for a in agents:  # the caller reuses its arrays: the recording must not follow
             obs[a]["scan"][:] = -9.0
+            obs[a]["odom"][:] = -9.0
             infos[a]["true_pose"][:] = -9.0
     np.testing.assert_array_equal(rec.scans[:, 1], [[1] * 4, [2] * 4, [3] * 4])
+    np.testing.assert_array_equal(rec.odom[:, 1], [[-1] * 2, [0] * 2, [1] * 2])
     np.testing.assert_array_equal(rec.true_pose[2, 0], [-2.0] * 3)
     np.testing.assert_array_equal(rec.object_pos[:, 0, 0], [0.0, 1.0, 2.0])
     expected = np.zeros((3, 2, 3), bool)
@@ -405,7 +412,7 @@ def test_recorder_frame_path_equals_dict_path(object_ids):
                 vis[j, :len(seen)] = seen
                 counts.append(len(seen))
                 obs[agents[i]] = {"scan": ranges[j], "pose": buf[j, :3],
-                                  "pose_cov": buf[j, 3:12].reshape(3, 3)}
+                                  "pose_cov": buf[j, 3:12].reshape(3, 3), "odom": buf[j, 12:]}
                 infos[agents[i]] = {"true_pose": poses[i], "visible": seen,
                                     "objects": {"ids": ids, "pos": pos, "vel": vel}}
             banks.append((members, ranges, buf, vis, counts))
@@ -415,8 +422,9 @@ def test_recorder_frame_path_equals_dict_path(object_ids):
             ranges[:] = -1.0
             buf[:] = -1.0
     for name in ("t", "object_pos", "object_vel", "visible", "true_pose", "pose", "pose_cov",
-                 "scans"):
+                 "odom", "scans"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert a.odom.any()
     assert a.visible.any()
 
 

@@ -365,3 +365,14 @@ def test_bad_topology_is_named():
         NetworkSpec(topology="star")
     with pytest.raises(ValueError, match="NetworkSpec.occlusion"):
         NetworkSpec(occlusion="yes")
+
+
+def test_an_episode_on_a_ring_with_occlusion_runs_and_counts_the_lost_links():
+    """The tracking phase builds the same network as the env (its obstacles included)."""
+    from dkcf_env.harness.rollout import run_episode
+
+    overrides = {"network.occlusion": True, "network.topology": "ring"}
+    res = run_episode("team4", "dkcf", seed=0, seconds=4.0, overrides=overrides)
+    sent = res.recording.messages["sent"].sum()
+    delivered = res.recording.messages["delivered"].sum()
+    assert 0 < delivered <= 2 * sent  # a ring of 4: at most 2 of the 3 others hear a robot

@@ -113,50 +113,57 @@ def parse_observation_with_variance(
 
 _BAD_POSE, _BAD_COV, _ASYMMETRIC_COV, _UNDECIDED_COV = 1, 2, 3, 4
 _OBS_FIELDS = ("scan", "pose", "pose_cov")
+_OBS_FIELDS_ODOM = (*_OBS_FIELDS, "odom")
 
 
 class ParsedObservation(Mapping):
     """One frame's observation after :func:`parse_observation`, made only by
     :func:`parse_observations`: the mapping ``scan (n_beams,)``, ``pose (3,)``, ``pose_cov
-    (3, 3)`` of the parsed float64 arrays, plus ``position_variance`` of the covariance as
-    given. ``observe`` takes it without parsing it again (the same arrays parsing would
-    return); its arrays must not be changed."""
+    (3, 3)`` of the parsed float64 arrays, and ``odom (2,)`` (float64, not checked: the
+    trackers do not read it) when the frames were given odometry, plus ``position_variance``
+    of the covariance as given. ``observe`` takes it without parsing it again (the same arrays
+    parsing would return); its arrays must not be changed."""
 
-    __slots__ = ("pose", "pose_cov", "position_variance", "scan")
+    __slots__ = ("odom", "pose", "pose_cov", "position_variance", "scan")
 
     def __new__(cls, *args: Any, **kwargs: Any) -> NoReturn:
         raise TypeError("ParsedObservation is made by parse_observations() only")
 
     def __getitem__(self, key: str) -> np.ndarray:
-        if key not in _OBS_FIELDS:
-            raise KeyError(key)
-        return getattr(self, key)
+        if key in _OBS_FIELDS:
+            return getattr(self, key)
+        if key == "odom" and self.odom is not None:
+            return self.odom
+        raise KeyError(key)
 
     def __iter__(self):
-        return iter(_OBS_FIELDS)
+        return iter(_OBS_FIELDS if self.odom is None else _OBS_FIELDS_ODOM)
 
     def __len__(self) -> int:
-        return len(_OBS_FIELDS)
+        return len(_OBS_FIELDS) + (self.odom is not None)
 
 
 def parse_observations(
-    scans: np.ndarray, poses: np.ndarray, pose_covs: np.ndarray, n_beams: int, agent: str
+    scans: np.ndarray, poses: np.ndarray, pose_covs: np.ndarray, n_beams: int, agent: str,
+    odom: np.ndarray | None = None,
 ) -> list[ParsedObservation]:
     """:func:`parse_observation` of every frame ``k`` of one robot's recorded observations
     ``scans (T, n_beams)``, ``poses (T, 3)``, ``pose_covs (T, 3, 3)`` at once (one compiled
     pass over the frames instead of one parse per frame): ``T`` observations that
-    ``observe`` takes as parsed.
+    ``observe`` takes as parsed. With ``odom (T, 2)`` each also holds ``obs["odom"]``, as the
+    env's observations do.
 
     Raises:
         ValueError: naming the agent and the field at fault: the message
             :func:`parse_observation` gives for the first bad frame.
     """
-    frame = parsed_frames(scans, poses, pose_covs, n_beams, agent)
+    frame = parsed_frames(scans, poses, pose_covs, n_beams, agent, odom)
     return [frame(k) for k in range(len(pose_covs))]
 
 
 def parsed_frames(
-    scans: np.ndarray, poses: np.ndarray, pose_covs: np.ndarray, n_beams: int, agent: str
+    scans: np.ndarray, poses: np.ndarray, pose_covs: np.ndarray, n_beams: int, agent: str,
+    odom: np.ndarray | None = None,
 ) -> Callable[[int], ParsedObservation]:
     """:func:`parse_observations` made on demand: every frame is parsed at once, and
     ``frame(k)`` returns the :class:`ParsedObservation` of frame ``k`` (a new one per call,
@@ -178,6 +185,15 @@ def parsed_frames(
             f"agent {agent!r}: recorded observations must have shapes (T, {n_beams}), "
             f"(T, 3), (T, 3, 3), got {scan.shape}, {pose.shape}, {cov.shape}"
         )
+    if odom is not None:
+        try:
+            odom = np.array(odom, dtype=np.float64, order="C")
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"agent {agent!r}: odometry is not numeric: {e}") from None
+        if odom.shape != (T, 2):
+            raise ValueError(f"agent {agent!r}: recorded odometry must have shape (T, 2), "
+                             f"got {odom.shape}")
+        odom.setflags(write=False)
     out = np.empty((T, 3, 3))
     code = np.empty(T, np.int64)
     var = np.empty(T)
@@ -190,10 +206,20 @@ def parsed_frames(
     variances = var.tolist()
     new, cls = object.__new__, ParsedObservation
 
-    def frame(k: int) -> ParsedObservation:
-        p = new(cls)
-        p.scan, p.pose, p.pose_cov, p.position_variance = scan[k], pose[k], out[k], variances[k]
-        return p
+    if odom is None:
+        def frame(k: int) -> ParsedObservation:
+            p = new(cls)
+            p.scan, p.pose, p.pose_cov, p.position_variance = (scan[k], pose[k], out[k],
+                                                               variances[k])
+            p.odom = None
+            return p
+    else:
+        def frame(k: int) -> ParsedObservation:
+            p = new(cls)
+            p.scan, p.pose, p.pose_cov, p.position_variance = (scan[k], pose[k], out[k],
+                                                               variances[k])
+            p.odom = odom[k]
+            return p
 
     return frame
 
