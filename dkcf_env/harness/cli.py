@@ -1,8 +1,15 @@
-"""The ``dkcf`` command: ``dkcf run | sweep | bench | render``.
+"""The ``dkcf`` command: ``dkcf run | sweep | summarize | scenarios | variants | render | bench``.
 
 ``dkcf run`` is the main job: the paper scenario, one episode per variant (local, dkcf,
 dkcf-adaptive by default) on the same seed, a printed MOTA table, and figures plus recordings in
-``runs/<name>/``.
+``runs/<scenario>/`` (or ``runs/<name>/``).
+
+Researchers extend the bench from here: ``--scenario`` takes a preset or a TOML file
+(``dkcf scenarios`` lists the presets, ``dkcf scenarios show NAME`` prints one as TOML),
+``--variants-file`` registers a TOML file of variants (``dkcf variants`` lists them),
+``--agent pkg.module:factory`` runs the variants' parts with another agent factory, and
+``dkcf sweep --grid PATH=V1,V2`` sweeps a grid (``dkcf summarize DIR`` rebuilds a sweep's
+outputs from its trial files).
 
 Every argument is checked before any work starts, :func:`parse_args` (flag values, variant
 names, the scenario with its overrides, the agent overrides of every variant, the size of a
@@ -23,6 +30,16 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+
+from dkcf_env.harness.cli_extend import (  # noqa: F401 (format_table: re-exported)
+    _ERRORS,
+    check_extensions,
+    check_listing,
+    cmd_scenarios,
+    cmd_variants,
+    format_table,
+    parse_value,
+)
 
 DEFAULT_VARIANTS = ("local", "dkcf", "dkcf-adaptive")
 
@@ -97,14 +114,9 @@ def _csv_list(text: str) -> list[str]:
 
 
 def _variant_list(text: str) -> list[str]:
-    from trackers.variants import variant_names
-
+    """A comma list of variant names (checked against the registry in :func:`parse_args`,
+    once ``--variants-file`` is loaded)."""
     items = _csv_list(text)
-    known = variant_names()
-    unknown = [v for v in items if v not in known]
-    if unknown:
-        raise argparse.ArgumentTypeError(f"unknown variant(s) {', '.join(map(repr, unknown))} "
-                                         f"in {text!r}; known: {', '.join(known)}")
     if len(set(items)) != len(items):
         raise argparse.ArgumentTypeError(f"a variant is repeated in {text!r}")
     return items
@@ -129,30 +141,9 @@ def _override(text: str) -> tuple[str, object]:
     key, raw = text.split("=", 1)
     if not key.strip():
         raise argparse.ArgumentTypeError(f"override {text!r} has an empty path")
-    try:
-        value = json.loads(raw)
-    except (json.JSONDecodeError, RecursionError):
-        value = raw
-    pair = _Override((key.strip(), value))
+    pair = _Override((key.strip(), parse_value(raw)))
     pair.text = text
     return pair
-
-
-def format_table(rows: Sequence[dict], columns: Sequence[str]) -> str:
-    """A fixed-width text table of ``rows`` (floats with 3 decimals)."""
-
-    def cell(v: object) -> str:
-        if isinstance(v, float):
-            return f"{v:.3f}"
-        return str(v)
-
-    body = [[cell(r.get(c, "")) for c in columns] for r in rows]
-    widths = [max(len(c), *(len(b[i]) for b in body)) if body else len(c)
-              for i, c in enumerate(columns)]  # fmt: skip
-    line = "  ".join(c.ljust(w) for c, w in zip(columns, widths))
-    out = [line, "  ".join("-" * w for w in widths)]
-    out += ["  ".join(v.ljust(w) for v, w in zip(b, widths)) for b in body]
-    return "\n".join(out)
 
 
 TABLE_COLUMNS = ("robot", "view", "variant", "mota", "motp", "idf1", "idsw", "fp", "fn", "gt",
@@ -168,7 +159,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     overrides, agent_overrides = split_overrides(dict(args.override or []))
     t0 = time.perf_counter()
-    results = run_variants(args.scenario, args.variants, seed=args.seed, seconds=args.seconds,
+    results = run_variants(args.world, args.variants, seed=args.seed, seconds=args.seconds,
                            overrides=overrides, capture=lambda k, n: k == n - 1,
                            agent_overrides=agent_overrides)
     wall = time.perf_counter() - t0
@@ -195,41 +186,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     (out / "metrics.json").write_text(json.dumps(rows, indent=1, default=float))
     (out / "metrics.txt").write_text(table + "\n")
     print(f"\nfigures and recordings written to {out}/")
-    return 0
-
-
-# ------------------------------------------------------------------------------- sweep
-def cmd_sweep(args: argparse.Namespace) -> int:
-    from dkcf_env.harness.rollout import split_overrides
-    from dkcf_env.harness.sweep import run_sweep
-    from dkcf_env.harness.sweep_store import SweepFolderBusy, SweepFolderConflict
-
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
-    overrides, agent_overrides = split_overrides(dict(args.override or []))
-    try:
-        res = run_sweep(seeds, args.variants, args.out, scenario=args.scenario,
-                        seconds=args.seconds, overrides_grid=[overrides] if overrides else None,
-                        backend=args.backend, workers=args.workers, address=args.address,
-                        agent_overrides=agent_overrides or None,
-                        trial_timeout=args.trial_timeout, force=args.force)  # fmt: skip
-    except (SweepFolderBusy, SweepFolderConflict) as exc:
-        print(f"dkcf sweep: error: {exc}", file=sys.stderr)
-        return 2
-    print(res.summary_path.read_text())
-    print(f"{res.n_run} trials run, {res.n_skipped} already done, {len(res.failed)} failed; "
-          f"outputs in {res.out_dir}/ (trials.csv, summary.md, box plots)")
-    if res.failed:
-        from dkcf_env.harness.sweep_store import trial_path
-
-        paths = sorted(str(trial_path(res.out_dir, r["trial_id"])) for r in res.failed)
-        print(f"dkcf sweep: {len(res.failed)} of {len(res.records)} trials failed; the error and "
-              f"traceback of each are in its trial file:", file=sys.stderr)
-        for path in paths[:10]:
-            print(f"  {path}", file=sys.stderr)
-        if len(paths) > 10:
-            print(f"  ... and {len(paths) - 10} more in {res.out_dir / 'trials'}/",
-                  file=sys.stderr)  # fmt: skip
-        return 1
     return 0
 
 
@@ -300,21 +256,26 @@ def cmd_render(args: argparse.Namespace) -> int:
     from dkcf_env.harness.video import write_episode_video
 
     overrides, agent_overrides = split_overrides(dict(args.override or []))
-    path = write_episode_video(args.out, scenario=args.scenario, variant=args.variant,
+    path = write_episode_video(args.out, scenario=args.world, variant=args.variant,
                                seed=args.seed, seconds=args.seconds, every=args.every,
                                overrides=overrides or None,
-                               agent_overrides=agent_overrides or None)  # fmt: skip
+                               agent_overrides=agent_overrides or None,
+                               progress=True)  # fmt: skip
     print(f"wrote {path}")
     return 0
 
 
 # ------------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
+    from dkcf_env.harness import cli_sweep
+
     p = _Parser(prog="dkcf", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp: argparse.ArgumentParser, seconds_default: float | None) -> None:
-        sp.add_argument("--scenario", default="paper", help="preset name (paper, empty)")
+        sp.add_argument("--scenario", default="paper",
+                        help="a preset (paper, empty: see 'dkcf scenarios') or a scenario .toml "
+                             "file")
         sp.add_argument("--seconds", type=_seconds, default=seconds_default,
                         help="episode length in simulated seconds (default: the scenario's)")
         sp.add_argument("--override", type=_override, action="append", metavar="PATH=VALUE",
@@ -322,32 +283,42 @@ def build_parser() -> argparse.ArgumentParser:
                              "network.latency_mean=0.3 or detector.eps=0.3 (a path starting "
                              "with a variant part, detector, tracker, aligner, consensus or "
                              "weights, changes the agents; repeatable)")
+        sp.add_argument("--variants-file", action="append", metavar="TOML",
+                        help="register the variants of a TOML file first (repeatable; see "
+                             "'dkcf variants')")
+        sp.add_argument("--agent", metavar="PKG.MODULE:FACTORY",
+                        help="run each variant's parts with this agent factory (an agent "
+                             "class); the variants are then named VARIANT+PKG.MODULE.FACTORY")
 
     r = sub.add_parser("run", help="the main job: one episode per variant, MOTA table, figures")
     common(r, None)
     r.add_argument("--variants", type=_variant_list, default=list(DEFAULT_VARIANTS))
     r.add_argument("--seed", type=_nonnegative_int, default=0)
-    r.add_argument("--name", type=_run_name, default="paper",
-                   help="run name (a folder name): outputs go to OUT_DIR/NAME")
+    r.add_argument("--name", type=_run_name, default=None,
+                   help="run name (a folder name): outputs go to OUT_DIR/NAME (default: the "
+                        "preset's name or the TOML file's stem)")
     r.add_argument("--out-dir", default="runs")
     r.set_defaults(func=cmd_run)
 
-    s = sub.add_parser("sweep", help="Monte Carlo sweep over seeds x variants -> Table I")
+    s = sub.add_parser("sweep", help="Monte Carlo sweep over seeds x variants (x a grid) -> "
+                                     "Table I")
     common(s, None)
-    s.add_argument("--variants", type=_variant_list, default=["dkcf", "dkcf-adaptive"])
-    s.add_argument("--seeds", type=_positive_int, default=100, help="number of seeds")
-    s.add_argument("--first-seed", type=_nonnegative_int, default=0)
-    s.add_argument("--out", default="runs/sweep", help="output folder (resumable)")
-    s.add_argument("--backend", choices=("local", "ray", "serial"), default="local")
-    s.add_argument("--workers", type=_positive_int, default=None)
-    s.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
-    s.add_argument("--trial-timeout", type=_seconds, default=None, metavar="SECONDS",
-                   help="fail a trial still running after SECONDS (default: no limit)")
-    s.add_argument("--force", action="store_true",
-                   help="sweep into a folder holding another grid's trials or a trials.csv / "
-                        "summary.md no sweep of it wrote: the outputs then cover every trial "
-                        "file in the folder")
-    s.set_defaults(func=cmd_sweep)
+    cli_sweep.add_sweep_arguments(s, _variant_list, _positive_int, _nonnegative_int, _seconds)
+
+    m = sub.add_parser("summarize", help="rebuild a sweep folder's trials.csv, summary.md and "
+                                         "plots from its trial files")
+    cli_sweep.add_summarize_arguments(m, _variant_list)
+
+    c = sub.add_parser("scenarios", help="list the scenario presets; 'show NAME' prints one "
+                                         "as TOML")
+    c.add_argument("action", nargs="?", choices=("show",), help="show NAME: print as TOML")
+    c.add_argument("name", nargs="?", help="a preset or a scenario .toml file")
+    c.set_defaults(func=cmd_scenarios)
+
+    t = sub.add_parser("variants", help="list the registered tracker variants")
+    t.add_argument("--variants-file", action="append", metavar="TOML",
+                   help="register the variants of a TOML file first (repeatable)")
+    t.set_defaults(func=cmd_variants)
 
     b = sub.add_parser("bench", help="speed benchmarks (ratios measured side by side; needs a "
                                      "source checkout installed with the dev extra)")
@@ -360,29 +331,31 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--seed", type=_nonnegative_int, default=0)
     v.add_argument("--every", type=_positive_int, default=1,
                    help="render every k-th control period")
-    v.add_argument("--out", type=_video_path, default="runs/episode.mp4", help=".mp4 (or .gif)")
+    v.add_argument("--out", type=_video_path, default="runs/episode.mp4",
+                   help=".mp4 (needs imageio-ffmpeg) or .gif")
     v.set_defaults(func=cmd_render)
-    p.commands = {"run": r, "sweep": s, "bench": b, "render": v}  # type: ignore[attr-defined]
+    p.commands = {"run": r, "sweep": s, "summarize": m, "scenarios": c,  # type: ignore[attr-defined]
+                  "variants": t, "bench": b, "render": v}
     return p
 
 
 def _check_semantics(args: argparse.Namespace, fail) -> None:
-    """What the flags' types cannot check alone: the scenario with its length and overrides,
-    every variant with the agent overrides, the size of a sweep and the output paths.
-    ``fail(message)`` reports an error (and exits)."""
+    """What the flags' types cannot check alone: the variants files, the scenario with its
+    length and overrides, every variant (and ``--agent``) with the agent overrides, a sweep's
+    grid and size and the output paths. ``fail(message)`` reports an error (and exits)."""
+    from dkcf_env.harness.cli_sweep import check_sweep
     from dkcf_env.harness.rollout import make_scenario, split_overrides
-    from dkcf_env.harness.sweep_trials import MAX_TRIALS
     from trackers.variants import configure
 
-    errors = (ValueError, TypeError, KeyError, IndexError)
+    check_extensions(args, fail)
     try:
-        make_scenario(args.scenario, None, None)
-    except errors as exc:
+        make_scenario(args.world, None, None)
+    except _ERRORS as exc:
         fail(f"argument --scenario: {exc}")
     if args.seconds is not None:
         try:
-            make_scenario(args.scenario, args.seconds, None)
-        except errors as exc:
+            make_scenario(args.world, args.seconds, None)
+        except _ERRORS as exc:
             fail(f"argument --seconds: {args.seconds!r}: {exc}")
     pairs = list(args.override or [])
     paths = [k for k, _ in pairs]
@@ -397,40 +370,54 @@ def _check_semantics(args: argparse.Namespace, fail) -> None:
         for key, value in given.items():
             try:
                 apply({key: value})
-            except errors as exc:
+            except _ERRORS as exc:
                 fail(f"argument --override: {text[key]!r}{what}: {exc}")
         try:
             apply(given)
-        except errors as exc:
+        except _ERRORS as exc:
             fail(f"argument --override: {', '.join(map(repr, text.values()))}{what}: {exc}")
 
-    check(lambda o: make_scenario(args.scenario, args.seconds, o), overrides, "")
+    check(lambda o: make_scenario(args.world, args.seconds, o), overrides, "")
     for variant in variants:
         check(lambda o, v=variant: configure(v, o), agent_overrides, f" (variant {variant!r})")
     if args.command == "sweep":
-        n = args.seeds * len(variants)
-        if n > MAX_TRIALS:
-            fail(f"argument --seeds: {args.seeds} seeds x {len(variants)} variants = {n} trials "
-                 f"exceed the limit of {MAX_TRIALS} trials per sweep")
-        out = Path(args.out)
-        if out.exists() and not out.is_dir():
-            fail(f"argument --out: {args.out!r} exists and is not a folder")
+        check_sweep(args, overrides, agent_overrides, variants, fail)
     elif args.command == "run":
+        if args.name is None:
+            try:
+                args.name = _run_name(args.scenario_label)
+            except argparse.ArgumentTypeError:
+                fail(f"argument --scenario: {args.scenario!r} names no usable run folder; give "
+                     f"--name")
         out = Path(args.out_dir) / args.name
         if out.exists() and not out.is_dir():
             fail(f"argument --name: {str(out)!r} exists and is not a folder")
-    elif Path(args.out).is_dir():
-        fail(f"argument --out: {args.out!r} is a folder")
+    else:
+        if Path(args.out).is_dir():
+            fail(f"argument --out: {args.out!r} is a folder")
+        if Path(args.out).suffix.lower() == ".mp4":
+            from dkcf_env.harness.video import MP4_HINT, has_mp4_encoder
+
+            if not has_mp4_encoder():
+                fail(f"argument --out: {args.out!r}: {MP4_HINT}")
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The validated arguments of ``dkcf`` (everything :func:`main` checks before any work);
     an invalid argument prints one line naming the flag and its value and raises
-    ``SystemExit(2)``. Creates nothing."""
+    ``SystemExit(2)``. Creates no file; registers the variants of ``--variants-file`` and
+    ``--agent`` in this process (what the command then runs)."""
+    from dkcf_env.harness.cli_sweep import check_summarize
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    fail = parser.commands[args.command].error
     if args.command in ("run", "sweep", "render"):
-        _check_semantics(args, parser.commands[args.command].error)
+        _check_semantics(args, fail)
+    elif args.command in ("scenarios", "variants"):
+        check_listing(args, fail)
+    elif args.command == "summarize":
+        check_summarize(args, fail)
     return args
 
 

@@ -77,7 +77,12 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from dkcf_env.harness.sweep_backends import check_picklable, run_jobs, unimportable_main
+from dkcf_env.harness.sweep_backends import (
+    check_picklable,
+    run_jobs,
+    unimportable_main,
+    user_variants,
+)
 from dkcf_env.harness.sweep_store import (
     TMP_PREFIX,
     TRIALS_DIR,
@@ -107,7 +112,7 @@ def run_sweep(
     seeds: Iterable[int],
     variants: Sequence[str],
     out_dir: str | os.PathLike,
-    scenario: str = "paper",
+    scenario: Any = "paper",
     overrides_grid: Mapping[str, Sequence[Any]] | Sequence[Mapping[str, Any]] | None = None,
     seconds: float | None = None,
     backend: str = "local",
@@ -132,7 +137,12 @@ def run_sweep(
             :func:`~dkcf_env.harness.sweep_trials.make_trials` (``agent_overrides``: dotted
             paths of variant parts, e.g. ``{"detector.eps": 0.3}``, one mapping for every trial
             or a list of them). The first variant is the baseline of the summary's "Delta mean"
-            lines.
+            lines. ``scenario``: a preset name, a TOML file's path or a
+            :class:`~dkcf_env.world.scenario.Scenario` (the trials carry a non-preset one as
+            TOML text, labelled by the file's stem or the scenario's name). Variants
+            registered in this process beyond the built-ins (:func:`~trackers.variants.
+            register_variant`, a variants file) are sent to the workers with the jobs and
+            registered there, so their factories must be importable there.
         out_dir: output folder (created); trial files go to ``out_dir/trials``.
         backend: "local" (process pool, default), "ray", or "serial" (in this process, for
             debugging and profiling).
@@ -206,8 +216,10 @@ def run_sweep(
                          "(it uses SIGALRM); use backend='local' here")
     variants = [variants] if isinstance(variants, str) else list(variants)
     trials = make_trials(seeds, variants, scenario, overrides_grid, seconds, agent_overrides)
+    registry = user_variants(variants)
     if backend != "serial":
         check_picklable(trial_fn)
+        check_picklable(registry, "the sweep's registered variants")
 
     out_dir = Path(out_dir)
     tdir = out_dir / TRIALS_DIR
@@ -215,12 +227,12 @@ def run_sweep(
     with folder_lock(out_dir):
         return _run_locked(out_dir, trials, variants, trial_fn if not shared else None, backend,
                            workers, address, start_method, trial_timeout, progress, retry_failed,
-                           summary_metrics, plots, force)  # fmt: skip
+                           summary_metrics, plots, force, registry)  # fmt: skip
 
 
 def _run_locked(out_dir: Path, trials: list[Trial], variants: list[str], job_fn, backend,
                 workers, address, start_method, trial_timeout, progress, retry_failed,
-                summary_metrics, plots, force) -> SweepResult:
+                summary_metrics, plots, force, registry=None) -> SweepResult:
     """:func:`run_sweep` once the folder lock is held (``job_fn`` None: shared simulations)."""
     tdir = out_dir / TRIALS_DIR
     for folder in (out_dir, tdir):  # temporary files left by a sweep killed mid-write
@@ -274,7 +286,7 @@ def _run_locked(out_dir: Path, trials: list[Trial], variants: list[str], job_fn,
     try:
         if jobs:
             run_jobs(backend, job_fn, jobs, on_record, workers, address, start_method,
-                     trial_timeout)  # fmt: skip
+                     trial_timeout, registry)  # fmt: skip
     finally:
         bar.close()
 

@@ -37,6 +37,10 @@ from dkcf_env.harness.sweep_trials import (
 #: Seconds a pool worker may run past its job's trial timeouts (its start-up included) before
 #: the driver kills it.
 KILL_GRACE_S = 10.0
+#: Extra seconds allowed to the first job of each worker of a fresh pool: spawning a worker and
+#: importing the packages (numpy, MuJoCo, numba's cached kernels) takes a few seconds, more on
+#: a loaded machine, and must not count against a trial's own timeout.
+WORKER_START_S = 30.0
 
 
 def available_cpus() -> int:
@@ -47,15 +51,40 @@ def available_cpus() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def check_picklable(trial_fn: Callable) -> None:
-    """ValueError unless ``trial_fn`` pickles (by reference, as worker processes get it)."""
+def check_picklable(trial_fn: Any, what: str = "") -> None:
+    """ValueError unless ``trial_fn`` (or what ``what`` names) pickles (by reference, as
+    worker processes get it)."""
     try:
         pickle.dumps(trial_fn)
     except (pickle.PicklingError, AttributeError, TypeError) as exc:
+        if what:
+            raise ValueError(f"run_sweep: {what} must be sent to worker processes, so their "
+                             f"factories must be importable top-level callables: {exc}") from None
         raise ValueError(
             f"run_sweep: trial_fn {trial_fn!r} must be an importable top-level callable "
             f"(it is sent to worker processes by reference): {exc}"
         ) from None
+
+
+def user_variants(variants: Sequence[str]) -> dict[str, Any] | None:
+    """``{name: VariantConfig}`` of the ``variants`` registered in this process beyond the
+    built-ins (a variants file, :func:`trackers.variants.register_variant`, ``--agent``),
+    which a fresh worker process does not know; None when there are none."""
+    from trackers.variants import BUILTIN_VARIANTS, VARIANTS
+
+    extra = {v: VARIANTS[v] for v in variants if v not in BUILTIN_VARIANTS and v in VARIANTS}
+    return extra or None
+
+
+def register_user_variants(registry: dict[str, Any] | None) -> None:
+    """Register ``registry`` (from :func:`user_variants`) in this process where it differs."""
+    if not registry:
+        return
+    from trackers.variants import VARIANTS, register_variant
+
+    for name, cfg in registry.items():
+        if VARIANTS.get(name) != cfg:
+            register_variant(name, cfg, replace=True)
 
 
 def unimportable_main(fn: Callable) -> bool:
@@ -68,10 +97,16 @@ def unimportable_main(fn: Callable) -> bool:
 
 
 def execute_job(trial_fn: Callable[[Trial], list[dict]] | None,
-                job: Sequence[Trial], timeout: float | None = None) -> list[dict]:
+                job: Sequence[Trial], timeout: float | None = None,
+                registry: dict[str, Any] | None = None) -> list[dict]:
     """Records of one unit of work: ``job``'s trials through ``trial_fn`` one by one, or, with
     ``trial_fn=None``, one shared simulation (:func:`execute_shared_episodes`); ``timeout``
-    seconds per trial (None: none)."""
+    seconds per trial (None: none); ``registry``: user variants to register first
+    (:func:`user_variants`)."""
+    try:
+        register_user_variants(registry)
+    except Exception as exc:  # noqa: BLE001 (a variant that cannot register fails its trials)
+        return [failure_record(t, exc) for t in job]
     if trial_fn is None:
         return execute_shared_episodes(job, timeout)
     return [execute_trial(trial_fn, t, timeout) for t in job]
@@ -80,26 +115,29 @@ def execute_job(trial_fn: Callable[[Trial], list[dict]] | None,
 def run_jobs(backend: str, trial_fn: Callable[[Trial], list[dict]] | None,
              jobs: Sequence[tuple[Trial, ...]], on_record: Callable[[dict], None],
              workers: int | None, address: str | None, start_method: str,
-             timeout: float | None = None) -> None:
+             timeout: float | None = None, registry: dict[str, Any] | None = None) -> None:
     """Run ``jobs`` on ``backend`` ("serial", "local" or "ray"), each record to ``on_record``;
     ``workers`` None means every usable core (local) or the cluster's CPUs (ray); ``timeout``
-    seconds per trial (see the module docstring)."""
+    seconds per trial (see the module docstring); ``registry``: the user variants every job
+    registers before its first trial (:func:`user_variants`)."""
     if backend == "serial":
         for job in jobs:
-            for rec in execute_job(trial_fn, job, timeout):
+            for rec in execute_job(trial_fn, job, timeout, registry):
                 on_record(rec)
     elif backend == "local":
-        _run_local(trial_fn, jobs, on_record, workers or available_cpus(), start_method, timeout)
+        _run_local(trial_fn, jobs, on_record, workers or available_cpus(), start_method, timeout,
+                   registry)  # fmt: skip
     else:
-        _run_ray(trial_fn, jobs, on_record, workers, address, timeout)
+        _run_ray(trial_fn, jobs, on_record, workers, address, timeout, registry)
 
 
-def _pool_pass(trial_fn, jobs, on_record, workers, ctx) -> list[tuple[Trial, ...]]:
+def _pool_pass(trial_fn, jobs, on_record, workers, ctx,
+               registry=None) -> list[tuple[Trial, ...]]:
     """Run ``jobs`` in one process pool; return those lost to a dying worker (not recorded)."""
     lost: list[tuple[Trial, ...]] = []
     pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx)
     try:
-        futures = {pool.submit(execute_job, trial_fn, job): job for job in jobs}
+        futures = {pool.submit(execute_job, trial_fn, job, None, registry): job for job in jobs}
         for fut in cf.as_completed(futures):
             try:
                 recs = fut.result()
@@ -120,22 +158,28 @@ def _kill_workers(pool: cf.ProcessPoolExecutor) -> None:
         proc.kill()
 
 
-def _timed_pass(trial_fn, jobs, on_record, workers, ctx, timeout) -> list[tuple[Trial, ...]]:
+def _timed_pass(trial_fn, jobs, on_record, workers, ctx, timeout,
+                registry=None) -> list[tuple[Trial, ...]]:
     """:func:`_pool_pass` with a deadline per job: at most ``workers`` jobs in flight (so each
     starts when submitted), and a job still running :data:`KILL_GRACE_S` past its trials'
-    timeouts is recorded as timed out, its worker killed and the pool replaced (the other jobs
+    timeouts (plus :data:`WORKER_START_S` for a fresh worker's first job) is recorded as timed
+    out, its worker killed and the pool replaced (the other jobs
     in flight then run again). Returns the jobs lost to a worker that died on its own."""
     queue, lost = list(jobs), []
     while queue:
         pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(queue)), mp_context=ctx)
         in_flight: dict[cf.Future, tuple[tuple[Trial, ...], float]] = {}
         recycle = broken = False
+        submitted = 0  # the first `workers` jobs of a pool also wait for their worker to start
         try:
             while (queue or in_flight) and not (recycle or broken):
                 while queue and len(in_flight) < workers:
                     job = queue.pop(0)
-                    deadline = time.monotonic() + timeout * len(job) + KILL_GRACE_S
-                    in_flight[pool.submit(execute_job, trial_fn, job, timeout)] = (job, deadline)
+                    deadline = (time.monotonic() + timeout * len(job) + KILL_GRACE_S
+                                + (WORKER_START_S if submitted < workers else 0.0))
+                    submitted += 1
+                    fut = pool.submit(execute_job, trial_fn, job, timeout, registry)
+                    in_flight[fut] = (job, deadline)
                 wait_s = min(d for _, d in in_flight.values()) - time.monotonic()
                 done, _ = cf.wait(in_flight, timeout=max(0.0, wait_s),
                                   return_when=cf.FIRST_COMPLETED)  # fmt: skip
@@ -180,13 +224,14 @@ def _timed_pass(trial_fn, jobs, on_record, workers, ctx, timeout) -> list[tuple[
     return lost
 
 
-def _run_local(trial_fn, jobs, on_record, workers, start_method, timeout=None) -> None:
+def _run_local(trial_fn, jobs, on_record, workers, start_method, timeout=None,
+               registry=None) -> None:
     ctx = multiprocessing.get_context(start_method)
 
     def one_pass(jobs, n_workers):
         if timeout is None:
-            return _pool_pass(trial_fn, jobs, on_record, n_workers, ctx)
-        return _timed_pass(trial_fn, jobs, on_record, n_workers, ctx, timeout)
+            return _pool_pass(trial_fn, jobs, on_record, n_workers, ctx, registry)
+        return _timed_pass(trial_fn, jobs, on_record, n_workers, ctx, timeout, registry)
 
     lost = one_pass(jobs, workers)
     # A worker that dies (segfault, os._exit, OOM kill) breaks the whole pool, and every
@@ -213,7 +258,7 @@ def _module_root(fn: Callable) -> str | None:
     return str(root)
 
 
-def _run_ray(trial_fn, jobs, on_record, workers, address, timeout=None) -> None:
+def _run_ray(trial_fn, jobs, on_record, workers, address, timeout=None, registry=None) -> None:
     import ray
 
     started = False
@@ -246,7 +291,7 @@ def _run_ray(trial_fn, jobs, on_record, workers, address, timeout=None) -> None:
         while queue or in_flight:
             while queue and len(in_flight) < workers:
                 job = queue.pop(0)
-                in_flight[remote.remote(fn_ref, job, timeout)] = job
+                in_flight[remote.remote(fn_ref, job, timeout, registry)] = job
             done, _ = ray.wait(list(in_flight), num_returns=1)
             job = in_flight.pop(done[0])
             try:

@@ -13,12 +13,15 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import functools
 import hashlib
 import itertools
 import json
 import math
+import os
 import re
 import signal
+import sys
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence, Sized
@@ -27,6 +30,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - python 3.10
+    import tomli as tomllib
 
 from dkcf_env.harness.jsonable import jsonable
 
@@ -93,6 +101,12 @@ class Trial:
             segment is a variant part (``(("detector.eps", 0.3),)``, see
             :func:`trackers.variants.configure`). A trial without any has the fields, id and
             ``trials.csv`` rows of the trials of earlier versions, which had no such field.
+        scenario_toml: the whole scenario as TOML text (:meth:`Scenario.to_toml`) for a
+            scenario that is not a preset (a TOML file, a :class:`Scenario`); ``scenario`` is
+            then its label (the file's stem or the scenario's name). Plain data, so a worker
+            process or machine rebuilds the scenario from the trial alone
+            (:meth:`world`). None for a preset: such trials keep the fields and ids of
+            earlier versions.
     """
 
     scenario: str = "paper"
@@ -101,10 +115,14 @@ class Trial:
     seconds: float | None = None
     overrides: tuple[tuple[str, Any], ...] = ()
     agent_overrides: tuple[tuple[str, Any], ...] = ()
+    scenario_toml: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.scenario, str) or not self.scenario:
             raise ValueError(f"Trial.scenario must be a non-empty string, got {self.scenario!r}")
+        if self.scenario_toml is not None and not isinstance(self.scenario_toml, str):
+            raise ValueError(f"Trial.scenario_toml must be TOML text or None, got "
+                             f"{type(self.scenario_toml).__name__}")
         if not isinstance(self.variant, str) or not self.variant:
             raise ValueError(f"Trial.variant must be a non-empty string, got {self.variant!r}")
         seed = self.seed
@@ -137,6 +155,8 @@ class Trial:
         }
         if self.agent_overrides:
             out[AGENT_OVERRIDES_COLUMN] = jsonable(self.agent_overrides)
+        if self.scenario_toml is not None:
+            out["scenario_toml"] = self.scenario_toml
         return out
 
     @classmethod
@@ -149,7 +169,13 @@ class Trial:
             seconds=fields["seconds"],
             overrides=tuple((p, v) for p, v in fields["overrides"]),
             agent_overrides=tuple((p, v) for p, v in fields.get(AGENT_OVERRIDES_COLUMN, ())),
+            scenario_toml=fields.get("scenario_toml"),
         )
+
+    def world(self) -> Any:
+        """What the rollout takes as its scenario: the preset name, or the
+        :class:`~dkcf_env.world.scenario.Scenario` of :attr:`scenario_toml`."""
+        return self.scenario if self.scenario_toml is None else _scenario_of(self.scenario_toml)
 
     @property
     def overrides_json(self) -> str:
@@ -174,6 +200,39 @@ class Trial:
         scen = _ID_UNSAFE.sub("-", Path(self.scenario).stem or self.scenario)[:32]
         var = _ID_UNSAFE.sub("-", self.variant)[:32]
         return f"{scen}_{var}_s{self.seed}_{digest}"
+
+
+@functools.lru_cache(maxsize=8)
+def _scenario_of(text: str) -> Any:
+    """The Scenario of a complete TOML document (:meth:`Scenario.to_toml`); ValueError when
+    it is not one."""
+    from dkcf_env.world.scenario import Scenario
+
+    try:
+        return Scenario.from_dict(tomllib.loads(text))
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"Trial.scenario_toml: invalid TOML: {exc}") from None
+
+
+def resolve_sweep_scenario(scenario: Any) -> tuple[str, str | None]:
+    """``(label, scenario_toml)`` of a sweep's ``scenario``: a preset name (or any other name
+    a custom trial function takes) as is, with no TOML; a ``.toml`` path is read
+    (:meth:`Scenario.from_toml`) and labelled by its stem; a :class:`Scenario` by its name.
+    ValueError for a file that does not read as a scenario."""
+    from dkcf_env.world.scenario import PRESETS, Scenario
+
+    if isinstance(scenario, Scenario):
+        return scenario.name or "scenario", scenario.to_toml()
+    if isinstance(scenario, os.PathLike) or (isinstance(scenario, str) and scenario not in PRESETS
+                                            and scenario.lower().endswith(".toml")):  # fmt: skip
+        path = Path(scenario)
+        try:
+            sc = Scenario.from_toml(path)
+        except OSError as exc:
+            raise ValueError(f"run_sweep: cannot read the scenario file {str(path)!r}: "
+                             f"{exc.strerror or exc}") from None
+        return path.stem or "scenario", sc.to_toml()
+    return scenario, None
 
 
 def _override_sets(name: str, given: Any, grid: bool) -> list[Mapping[str, Any]]:
@@ -218,7 +277,7 @@ def _bounded_list(name: str, values: Iterable) -> list:
 def make_trials(
     seeds: Iterable[int],
     variants: Sequence[str],
-    scenario: str = "paper",
+    scenario: Any = "paper",
     overrides_grid: Mapping[str, Sequence[Any]] | Sequence[Mapping[str, Any]] | None = None,
     seconds: float | None = None,
     agent_overrides: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
@@ -230,7 +289,9 @@ def make_trials(
     Cartesian product) or a sequence of override mappings (one configuration each); None means
     no overrides. ``agent_overrides`` (dotted paths of variant parts, e.g.
     ``{"detector.eps": 0.3}``) is one mapping given to every trial, or a sequence of them (one
-    configuration each); None means none. Duplicates (e.g. a repeated seed) raise ValueError, and
+    configuration each); None means none. ``scenario``: a preset name, a TOML file's path
+    or a :class:`~dkcf_env.world.scenario.Scenario` (see :func:`resolve_sweep_scenario`: the
+    trials then carry it as :attr:`Trial.scenario_toml`). Duplicates (e.g. a repeated seed) raise ValueError, and
     so does a sweep of more than :data:`MAX_TRIALS` trials (before any trial is built).
     """
     seeds = _bounded_list("seeds", seeds)
@@ -239,14 +300,15 @@ def make_trials(
         raise ValueError("run_sweep: seeds is empty")
     if not variants:
         raise ValueError("run_sweep: variants is empty")
+    label, toml = resolve_sweep_scenario(scenario)
     configs = _override_sets("overrides_grid", overrides_grid, grid=True)
     agent_configs = _override_sets("agent_overrides", agent_overrides, grid=False)
     n = len(configs) * len(agent_configs) * len(variants) * len(seeds)
     _check_count(n, f"trials ({len(seeds)} seeds x {len(variants)} variants x {len(configs)} "
                     f"override sets x {len(agent_configs)} agent override sets)")
     trials = [
-        Trial(scenario=scenario, variant=v, seed=s, seconds=seconds, overrides=tuple(c.items()),
-              agent_overrides=tuple(a.items()))
+        Trial(scenario=label, variant=v, seed=s, seconds=seconds, overrides=tuple(c.items()),
+              agent_overrides=tuple(a.items()), scenario_toml=toml)
         for c in configs
         for a in agent_configs
         for v in variants
@@ -271,7 +333,7 @@ def episode_trial(trial: Trial) -> list[dict]:
     from dkcf_env.harness.rollout import run_episode
 
     result = run_episode(
-        scenario=trial.scenario,
+        scenario=trial.world(),
         variant=trial.variant,
         seed=trial.seed,
         seconds=trial.seconds,
@@ -291,7 +353,8 @@ def simulation_key(trial: Trial) -> tuple:
     (:func:`execute_shared_episodes`).
     """
     # overrides as canonical JSON: 1, 1.0 and True are different trials, and here too
-    return (trial.scenario, trial.seconds, trial.overrides_json, trial.seed)
+    return (trial.scenario, trial.scenario_toml, trial.seconds, trial.overrides_json,
+            trial.seed)
 
 
 def group_by_simulation(trials: Sequence[Trial]) -> list[tuple[Trial, ...]]:
@@ -325,7 +388,7 @@ def execute_shared_episodes(trials: Sequence[Trial], timeout: float | None = Non
         raise ValueError("execute_shared_episodes: the trials do not share one simulation key")
     first = trials[0]
     results = rollout.track_variants(
-        lambda: rollout.simulate(first.scenario, first.seed, first.seconds,
+        lambda: rollout.simulate(first.world(), first.seed, first.seconds,
                                  dict(first.overrides) or None),
         [(t.variant, dict(t.agent_overrides) or None) for t in trials],
         record=False, isolate=True,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -13,16 +14,24 @@ from dkcf_env.harness import plots
 from dkcf_env.harness.rollout import EpisodeResult, run_episode
 from dkcf_env.world.render import write_video
 
+#: What to install for ``.mp4`` videos (an ffmpeg encoder).
+MP4_HINT = "writing .mp4 needs an ffmpeg encoder: pip install imageio-ffmpeg (or write a .gif)"
 
-def overlaid_frames(result: EpisodeResult, view: str = "global") -> list[np.ndarray]:
-    """The captured frames of ``result`` with truth, robots and ``view`` tracks overlaid.
+
+def overlaid_frames(result: EpisodeResult, view: str = "global",
+                    progress: bool = False) -> list[np.ndarray]:
+    """The captured frames of ``result`` with truth, robots and ``view`` tracks overlaid
+    (``progress``: a tqdm bar on stderr).
 
     Returns one (H, W, 3) uint8 image per captured frame, in frame order.
     """
     if not result.frames:
         raise ValueError("overlaid_frames: the episode captured no frames (pass capture=...)")
+    from tqdm.auto import tqdm
+
     out = []
-    for k in sorted(result.frames):
+    for k in tqdm(sorted(result.frames), desc="draw overlays", unit="frame", file=sys.stderr,
+                  disable=not progress, dynamic_ncols=True):  # fmt: skip
         fig = plots.scene_frame_figure(result.frames[k], result.world_to_pixel, result.recording,
                                        k, view=view)  # fmt: skip
         fig.canvas.draw()
@@ -40,26 +49,51 @@ def write_episode_video(
     view: str = "global",
     overrides: Mapping[str, Any] | None = None,
     agent_overrides: Mapping[str, Any] | None = None,
+    progress: bool = False,
 ) -> Path:
     """Simulate one episode and write it as a video with track overlays to ``path``.
 
-    ``every``: render every k-th control period (the video plays at control rate / every, so it
-    runs in real time). ``path`` ending in ``.mp4`` needs an ffmpeg encoder (imageio-ffmpeg);
-    when none is available the video is written as ``.gif`` beside it instead, and that path is
-    returned. ``overrides`` (scenario) and ``agent_overrides`` (variant parts) are dotted
-    paths, as :func:`dkcf_env.harness.rollout.run_episode` takes them.
+    ``scenario``: a preset name or a :class:`~dkcf_env.world.scenario.Scenario`. ``every``:
+    render every k-th control period (the video plays at control rate / every, so it runs in
+    real time). The format follows the suffix: ``.gif``, or ``.mp4``, which needs an ffmpeg
+    encoder (imageio-ffmpeg): without one, RuntimeError (:data:`MP4_HINT`) before anything is
+    simulated. ``overrides`` (scenario) and ``agent_overrides`` (variant parts) are dotted
+    paths, as :func:`dkcf_env.harness.rollout.run_episode` takes them. ``progress``: tqdm bars
+    on stderr (the simulation, then the overlays).
     """
     if not isinstance(every, int) or every < 1:
         raise ValueError(f"write_episode_video: every must be a positive int, got {every!r}")
-    res = run_episode(scenario, variant, seed=seed, seconds=seconds, overrides=overrides,
-                      agent_overrides=agent_overrides,
-                      capture=lambda k, n: k % every == 0 or k == n - 1)  # fmt: skip
-    fps = 1.0 / (res.recording.dt * every)
-    frames = overlaid_frames(res, view)
     path = Path(path)
-    if path.suffix.lower() == ".mp4" and not _has_ffmpeg():
-        path = path.with_suffix(".gif")
+    if path.suffix.lower() not in (".mp4", ".gif"):
+        raise ValueError(f"write_episode_video: expected a .mp4 or .gif path, got {str(path)!r}")
+    if path.suffix.lower() == ".mp4" and not has_mp4_encoder():
+        raise RuntimeError(f"write_episode_video: {MP4_HINT}")
+    from tqdm.auto import tqdm
+
+    bar = None
+
+    def capture(k: int, n: int) -> bool:
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(total=n, desc="simulate", unit="frame", file=sys.stderr,
+                       disable=not progress, dynamic_ncols=True)  # fmt: skip
+        bar.update(1)
+        return k % every == 0 or k == n - 1
+
+    try:
+        res = run_episode(scenario, variant, seed=seed, seconds=seconds, overrides=overrides,
+                          agent_overrides=agent_overrides, capture=capture)  # fmt: skip
+    finally:
+        if bar is not None:
+            bar.close()
+    fps = 1.0 / (res.recording.dt * every)
+    frames = overlaid_frames(res, view, progress)
     return write_video(frames, path, fps)
+
+
+def has_mp4_encoder() -> bool:
+    """Whether ``.mp4`` can be written here (imageio-ffmpeg importable, with its ffmpeg)."""
+    return _has_ffmpeg()
 
 
 def _has_ffmpeg() -> bool:

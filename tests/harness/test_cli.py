@@ -89,7 +89,7 @@ def test_render_writes_a_video(tmp_path):
 
 def test_every_command_has_help():
     parser = build_parser()
-    for cmd in ("run", "sweep", "bench", "render"):
+    for cmd in ("run", "sweep", "summarize", "scenarios", "variants", "bench", "render"):
         with pytest.raises(SystemExit) as exc:
             parser.parse_args([cmd, "--help"])
         assert exc.value.code == 0

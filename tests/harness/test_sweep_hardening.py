@@ -192,6 +192,9 @@ def test_a_trial_past_its_timeout_fails_with_the_reason(tmp_path, backend):
 
 def test_a_worker_deaf_to_the_alarm_is_killed_and_the_others_finish(tmp_path, monkeypatch):
     monkeypatch.setattr(sweep_backends, "KILL_GRACE_S", 1.0)
+    # a fresh worker's start-up does not count against the timeout (healthy first trials on a
+    # loaded machine were killed with it): 8 s of it here, so the deaf trial goes at ~10 s
+    monkeypatch.setattr(sweep_backends, "WORKER_START_S", 8.0)
     start = time.perf_counter()
     res = run_sweep([0, 1, 2, 3], ["dkcf"], tmp_path, backend="local", workers=2,
                     trial_fn=deaf_trial, trial_timeout=1.0, progress=False, plots=False)
