@@ -9,6 +9,8 @@ Sections (run all, or name some: ``python scripts/bench_speed.py env tracker``):
 * ``pipeline``  env + two agents + fusion + recording vs the raw MuJoCo floor
 * ``sweep``     a real 4-seed x 2-variant sweep of 120 s episodes, shared simulation vs one
                 simulation per trial, and the 100-seed time extrapolated from it
+* ``cold-start`` the ``dkcf run`` job with an empty numba cache (without and with the parallel
+                warm-up) against a warm one, each in a fresh interpreter
 
 Each section prints its own lines; nothing here asserts a speed (tests never time anything).
 The sections are the modules of ``scripts/benchmarks`` (the same as ``dkcf bench``).

@@ -52,7 +52,10 @@ BENCH_SECTIONS = {
     "scoring": "benchmarks.scoring:scoring_vs_motmetrics",
     "pipeline": "benchmarks.pipeline:pipeline_vs_floor",
     "sweep": "benchmarks.pipeline:sweep_shared_vs_per_trial",
+    "cold-start": "benchmarks.cold_start:cold_vs_warm",
 }
+#: Sections run only when named (minutes each: they compile every kernel from an empty cache).
+OPT_IN_SECTIONS = ("cold-start",)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -153,6 +156,10 @@ TABLE_COLUMNS = ("robot", "view", "variant", "mota", "motp", "idf1", "idsw", "fp
 # ------------------------------------------------------------------------------- run
 def cmd_run(args: argparse.Namespace) -> int:
     from dkcf_env.harness import plots
+    from dkcf_env.harness.warmup_kernels import KERNELS
+    from trackers.numerics.warmup import warm_up
+
+    warm_up("run", kernels=KERNELS["run"])  # a cold cache: compile in parallel, say so
     from dkcf_env.harness.rollout import run_variants, split_overrides
 
     out = Path(args.out_dir) / args.name
@@ -217,12 +224,13 @@ def load_benchmark(name: str):
 
 
 def run_benchmarks(sections: Sequence[str]) -> int:
-    """Run the named benchmark sections (all when empty); each prints its own lines.
+    """Run the named benchmark sections (all but :data:`OPT_IN_SECTIONS` when empty); each
+    prints its own lines.
 
     Every section is imported before any runs; without a source checkout or with a package
     missing this prints one line saying what to install and returns 2.
     """
-    names = list(sections) or list(BENCH_SECTIONS)
+    names = list(sections) or [n for n in BENCH_SECTIONS if n not in OPT_IN_SECTIONS]
     unknown = [n for n in names if n not in BENCH_SECTIONS]
     if unknown:
         print(f"unknown benchmark section(s) {unknown}; choose from {list(BENCH_SECTIONS)}",

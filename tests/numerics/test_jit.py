@@ -95,3 +95,34 @@ def test_project_locators_answer_only_for_project_files():
     loc = jit_module._LOCATORS[1]  # in-tree
     assert loc.from_function(detection.detect, detection.__file__) is not None
     assert loc.from_function(np.linalg.norm, np.linalg.__file__) is None
+
+
+def _save_keys(args):
+    """Save ``keys`` one by one into one cache file (a concurrent-writer test's process)."""
+    path, keys = args
+    cache = jit_module._LockedIndexDataCacheFile(path, "k", ("stamp",))
+    for key in keys:
+        cache.save(key, (key, "x" * 2000))
+
+
+def test_concurrent_saves_of_different_signatures_keep_each_its_own_data(tmp_path):
+    """numba names a new data file after the index it read, so two unlocked processes saving
+    different keys at once can both write ``k.1.nbc``; locked, every key keeps its own data."""
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.map(_save_keys, [(str(tmp_path), [f"a{i}" for i in range(40)]),
+                              (str(tmp_path), [f"b{i}" for i in range(40)])])
+    cache = jit_module._LockedIndexDataCacheFile(str(tmp_path), "k", ("stamp",))
+    for key in [f"a{i}" for i in range(40)] + [f"b{i}" for i in range(40)]:
+        assert cache.load(key) == (key, "x" * 2000)
+    assert not list(tmp_path.glob("*.tmp.*"))
+
+
+def test_eager_signatures_compile_at_decoration_and_close_the_kernel():
+    from numba import types
+
+    k = jit(signature_or_function=types.float64(types.float64))(lambda x: x + 1.0)
+    assert len(k.overloads) == 1 and not k._can_compile
+    assert k(1) == 2.0
+    assert type(k._cache._cache_file) is jit_module._LockedIndexDataCacheFile

@@ -25,22 +25,41 @@ lines, and the same for dkcf_env; package ``__init__`` files are not followed: t
 kernel code), so a change anywhere in a kernel's import closure recompiles it, and
 nothing else is recompiled.
 
+Processes compiling at once (sweep workers, :mod:`trackers.numerics.warmup`). numba writes each
+cache file atomically (a temporary file, then ``os.replace``), but it updates a function's index
+by read-modify-write and names a new data file after the index it read, so two processes
+saving different signatures of one function at once may both write ``<name>.1.nbc`` and leave
+an index entry pointing at the other signature's code. :func:`jit` therefore saves under an
+exclusive ``flock`` of ``<index>.lock`` (where ``fcntl`` exists), and writes the data file before
+the index entry that names it, so a reader never follows an entry to missing or foreign code.
+
+Eager signatures (``@jit(signature_or_function=...)``) compile when the module is imported. In
+a warm-up worker (:func:`defer_eager_compilation`) they compile on first use instead, exactly as
+declared (the same cache entries), so a worker importing a module compiles only what it is
+asked for.
+
 :func:`fma` is ``a * b + c`` rounded once, for kernels that must round as a BLAS product
 with fused multiply-adds did, and as one exact operation on every machine.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import re
 from pathlib import Path
 
+try:
+    import fcntl
+except ImportError:  # not POSIX: numba's own (unlocked) saving
+    fcntl = None
+
 import numba
 from numba.core import caching, types
 from numba.extending import intrinsic
 
-__all__ = ["fma", "import_closure", "jit"]
+__all__ = ["defer_eager_compilation", "fma", "import_closure", "jit"]
 
 _PACKAGES = ("trackers", "dkcf_env")
 _DOTTED = r"((?:trackers|dkcf_env)(?:\.\w+)*)"
@@ -164,13 +183,105 @@ def _install_locators() -> None:
 _install_locators()
 
 
+class _LockedIndexDataCacheFile(caching.IndexDataCacheFile):
+    """numba's index + data files, saved under an exclusive lock of the index, data first."""
+
+    @contextlib.contextmanager
+    def _locked(self):
+        if fcntl is None:
+            yield
+            return
+        os.makedirs(self._cache_path, exist_ok=True)
+        with open(self._index_path + ".lock", "a+b") as lock:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+
+    def save(self, key, data):
+        with self._locked():
+            overloads = self._load_index()
+            data_name = overloads.get(key)
+            if data_name is None:
+                existing = set(overloads.values())
+                number = 1
+                while self._data_name(number) in existing:
+                    number += 1
+                data_name = self._data_name(number)
+            self._save_data(data_name, data)
+            if overloads.get(key) != data_name:
+                overloads[key] = data_name
+                self._save_index(overloads)
+
+
+_DEFER_EAGER = False
+
+
+def defer_eager_compilation() -> None:
+    """From now on in this process, a kernel declared with ``signature_or_function`` compiles
+    its declared signatures when it is first compiled or called from compiled code, not when its
+    module is imported (for warm-up workers: importing a module then compiles nothing)."""
+    global _DEFER_EAGER
+    _DEFER_EAGER = True
+
+
+def finish_eager(disp) -> bool:
+    """Compile a deferred kernel's declared signatures and close it to others, as ``numba.njit``
+    does at import; True if ``disp`` was deferred and is now finished."""
+    sigs = disp.__dict__.pop("_dkcf_deferred", None)
+    if sigs is None:
+        return False
+    disp.__dict__.pop("get_call_template", None)
+    from numba.core import typeinfer
+
+    with typeinfer.register_dispatcher(disp):
+        for sig in sigs:
+            disp.compile(sig)
+        disp.disable_compile()
+    return True
+
+
+def _deferred(disp, sigs):
+    disp._dkcf_deferred = list(sigs) if isinstance(sigs, (list, tuple)) else [sigs]
+
+    def get_call_template(args, kws):  # typed from compiled code: finish first, as at import
+        finish_eager(disp)
+        return type(disp).get_call_template(disp, args, kws)
+
+    disp.get_call_template = get_call_template
+    return disp
+
+
+def _compiler(settings):
+    """The decorator: ``numba.njit`` without the eager signatures, the locked cache file, then
+    the declared signatures compiled and the kernel closed to others (what ``numba.njit`` does
+    with them), now or, deferred, on first use."""
+    settings = dict(settings)
+    sigs = settings.pop("signature_or_function", None)
+
+    def compile_(func):
+        disp = numba.njit(**settings)(func)
+        cache_file = getattr(getattr(disp, "_cache", None), "_cache_file", None)
+        if type(cache_file) is caching.IndexDataCacheFile:
+            cache_file.__class__ = _LockedIndexDataCacheFile
+        if sigs is None:
+            return disp
+        _deferred(disp, sigs)
+        if not _DEFER_EAGER:
+            finish_eager(disp)
+        return disp
+
+    return compile_
+
+
 def jit(func=None, **options):
     """``numba.njit`` with the project's settings; use as ``@jit`` or ``@jit(inline=...)``."""
     settings = {"cache": True, "error_model": "numpy", "fastmath": False, "nogil": True}
     settings.update(options)
     if func is None:
-        return numba.njit(**settings)
-    return numba.njit(**settings)(func)
+        return _compiler(settings)
+    return _compiler(settings)(func)
 
 
 @intrinsic
