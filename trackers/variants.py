@@ -60,7 +60,7 @@ else:  # pragma: no cover - python 3.10
 __all__ = ["BUILTIN_VARIANTS", "PARTS", "VARIANTS", "VariantConfig", "VariantImportError",
            "configure", "factory_path", "import_factory", "load_variants_file", "make_agent",
            "register_variant", "unregister_variant", "variant_from_data", "variant_names",
-           "variant_to_data"]
+           "variant_to_data", "with_factory"]
 
 #: Names of the replaceable parts of a variant (fields of :class:`VariantConfig`).
 PARTS = ("detector", "tracker", "aligner", "consensus", "weights")
@@ -393,6 +393,24 @@ def load_variants_file(path: str | os.PathLike) -> list[str]:
             unregister_variant(name)
         raise ValueError(f"{path}: {e}") from None
     return added
+
+
+def with_factory(variant: str | VariantConfig, factory: Callable[..., Any] | None
+                 ) -> tuple[str | VariantConfig, str]:
+    """``variant`` with its agents built by ``factory`` (when given: any callable with the
+    factory signature of :class:`VariantConfig`, e.g. an agent class of the protocol) and the
+    name its results carry: the variant's name (a configuration's ``name``, or "custom"), plus
+    ``+module.qualname`` of the factory. ValueError for an unknown variant or a factory that
+    is not callable."""
+    label = (variant.name or "custom") if isinstance(variant, VariantConfig) else variant
+    if factory is None:
+        return variant, label
+    if not callable(factory):
+        raise ValueError(f"agent_factory must be callable, got {factory!r}")
+    cfg = dataclasses.replace(configure(variant), factory=factory)
+    tag = f"{getattr(factory, '__module__', '')}.{getattr(factory, '__qualname__', 'factory')}"
+    label = f"{label}+{tag.strip('.')}"
+    return dataclasses.replace(cfg, name=label), label
 
 
 def make_agent(

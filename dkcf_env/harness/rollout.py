@@ -62,7 +62,14 @@ from dkcf_env.world.network import Network
 from dkcf_env.world.scenario import Scenario, get_scenario
 from dkcf_env.world.seeding import network_rng
 from trackers.perception.static_map import StaticMap
-from trackers.variants import PARTS, VariantConfig, configure, make_agent, variant_from_data
+from trackers.variants import (
+    PARTS,
+    VariantConfig,
+    configure,
+    make_agent,
+    variant_from_data,
+    with_factory,
+)
 
 __all__ = ["LOCALIZATIONS", "TRUE_POSE_COV", "EpisodeResult", "Recording", "Simulation",
            "check_localization", "detection_key", "make_scenario", "replay", "run_episode",
@@ -353,6 +360,7 @@ def track(
     score_options: Mapping[str, Any] | None = None,
     use_map: bool = True,
     localization: str = "estimated",
+    agent_factory: Callable[..., Any] | None = None,
 ) -> EpisodeResult:
     """Run one ``variant`` agent per robot on a :class:`Simulation` and score it (phase 2 of
     :func:`run_episode`): every frame, each agent observes its robot's recorded scan, pose and
@@ -363,9 +371,10 @@ def track(
     Args: as :func:`run_episode`'s.
     """
     check_localization(localization)
+    variant, label = with_factory(variant, agent_factory)
     agents, provenance = _make_agents(simulation.scenario, simulation.scenario.agents, variant,
                                       use_map, agent_overrides)
-    return _track(simulation, agents, variant, record, score_options, localization, provenance)
+    return _track(simulation, agents, label, record, score_options, localization, provenance)
 
 
 def _track(simulation: Simulation, agents: Mapping, variant: str, record: bool,
@@ -394,6 +403,7 @@ def run_episode(
     capture: Callable[[int, int], bool] | None = None,
     use_map: bool = True,
     localization: str = "estimated",
+    agent_factory: Callable[..., Any] | None = None,
 ) -> EpisodeResult:
     """Simulate one episode with one ``variant`` agent per robot and score it:
     :func:`simulate`, then :func:`track` (see the module docstring for why in two phases).
@@ -423,10 +433,12 @@ def run_episode(
     """
     check_localization(localization)
     sc = make_scenario(scenario, seconds, overrides)
+    variant, label = with_factory(variant, agent_factory)
     # the agents first: a bad variant or override fails before anything is simulated
     agents, provenance = _make_agents(sc, sc.agents, variant, use_map, agent_overrides)
-    return _track(simulate(sc, seed, capture=capture), agents, variant, record, score_options,
+    return _track(simulate(sc, seed, capture=capture), agents, label, record, score_options,
                   localization, provenance)
+
 
 
 def _label(rows: list[dict], variant: str, seed: int) -> list[dict]:

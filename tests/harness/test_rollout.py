@@ -438,3 +438,20 @@ def test_an_episode_names_the_links_whose_messages_were_all_rejected():
     assert bad.agent_stats["robot_0"]["messages_rejected_stale"] > 0
     assert run_episode("paper", "dkcf", seed=0, seconds=4.0).silent_senders == {}
     assert run_episode("paper", "local", seed=0, seconds=2.0).silent_senders == {}
+
+
+def test_run_episode_takes_an_agent_factory():
+    """``agent_factory=`` builds every robot's agent with a class of the protocol (here one in
+    the test helpers), on the variant's parts; rows and recording carry a readable name."""
+    from synthetic.agents import SilentLocalAgent
+
+    res = run_episode("paper", "local", seed=0, seconds=3.0, agent_factory=SilentLocalAgent)
+    assert res.variant == "local+synthetic.agents.SilentLocalAgent"
+    assert {r["variant"] for r in res.metrics} == {res.variant}
+    assert res.recording.variant == res.variant
+    plain = run_episode("paper", "local", seed=0, seconds=3.0)
+    local_rows = [r for r in res.metrics if r["view"] == "local"]
+    plain_local = [r for r in plain.metrics if r["view"] == "local"]
+    assert [r["mota"] for r in local_rows] == [r["mota"] for r in plain_local]
+    with pytest.raises(ValueError, match="agent_factory"):
+        run_episode("paper", "local", seed=0, seconds=1.0, agent_factory=3)
