@@ -19,7 +19,7 @@ from dkcf_env.harness.sweep_summary import (
     summary_markdown,
     swept_number,
 )
-from tests.harness.test_sweep import toy_trial
+from test_sweep import toy_trial
 
 ROBOTS, VIEWS, VARIANTS = ("robot_0", "robot_1"), ("local", "global"), ("dkcf", "local")
 LATENCIES = (0.05, 0.3, 0.6)
