@@ -15,15 +15,6 @@ from trackers.perception.agent import LocalAgent
 ANGLES = np.linspace(-np.pi, np.pi, 360, endpoint=False)
 
 
-@pytest.fixture(autouse=True)
-def _clean_registry():
-    before = list(V.VARIANTS)
-    yield
-    for name in list(V.VARIANTS):
-        if name not in before:
-            V.unregister_variant(name)
-
-
 def test_builtins_carry_their_names_and_cannot_be_replaced():
     assert {"local", "dkcf", "dkcf-adaptive"} <= V.BUILTIN_VARIANTS
     for name in V.BUILTIN_VARIANTS:

@@ -15,7 +15,7 @@ from dkcf_env.harness.cli_sweep import markdown_to_text
 from dkcf_env.harness.sweep import run_sweep
 from dkcf_env.harness.sweep_trials import Trial, make_trials
 from dkcf_env.world.scenario import PRESETS, Scenario, get_scenario
-from trackers.variants import BUILTIN_VARIANTS, unregister_variant, variant_names
+from trackers.variants import BUILTIN_VARIANTS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -26,13 +26,10 @@ AGENT = "synthetic.agents:SilentLocalAgent"
 
 
 @pytest.fixture(autouse=True)
-def _registry():
-    """Leave the registry (and the CLI's cache of loaded files) as the test found it."""
-    before = set(variant_names())
+def _loaded_files_forgotten():
+    """Leave the CLI's cache of loaded variants files as the test found it (the registry
+    itself is restored by conftest's fixture)."""
     yield
-    for name in set(variant_names()) - before:
-        if name not in BUILTIN_VARIANTS:
-            unregister_variant(name)
     cli_extend._LOADED_FILES.clear()
 
 

@@ -19,16 +19,6 @@ from dkcf_env.harness.rollout import make_scenario, replay, run_episode, simulat
 from trackers import variants as V
 from trackers.perception.agent import LocalAgent
 
-
-@pytest.fixture(autouse=True)
-def _clean_registry():
-    before = list(V.VARIANTS)
-    yield
-    for name in list(V.VARIANTS):
-        if name not in before:
-            V.unregister_variant(name)
-
-
 #: per agent name, the observations :class:`OdomAgent` was given: (keys, odom, scan, pose)
 SEEN: dict[str, list[tuple]] = {}
 
