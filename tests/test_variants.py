@@ -255,3 +255,18 @@ def test_a_field_the_data_leaves_out_keeps_its_default():
     data = V.variant_to_data(V.VARIANTS["dkcf"])
     del data["parts"]["detector"]["fields"]["static_margin"]
     assert V.variant_from_data(data) == V.VARIANTS["dkcf"]
+
+
+def test_a_factory_module_that_fails_to_import_leaves_nothing_registered(tmp_path, monkeypatch):
+    """Any error raised while importing a factory's module (not only ImportError) is a
+    ValueError naming the factory, and a variants file then registers none of its variants."""
+    (tmp_path / "broken_agents.py").write_text("raise RuntimeError('boom at import')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(V.VariantImportError, match="RuntimeError: boom at import"):
+        V.import_factory("broken_agents:Agent")
+    path = tmp_path / "v.toml"
+    path.write_text('[fine]\nbase = "dkcf"\n\n[broken]\nbase = "local"\n'
+                    'factory = "broken_agents:Agent"\n')
+    with pytest.raises(ValueError, match="broken"):
+        V.load_variants_file(path)
+    assert "fine" not in V.VARIANTS

@@ -340,8 +340,9 @@ def import_factory(spec: str, what: str = "factory") -> Callable[..., TrackingAg
         obj: Any = importlib.import_module(module_name)
         for part in qualname.split("."):
             obj = getattr(obj, part)
-    except (ImportError, AttributeError) as e:
-        raise VariantImportError(f"{what}: cannot import factory {spec!r} ({e})") from None
+    except Exception as e:  # noqa: BLE001 - a module's import may raise anything: name it
+        raise VariantImportError(f"{what}: cannot import factory {spec!r} "
+                                 f"({type(e).__name__}: {e})") from None
     if not callable(obj):
         raise ValueError(f"{what}: factory {spec!r} is not callable")
     return obj

@@ -32,12 +32,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from dkcf_env.harness.cli_extend import (  # noqa: F401 (format_table: re-exported)
-    _ERRORS,
+    INPUT_ERRORS,
     check_extensions,
     check_listing,
     cmd_scenarios,
     cmd_variants,
     format_table,
+    output_folder_problem,
     parse_value,
 )
 
@@ -282,8 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     def common(sp: argparse.ArgumentParser, seconds_default: float | None) -> None:
         sp.add_argument("--scenario", default="paper",
-                        help="a preset (paper, empty: see 'dkcf scenarios') or a scenario .toml "
-                             "file")
+                        help="a preset (paper, empty, team4, team8: see 'dkcf scenarios') or a "
+                             "scenario .toml file")
         sp.add_argument("--seconds", type=_seconds, default=seconds_default,
                         help="episode length in simulated seconds (default: the scenario's)")
         sp.add_argument("--override", type=_override, action="append", metavar="PATH=VALUE",
@@ -358,12 +359,12 @@ def _check_semantics(args: argparse.Namespace, fail) -> None:
     check_extensions(args, fail)
     try:
         make_scenario(args.world, None, None)
-    except _ERRORS as exc:
+    except INPUT_ERRORS as exc:
         fail(f"argument --scenario: {exc}")
     if args.seconds is not None:
         try:
             make_scenario(args.world, args.seconds, None)
-        except _ERRORS as exc:
+        except INPUT_ERRORS as exc:
             fail(f"argument --seconds: {args.seconds!r}: {exc}")
     pairs = list(args.override or [])
     paths = [k for k, _ in pairs]
@@ -378,11 +379,11 @@ def _check_semantics(args: argparse.Namespace, fail) -> None:
         for key, value in given.items():
             try:
                 apply({key: value})
-            except _ERRORS as exc:
+            except INPUT_ERRORS as exc:
                 fail(f"argument --override: {text[key]!r}{what}: {exc}")
         try:
             apply(given)
-        except _ERRORS as exc:
+        except INPUT_ERRORS as exc:
             fail(f"argument --override: {', '.join(map(repr, text.values()))}{what}: {exc}")
 
     check(lambda o: make_scenario(args.world, args.seconds, o), overrides, "")
@@ -397,9 +398,9 @@ def _check_semantics(args: argparse.Namespace, fail) -> None:
             except argparse.ArgumentTypeError:
                 fail(f"argument --scenario: {args.scenario!r} names no usable run folder; give "
                      f"--name")
-        out = Path(args.out_dir) / args.name
-        if out.exists() and not out.is_dir():
-            fail(f"argument --name: {str(out)!r} exists and is not a folder")
+        problem = output_folder_problem(Path(args.out_dir) / args.name)
+        if problem:
+            fail(f"argument --out-dir/--name: {problem}")
     else:
         if Path(args.out).is_dir():
             fail(f"argument --out: {args.out!r} is a folder")

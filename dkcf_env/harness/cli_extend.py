@@ -10,7 +10,8 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-_ERRORS = (ValueError, TypeError, KeyError, IndexError)
+#: What checking a user's value may raise: reported as one line naming the flag, exit 2.
+INPUT_ERRORS = (ValueError, TypeError, KeyError, IndexError)
 
 
 def format_table(rows: Sequence[dict], columns: Sequence[str]) -> str:
@@ -74,37 +75,47 @@ def load_variants_files(paths: Sequence[str]) -> list[str]:
     return names
 
 
-def agent_variant_name(variant: str, spec: str) -> str:
-    """The name of ``variant`` run with the agent factory ``spec`` ("pkg.module:factory"):
-    ``<variant>+pkg.module.factory`` (a registry name has no ``:`` or ``@``)."""
-    return f"{variant}+{spec.replace(':', '.')}"
+def output_folder_problem(path: Path) -> str | None:
+    """Why ``path`` cannot become an output folder (it, or the first of its parents that
+    exists, is not a folder), or None: checked before any work starts."""
+    for p in (path, *path.parents):
+        if p.exists():
+            return None if p.is_dir() else f"{str(p)!r} exists and is not a folder"
+    return None
 
 
 def register_agent_variants(variants: Sequence[str], spec: str, scenario) -> list[str]:
     """Register, for each of ``variants``, the variant with its parts and the agent factory
-    ``spec`` instead of its own (:func:`agent_variant_name`); their names. Each is built once
+    ``spec`` instead of its own, named as ``run_episode(agent_factory=...)`` names it
+    (:func:`trackers.variants.with_factory`: ``<variant>+module.qualname`` of the factory
+    object); their names. Each is built once
     for the first robot of ``scenario`` (a :class:`Scenario`) first, so a factory that does
     not take the variant's parts fails here. ValueError naming the factory."""
     import dataclasses
 
     from dkcf_env.world.lidar import beam_angles
-    from trackers.variants import VARIANTS, import_factory, make_agent, register_variant
+    from trackers.variants import (
+        VARIANTS,
+        import_factory,
+        make_agent,
+        register_variant,
+        with_factory,
+    )
 
     factory = import_factory(spec, "--agent")
     robot = scenario.robots[0]
     names = []
     for variant in variants:
         base = VARIANTS[variant]
-        cfg = dataclasses.replace(base, factory=factory,
-                                  description=f"{base.description} (agent {spec})")
+        cfg, label = with_factory(variant, factory)
+        cfg = dataclasses.replace(cfg, description=f"{base.description} (agent {spec})")
         try:
             make_agent(cfg, robot.name, beam_angles=beam_angles(robot.lidar),
                        range_max=robot.lidar.range_max, team=scenario.agents)
         except Exception as exc:  # noqa: BLE001 (whatever the factory raises, said in one line)
             raise ValueError(f"factory {spec!r} cannot build an agent with the parts of variant "
                              f"{variant!r}: {type(exc).__name__}: {exc}") from None
-        names.append(register_variant(agent_variant_name(variant, spec), cfg,
-                                      replace=True).name)
+        names.append(register_variant(label, cfg, replace=True).name)
     return names
 
 
@@ -129,7 +140,7 @@ def resolve_scenario(text: str):
         scenario = Scenario.from_toml(path)
     except OSError as exc:
         raise ValueError(f"cannot read {text!r}: {exc.strerror or exc}") from None
-    except _ERRORS as exc:
+    except INPUT_ERRORS as exc:
         message = str(exc)
         raise ValueError(message if str(path) in message else f"{text}: {message}") from None
     stem = path.stem if path.stem not in ("", ".", "..") else "scenario"
@@ -148,7 +159,7 @@ def check_extensions(args: argparse.Namespace, fail) -> None:
         fail(f"argument --variants-file: {exc}")
     try:
         args.scenario_label, args.world = resolve_scenario(args.scenario)
-    except _ERRORS as exc:
+    except INPUT_ERRORS as exc:
         fail(f"argument --scenario: {exc}")
     if hasattr(args, "variants"):
         _check_variant_names(args.variants, "--variants", fail)
@@ -182,7 +193,7 @@ def check_listing(args: argparse.Namespace, fail) -> None:
             fail("argument name: 'dkcf scenarios show' needs a preset or a .toml file")
         try:
             args.scenario_label, args.world = resolve_scenario(args.name)
-        except _ERRORS as exc:
+        except INPUT_ERRORS as exc:
             fail(f"argument name: {exc}")
 
 

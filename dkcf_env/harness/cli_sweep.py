@@ -94,12 +94,23 @@ def _combinations(grids: Sequence[tuple[str, list]]) -> list[dict[str, Any]]:
     return [dict(zip(paths, combo)) for combo in itertools.product(*(v for _, v in grids))]
 
 
+def _same_number(value: Any) -> Any:
+    """``value`` with whole floats as ints (``1.0`` and ``1`` are one grid value), recursively."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    if isinstance(value, list):
+        return [_same_number(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _same_number(v) for k, v in value.items()}
+    return value
+
+
 def check_sweep(args: argparse.Namespace, overrides: dict, agent_overrides: dict,
                 variants: Sequence[str], fail: Callable[[str], None]) -> None:
     """The grid (paths, values, each checked as an override is), the sweep's size and
     ``--out``; sets ``args.overrides_grid`` and ``args.agent_grid`` (the lists of
     :func:`~dkcf_env.harness.sweep.run_sweep`, None when there is nothing to sweep)."""
-    from dkcf_env.harness.cli_extend import _ERRORS
+    from dkcf_env.harness.cli_extend import INPUT_ERRORS, output_folder_problem
     from dkcf_env.harness.rollout import make_scenario, split_overrides
     from dkcf_env.harness.sweep_trials import MAX_TRIALS
     from trackers.variants import configure
@@ -112,7 +123,7 @@ def check_sweep(args: argparse.Namespace, overrides: dict, agent_overrides: dict
     if both:
         fail(f"argument --grid: {both[0]!r} is also an --override")
     for pair in grids:
-        canon = [json.dumps(v, sort_keys=True) for v in pair[1]]
+        canon = [json.dumps(_same_number(v), sort_keys=True) for v in pair[1]]
         if len(set(canon)) != len(canon):
             fail(f"argument --grid: a value is repeated in {pair.text!r}")
     n_sets = math.prod(len(v) for _, v in grids)
@@ -132,13 +143,13 @@ def check_sweep(args: argparse.Namespace, overrides: dict, agent_overrides: dict
             for value in values:
                 try:
                     apply({path: value})
-                except _ERRORS as exc:
+                except INPUT_ERRORS as exc:
                     fail(f"argument --grid: {text[path]!r}: {path}={value!r}: {exc}")
         if len(sets) <= CHECK_ALL_COMBINATIONS:
             for combo in sets:
                 try:
                     apply(combo)
-                except _ERRORS as exc:
+                except INPUT_ERRORS as exc:
                     fail(f"argument --grid: the combination {combo}: {exc}")
 
     check(lambda o: make_scenario(args.world, args.seconds, {**overrides, **o}), scen_sets,
@@ -150,9 +161,9 @@ def check_sweep(args: argparse.Namespace, overrides: dict, agent_overrides: dict
                            else [overrides] if overrides else None)  # fmt: skip
     args.agent_grid = ([{**agent_overrides, **c} for c in agent_sets] if agent_sets
                        else agent_overrides or None)  # fmt: skip
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        fail(f"argument --out: {args.out!r} exists and is not a folder")
+    problem = output_folder_problem(Path(args.out))
+    if problem:
+        fail(f"argument --out: {problem}")
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:

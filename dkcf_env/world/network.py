@@ -167,7 +167,7 @@ class Network:
     @property
     def stats(self) -> dict[str, dict[str, int | float]]:
         """Per agent (a copy): as sender ``sent`` (send calls), ``queued`` / ``dropped`` /
-        ``out_of_range`` (copies); as receiver ``delivered`` (copies handed out by
+        ``out_of_range`` / ``no_link`` / ``occluded`` (copies); as receiver ``delivered`` (copies handed out by
         :meth:`deliver`), ``latency_sum`` / ``latency_max`` (s, over delivered copies) and
         ``pending`` (copies waiting in its inbox)."""
         out = {}

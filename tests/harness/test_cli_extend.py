@@ -265,3 +265,26 @@ def test_render_shows_progress_and_writes_the_format_asked_for(tmp_path, capsys)
     err = capsys.readouterr().err
     assert "simulate" in err and "draw overlays" in err
     assert [p.name for p in tmp_path.iterdir()] == [path.name] and path.stat().st_size > 0
+
+
+def test_review_fixes_output_folders_grid_values_and_agent_names(tmp_path, capsys):
+    """An output folder below a plain file is refused up front; 1 and 1.0 are one grid value;
+    --agent names its variants as run_episode(agent_factory=...) does."""
+    from dkcf_env.harness import cli
+    from trackers.variants import with_factory
+
+    plain = tmp_path / "afile"
+    plain.write_text("x")
+    for argv in (["run", "--out-dir", str(plain)], ["sweep", "--out", str(plain / "x")]):
+        with pytest.raises(SystemExit) as exc:
+            cli.parse_args(argv)
+        assert exc.value.code == 2
+        assert "exists and is not a folder" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.parse_args(["sweep", "--grid", "detector.eps=1,1.0", "--out", str(tmp_path / "g")])
+    assert "repeated" in capsys.readouterr().err
+    from synthetic.agents import SilentLocalAgent
+
+    args = cli.parse_args(["run", "--variants", "local", "--agent", AGENT,
+                           "--out-dir", str(tmp_path / "r")])
+    assert args.variants == [with_factory("local", SilentLocalAgent)[1]]

@@ -4,10 +4,12 @@ A cold cache (fresh checkout, new numba, an edited module) means compiling a few
 before the first result, most of a cold ``dkcf run``. :func:`warm_up` does it in worker
 processes (two by default, each writing numba's on-disk cache; see :mod:`trackers.numerics.jit`
 for why concurrent writes are safe) while saying on stderr what is happening; the command's
-own process then loads every kernel from the cache. When the cache is warm it costs a file
-check and prints nothing.
+own process then loads every kernel from the cache. When the cache is warm it prints nothing
+and costs importing numba and a stat of each listed module's import closure (the marker's
+digest), a fraction of a second.
 
-What a command needs is data: ``kernels`` (the harness's lists: ``dkcf_env.harness.warmup_kernels.KERNELS[job]``) lists each
+What a command needs is data: ``kernels`` (the harness's lists:
+``dkcf_env.harness.warmup_kernels.KERNELS[job]``) lists each
 kernel called from Python (module, name, the argument types it is called with, the seconds it
 took to compile), recorded from a real run by ``python scripts/benchmarks/cold_start.py
 --record``. A stale list costs time, never correctness: what it misses compiles on first call,
@@ -44,7 +46,8 @@ _MESSAGE = "compiling the tracking kernels once (cached in {where})..."
 def cache_root() -> Path | None:
     """The folder numba's cache (and the warm-up marker) lives in for this project: the
     ``NUMBA_CACHE_DIR`` when set, else ``__pycache__`` beside the sources when writable, else
-    numba's user-wide cache folder; None if none can be written."""
+    numba's user-wide cache folder (never None: the Optional return is kept for callers that
+    treat a missing folder as "no marker")."""
     env = os.environ.get("NUMBA_CACHE_DIR")
     if env:
         return Path(env)
@@ -170,9 +173,13 @@ def warm_up(job: str = "run", workers: int | None = None, stream: IO[str] | None
         proc.stdin.close()
         procs.append(proc)
 
+    skipped = []
+
     def read(proc) -> None:
         for line in proc.stdout:
-            if line.startswith("done "):
+            if line.startswith("skip "):
+                skipped.append(line[5:].strip())
+            elif line.startswith("done "):
                 progress(line[5:].strip())
 
     readers = [threading.Thread(target=read, args=(p,), daemon=True) for p in procs]
@@ -184,8 +191,11 @@ def warm_up(job: str = "run", workers: int | None = None, stream: IO[str] | None
         t.join()
     elapsed = time.perf_counter() - start
     end = "\r" if tty else ""
-    status = "" if ok else " (a worker failed: the rest compiles on first use)"
-    print(f"{end}  compiled {done[0]} of {len(entries)} kernels in {elapsed:.1f} s "
+    ok = ok and not skipped  # a skipped kernel compiles on first use: no marker, try again
+    status = ("" if ok else f" ({len(skipped)} skipped" if skipped else
+              " (a worker failed") + ("" if ok else ": the rest compiles on first use)")
+    print(f"{end}  compiled {done[0] - len(skipped)} of {len(entries)} kernels in "
+          f"{elapsed:.1f} s "
           f"({len(shares)} processes){status}".ljust(100 if tty else 0), file=stream, flush=True)
     if ok and marker is not None:
         try:
