@@ -72,9 +72,9 @@ from trackers.variants import (
 )
 
 __all__ = ["LOCALIZATIONS", "TRUE_POSE_COV", "EpisodeResult", "Recording", "Simulation",
-           "check_localization", "detection_key", "make_scenario", "replay", "run_episode",
-           "run_variants", "simulate", "split_overrides", "static_map_of", "track",
-           "track_variants"]
+           "check_localization", "detection_key", "make_agents", "make_scenario", "replay",
+           "run_episode", "run_variants", "simulate", "split_overrides", "static_map_of",
+           "track", "track_variants"]
 
 
 @dataclass
@@ -160,8 +160,8 @@ def static_map_of(scenario: Scenario) -> StaticMap:
     return StaticMap.from_boxes(boxes=boxes, circles=circles, walls=walls)
 
 
-def _make_agents(sc: Scenario, agents: Sequence[str], variant: str | VariantConfig,
-                 use_map: bool, agent_overrides: Mapping[str, Any] | None) -> tuple[dict, tuple]:
+def make_agents(sc: Scenario, agents: Sequence[str], variant: str | VariantConfig,
+                use_map: bool, agent_overrides: Mapping[str, Any] | None) -> tuple[dict, tuple]:
     """One ``variant`` agent per robot; the detector gets the arena map unless ``use_map`` is
     False; ``agent_overrides`` (dotted paths, see :func:`trackers.variants.configure`) come
     last and win. Returns the agents and ``(config, static_map)``, what the recording says of
@@ -342,12 +342,12 @@ def _result(sc: Scenario, variant: str, seed: int, rec: Recorder, agents: Mappin
             score_options: Mapping[str, Any] | None, record: bool,
             localization: str, provenance: tuple) -> EpisodeResult:
     """Score the tracked recorder ``rec`` and wrap it as an :class:`EpisodeResult`
-    (``provenance`` as :func:`_make_agents` returns it)."""
+    (``provenance`` as :func:`make_agents` returns it)."""
     recording = rec.finish(sc, variant, seed, localization, *provenance)
     rows = _label(score(recording, **dict(score_options or {})), variant, seed)
     stats = {a: dict(agents[a].stats) for a in agents}
-    silent = {a: list(agent.rejected_senders()) for a, agent in agents.items()
-              if hasattr(agent, "rejected_senders") and agent.rejected_senders()}
+    silent = {a: names for a, agent in agents.items()
+              if (names := list(getattr(agent, "rejected_senders", list)()))}
     return EpisodeResult(sc.name, variant, int(seed), rows, recording if record else None, stats,
                          localization=localization, silent_senders=silent)
 
@@ -372,7 +372,7 @@ def track(
     """
     check_localization(localization)
     variant, label = with_factory(variant, agent_factory)
-    agents, provenance = _make_agents(simulation.scenario, simulation.scenario.agents, variant,
+    agents, provenance = make_agents(simulation.scenario, simulation.scenario.agents, variant,
                                       use_map, agent_overrides)
     return _track(simulation, agents, label, record, score_options, localization, provenance)
 
@@ -435,7 +435,7 @@ def run_episode(
     sc = make_scenario(scenario, seconds, overrides)
     variant, label = with_factory(variant, agent_factory)
     # the agents first: a bad variant or override fails before anything is simulated
-    agents, provenance = _make_agents(sc, sc.agents, variant, use_map, agent_overrides)
+    agents, provenance = make_agents(sc, sc.agents, variant, use_map, agent_overrides)
     return _track(simulate(sc, seed, capture=capture), agents, label, record, score_options,
                   localization, provenance)
 
@@ -487,7 +487,7 @@ def replay(
                          f"(its detections were computed with {recording.localization!r} poses) "
                          "and this recording holds none")
     sc = Scenario.from_dict(recording.scenario)
-    agents, provenance = _make_agents(sc, recording.agents, config, use_map, agent_overrides)
+    agents, provenance = make_agents(sc, recording.agents, config, use_map, agent_overrides)
     # no scans of its own: the truth and observations are the recording's (set below)
     rec = Recorder(recording.agents, recording.n_frames, len(recording.object_ids), 0)
     for name in TRUTH:

@@ -27,7 +27,6 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 from scipy.optimize import linear_sum_assignment
 
 from dkcf_env.harness.metrics import DEFAULT_THRESHOLD
-from trackers.variants import make_agent
 
 __all__ = ["TrackingRewardWrapper", "tracking_quality"]
 
@@ -88,17 +87,12 @@ class TrackingRewardWrapper(BaseParallelWrapper):
         self._network = None
 
     def _make_agents(self) -> None:
-        from dkcf_env.harness.rollout import static_map_of
+        """One agent per robot, built as an episode builds them (the arena map, the team)."""
+        from dkcf_env.harness.rollout import make_agents
 
-        u = self.env.unwrapped
-        sc = u.scenario
-        kw: dict[str, Any] = {"detector.static_map": static_map_of(sc)} if self._use_map else {}
-        kw.update(self._agent_overrides)
-        self.agents_by_name = {
-            a: make_agent(self.variant, a, beam_angles=u.beam_angles[a],
-                          range_max=sc.robots[i].lidar.range_max, overrides=kw,
-                          team=u.possible_agents)
-            for i, a in enumerate(u.possible_agents)}
+        sc = self.env.unwrapped.scenario
+        self.agents_by_name, _ = make_agents(sc, sc.agents, self.variant, self._use_map,
+                                             self._agent_overrides)
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         obs, infos = self.env.reset(seed=seed, options=options)
